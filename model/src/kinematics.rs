@@ -1,0 +1,276 @@
+//! Product-of-exponentials forward kinematics (paper Section III), generated
+//! from an arm's chain of segments.
+//!
+//! For the three-arm tool this is the paper's
+//! `g_j(q) = e^{ξ1 L_t} e^{ξ2 θ_r} e^{ξ3 θ_p/2} e^{ξ4 (c_p−l_p)} e^{ξ5 θ_p/2}
+//!           e^{ξ6 θ_d/2} e^{ξ7 (c_d−l_d)} e^{ξ8 θ_d/2} · g0`
+//! with the corrected ξ8 (see the tests): each bending section is an RPR chain,
+//! revolute θ/2, prismatic (chord − length), revolute θ/2, whose product is the
+//! constant-curvature arc.
+
+use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+
+use crate::robot::{Segment, SegmentKind};
+
+/// A twist ξ = (v, ω) in the base frame at home. `ω = 0` for a prismatic joint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Twist {
+    /// Linear part v, m (per unit joint value).
+    pub v: Vector3<f64>,
+    /// Angular part ω, unit or zero.
+    pub w: Vector3<f64>,
+}
+
+impl Twist {
+    /// A revolute twist about unit axis `w` through point `q`: `v = −ω × q`.
+    pub fn revolute(w: Vector3<f64>, q: Vector3<f64>) -> Twist {
+        Twist { v: -w.cross(&q), w }
+    }
+
+    /// A prismatic twist along unit direction `v`.
+    pub fn prismatic(v: Vector3<f64>) -> Twist {
+        Twist { v, w: Vector3::zeros() }
+    }
+
+    /// The 6-vector (v, ω), as the paper prints twists.
+    pub fn as_array(&self) -> [f64; 6] {
+        [self.v.x, self.v.y, self.v.z, self.w.x, self.w.y, self.w.z]
+    }
+
+    /// `e^{ξ̂ θ}` in closed form (Murray, Li, Sastry Eq. 2.36):
+    /// `R = e^{ω̂θ}`, `p = (I − R)(ω × v) + ω ωᵀ v θ`; for ω = 0, `p = v θ`.
+    pub fn exp(&self, theta: f64) -> Isometry3<f64> {
+        if self.w == Vector3::zeros() {
+            return Isometry3::from_parts(Translation3::from(self.v * theta), UnitQuaternion::identity());
+        }
+        let rotation = UnitQuaternion::from_axis_angle(&Unit::new_unchecked(self.w), theta);
+        let wxv = self.w.cross(&self.v);
+        let p = wxv - rotation * wxv + self.w * self.w.dot(&self.v) * theta;
+        Isometry3::from_parts(Translation3::from(p), rotation)
+    }
+}
+
+/// `c − l` for a constant-curvature section of length `l` bent by `θ`, with
+/// chord `c = 2(l/θ)·sin(θ/2)`; a series near θ = 0 avoids 0/0.
+pub fn chord_minus_length(length: f64, theta: f64) -> f64 {
+    let t2 = theta * theta;
+    if t2 < 1e-6 {
+        // c/l = 1 − θ²/24 + θ⁴/1920 − θ⁶/322560 + …
+        length * (-t2 / 24.0 + t2 * t2 / 1920.0 - t2 * t2 * t2 / 322_560.0)
+    } else {
+        2.0 * (length / theta) * (theta / 2.0).sin() - length
+    }
+}
+
+/// Precomputed revolute twist for a fast exponential.
+#[derive(Debug, Clone, Copy)]
+struct Revolute {
+    axis: Unit<Vector3<f64>>,
+    /// ω × v; for a pure rotation about a line through q this is the foot of q
+    /// on the plane through the origin normal to ω, so `p = (I − R)·wxv`.
+    wxv: Vector3<f64>,
+}
+
+impl Revolute {
+    fn new(t: &Twist) -> Revolute {
+        Revolute {
+            axis: Unit::new_normalize(t.w),
+            wxv: t.w.cross(&t.v),
+        }
+    }
+
+    #[inline]
+    fn exp(&self, theta: f64) -> Isometry3<f64> {
+        // ω·v = 0 for the zero-pitch twists we generate, so no ωωᵀvθ term.
+        let r = UnitQuaternion::from_axis_angle(&self.axis, theta);
+        Isometry3::from_parts(Translation3::from(self.wxv - r * self.wxv), r)
+    }
+}
+
+#[derive(Debug, Clone)]
+enum Step {
+    Insertion { joint: usize, direction: Vector3<f64> },
+    Rotation { joint: usize, twist: Twist, fast: Revolute },
+    Bend(BendStep),
+    Straight { end_z_m: f64 },
+}
+
+#[derive(Debug, Clone)]
+struct BendStep {
+    joint: usize,
+    start_z_m: f64,
+    length_m: f64,
+    /// Unit bending axis ω (base frame, at home).
+    axis: Vector3<f64>,
+    first: Revolute,
+    chord_direction: Vector3<f64>,
+    second: Revolute,
+    twists: [Twist; 3],
+}
+
+/// The compiled kinematics of one arm: its twists, in chain order, and home pose.
+#[derive(Debug, Clone)]
+pub struct ArmKinematics {
+    base_m: Vector3<f64>,
+    steps: Vec<Step>,
+    home: Isometry3<f64>,
+    joint_count: usize,
+}
+
+impl ArmKinematics {
+    /// Generates the twists from the chain. `base_m` is the arm axis' point at
+    /// z = 0; `phi` the arm's base angle (its `x_j` points along `phi`).
+    pub(crate) fn new(base_m: [f64; 3], phi: f64, segments: &[Segment], joint_count: usize) -> ArmKinematics {
+        let base = Vector3::from(base_m);
+        let z_axis = Vector3::z();
+        let mut steps = Vec::with_capacity(segments.len());
+        let mut end_z = 0.0;
+        for seg in segments {
+            end_z = seg.start_z_m + seg.length_m();
+            match &seg.kind {
+                SegmentKind::Insertion { joint } => steps.push(Step::Insertion {
+                    joint: *joint,
+                    direction: z_axis,
+                }),
+                SegmentKind::Rotation { joint } => {
+                    let twist = Twist::revolute(z_axis, base);
+                    steps.push(Step::Rotation {
+                        joint: *joint,
+                        twist,
+                        fast: Revolute::new(&twist),
+                    })
+                }
+                SegmentKind::Bend(b) => {
+                    let toward = phi + b.bend_toward_rad;
+                    // The tip tilts toward d = (cos, sin, 0): the axis is ω = z × d.
+                    let axis = Vector3::new(-toward.sin(), toward.cos(), 0.0);
+                    let z0 = seg.start_z_m;
+                    let first = Twist::revolute(axis, base + z_axis * z0);
+                    let chord = Twist::prismatic(z_axis);
+                    let second = Twist::revolute(axis, base + z_axis * (z0 + b.length_m));
+                    steps.push(Step::Bend(BendStep {
+                        joint: b.joint,
+                        start_z_m: z0,
+                        length_m: b.length_m,
+                        axis,
+                        first: Revolute::new(&first),
+                        chord_direction: z_axis,
+                        second: Revolute::new(&second),
+                        twists: [first, chord, second],
+                    }));
+                }
+                SegmentKind::Straight { .. } | SegmentKind::Tip { .. } => steps.push(Step::Straight { end_z_m: end_z }),
+            }
+        }
+        let home = Isometry3::from_parts(Translation3::new(base.x, base.y, end_z), UnitQuaternion::identity());
+        ArmKinematics {
+            base_m: base,
+            steps,
+            home,
+            joint_count,
+        }
+    }
+
+    /// The home pose g0 (all joints zero): tip frame in the base frame.
+    pub fn home(&self) -> Isometry3<f64> {
+        self.home
+    }
+
+    /// All twists in product order, as (joint index, twist). For the three-arm
+    /// tool these are the paper's ξ1..ξ8 (with ξ8 corrected).
+    pub fn twists(&self) -> Vec<(usize, Twist)> {
+        let mut out = Vec::new();
+        for step in &self.steps {
+            match step {
+                Step::Insertion { joint, direction } => out.push((*joint, Twist::prismatic(*direction))),
+                Step::Rotation { joint, twist, .. } => out.push((*joint, *twist)),
+                Step::Bend(b) => out.extend(b.twists.iter().map(|t| (b.joint, *t))),
+                Step::Straight { .. } => {}
+            }
+        }
+        out
+    }
+
+    /// Forward kinematics: the tip frame in the base frame for joints `q` (SI, in
+    /// the arm's joint order). The caller checks limits and length
+    /// ([`crate::Arm::check_limits`]); missing joints read as zero.
+    #[inline]
+    pub fn tip_pose(&self, q: &[f64]) -> Isometry3<f64> {
+        let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
+        let mut g = Isometry3::identity();
+        for step in &self.steps {
+            match step {
+                Step::Insertion { joint, direction } => {
+                    g.translation.vector += g.rotation * (direction * get(*joint));
+                }
+                Step::Rotation { joint, fast, .. } => g *= fast.exp(get(*joint)),
+                Step::Bend(b) => {
+                    let theta = get(b.joint);
+                    let half = b.first.exp(theta / 2.0);
+                    let chord = b.chord_direction * chord_minus_length(b.length_m, theta);
+                    let mut m = half;
+                    m.translation.vector += m.rotation * chord;
+                    g = g * m * b.second.exp(theta / 2.0);
+                }
+                Step::Straight { .. } => {}
+            }
+        }
+        g * self.home
+    }
+
+    /// Number of joints this arm takes.
+    pub fn joint_count(&self) -> usize {
+        self.joint_count
+    }
+
+    /// Points along the arm's backbone in the base frame, m: the arm's base
+    /// (z = 0 at home, moved by the joints), every segment end, and
+    /// `samples_per_bend` points inside each bending section (the arcs).
+    pub fn backbone(&self, q: &[f64], samples_per_bend: usize) -> Vec<Point3<f64>> {
+        let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
+        let home_point = |z: f64| Point3::new(self.base_m.x, self.base_m.y, z);
+        let mut g = Isometry3::identity();
+        let mut points = vec![];
+        let mut started = false;
+        let mut push_start = |g: &Isometry3<f64>, points: &mut Vec<Point3<f64>>, z: f64| {
+            if !started {
+                points.push(g * home_point(0.0));
+                points.push(g * home_point(z));
+                started = true;
+            }
+        };
+        for step in &self.steps {
+            match step {
+                Step::Insertion { joint, direction } => {
+                    g *= Twist::prismatic(*direction).exp(get(*joint));
+                }
+                Step::Rotation { joint, twist, .. } => g *= twist.exp(get(*joint)),
+                Step::Bend(b) => {
+                    push_start(&g, &mut points, b.start_z_m);
+                    let theta = get(b.joint);
+                    let n = samples_per_bend.max(1);
+                    for k in 1..=n {
+                        let s = k as f64 / n as f64;
+                        let (len, th) = (b.length_m * s, theta * s);
+                        let end = Twist::revolute(b.axis, self.base_m + Vector3::z() * (b.start_z_m + len));
+                        let partial = g
+                            * b.twists[0].exp(th / 2.0)
+                            * b.twists[1].exp(chord_minus_length(len, th))
+                            * end.exp(th / 2.0);
+                        points.push(partial * home_point(b.start_z_m + len));
+                    }
+                    g = g
+                        * b.twists[0].exp(theta / 2.0)
+                        * b.twists[1].exp(chord_minus_length(b.length_m, theta))
+                        * b.twists[2].exp(theta / 2.0);
+                }
+                Step::Straight { end_z_m } => {
+                    push_start(&g, &mut points, *end_z_m);
+                    points.push(g * home_point(*end_z_m));
+                }
+            }
+        }
+        points.dedup_by(|a, b| (*a - *b).norm() < 1e-15);
+        points
+    }
+}

@@ -1,0 +1,284 @@
+//! ROS 2 message types, with fields in `.msg` order so that serde's CDR
+//! encoding matches what ROS 2 writes. The custom types are in `msg/*.msg`.
+
+use serde::{Deserialize, Serialize};
+
+/// Trait of every message we write: its ROS 2 type name and schema text.
+pub trait RosMessage: Serialize + for<'de> Deserialize<'de> {
+    /// `pkg/msg/Type`.
+    const TYPE_NAME: &'static str;
+    /// The `ros2msg` schema: the `.msg` text and its dependencies, as `ros2 bag` writes it.
+    fn schema() -> String;
+}
+
+/// `builtin_interfaces/msg/Time`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Time {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Time {
+    /// From nanoseconds since the epoch (or any origin); negative times floor.
+    pub fn from_nanos(ns: i64) -> Time {
+        let sec = ns.div_euclid(1_000_000_000);
+        let nanosec = ns.rem_euclid(1_000_000_000) as u32;
+        Time {
+            sec: sec.clamp(i32::MIN as i64, i32::MAX as i64) as i32,
+            nanosec,
+        }
+    }
+
+    /// Nanoseconds.
+    pub fn as_nanos(&self) -> i64 {
+        self.sec as i64 * 1_000_000_000 + self.nanosec as i64
+    }
+}
+
+/// `std_msgs/msg/Header`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub stamp: Time,
+    pub frame_id: String,
+}
+
+/// `sensor_msgs/msg/JointState`. SI: m for prismatic joints, rad for revolute.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointState {
+    pub header: Header,
+    pub name: Vec<String>,
+    pub position: Vec<f64>,
+    pub velocity: Vec<f64>,
+    pub effort: Vec<f64>,
+}
+
+/// `geometry_msgs/msg/Point`, m.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Point {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/msg/Quaternion` (x, y, z, w).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+impl Default for Quaternion {
+    fn default() -> Self {
+        Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }
+    }
+}
+
+/// `geometry_msgs/msg/Pose`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    pub position: Point,
+    pub orientation: Quaternion,
+}
+
+/// `geometry_msgs/msg/PoseStamped`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseStamped {
+    pub header: Header,
+    pub pose: Pose,
+}
+
+/// `geometry_msgs/msg/Vector3`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/msg/Transform`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/TransformStamped`: `header.frame_id` is the parent.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// `tf2_msgs/msg/TFMessage`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+/// `cannula_msgs/msg/EncoderCounts`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EncoderCounts {
+    pub header: Header,
+    pub name: Vec<String>,
+    pub counts: Vec<i64>,
+}
+
+/// Status of one sensor in a tracker frame (`cannula_msgs/msg/SensorPose` constants).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SensorStatus {
+    Ok = 1,
+    Missing = 2,
+    OutOfVolume = 3,
+}
+
+impl SensorStatus {
+    /// From the wire value; unknown values read as missing.
+    pub fn from_u8(v: u8) -> SensorStatus {
+        match v {
+            1 => SensorStatus::Ok,
+            3 => SensorStatus::OutOfVolume,
+            _ => SensorStatus::Missing,
+        }
+    }
+}
+
+/// `cannula_msgs/msg/SensorPose`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SensorPose {
+    pub name: String,
+    pub port_handle: u8,
+    /// [`SensorStatus`] as u8.
+    pub status: u8,
+    /// Tracker frame, m.
+    pub pose: Pose,
+    pub rms_error_m: f64,
+    pub port_status: u32,
+}
+
+/// `cannula_msgs/msg/TrackerFrame`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrackerFrame {
+    pub header: Header,
+    pub frame_number: u32,
+    pub sensors: Vec<SensorPose>,
+}
+
+use crate::schemas;
+
+macro_rules! ros_message {
+    ($t:ty, $name:literal, $schema:path) => {
+        impl RosMessage for $t {
+            const TYPE_NAME: &'static str = $name;
+            fn schema() -> String {
+                $schema()
+            }
+        }
+    };
+}
+
+ros_message!(JointState, "sensor_msgs/msg/JointState", schemas::joint_state);
+ros_message!(PoseStamped, "geometry_msgs/msg/PoseStamped", schemas::pose_stamped);
+ros_message!(TfMessage, "tf2_msgs/msg/TFMessage", schemas::tf_message);
+ros_message!(EncoderCounts, "cannula_msgs/msg/EncoderCounts", schemas::encoder_counts);
+ros_message!(TrackerFrame, "cannula_msgs/msg/TrackerFrame", schemas::tracker_frame);
+
+/// The 4-byte CDR encapsulation header: little-endian plain CDR.
+pub const CDR_LE_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+/// Errors of CDR encoding and decoding.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CdrError {
+    #[error("message of {len} bytes is shorter than the 4-byte CDR header")]
+    TooShort { len: usize },
+    #[error("unsupported CDR encapsulation {kind:02x}{options:02x} (expected 0001 little-endian or 0000 big-endian)")]
+    Encapsulation { kind: u8, options: u8 },
+    #[error("CDR: {0}")]
+    Cdr(#[from] cdr_encoding::Error),
+    #[error("a sequence claims {claimed} elements but only {remaining} bytes remain")]
+    LengthTooLarge { claimed: u64, remaining: usize },
+}
+
+/// Encodes a message: the CDR header, then little-endian CDR.
+pub fn encode<T: RosMessage>(message: &T) -> Result<Vec<u8>, CdrError> {
+    let body = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(message)?;
+    let mut out = Vec::with_capacity(4 + body.len());
+    out.extend_from_slice(&CDR_LE_HEADER);
+    out.extend_from_slice(&body);
+    Ok(out)
+}
+
+/// Decodes a message written with either byte order.
+pub fn decode<T: RosMessage>(data: &[u8]) -> Result<T, CdrError> {
+    if data.len() < 4 {
+        return Err(CdrError::TooShort { len: data.len() });
+    }
+    let body = &data[4..];
+    let (value, _) = match (data[0], data[1]) {
+        (0x00, 0x01) => cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(body)?,
+        (0x00, 0x00) => cdr_encoding::from_bytes::<T, byteorder::BigEndian>(body)?,
+        (kind, options) => return Err(CdrError::Encapsulation { kind, options }),
+    };
+    Ok(value)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// JointState bytes laid out by hand from the CDR rules (4-byte lengths with
+    /// the NUL, 8-byte alignment of f64 from the start of the body).
+    #[test]
+    fn joint_state_bytes_follow_the_cdr_rules() {
+        let m = JointState {
+            header: Header {
+                stamp: Time { sec: 1, nanosec: 2 },
+                frame_id: "a".into(),
+            },
+            name: vec!["j".into()],
+            position: vec![1.5],
+            velocity: vec![],
+            effort: vec![],
+        };
+        let bytes = encode(&m).unwrap();
+        let mut want: Vec<u8> = vec![0, 1, 0, 0];
+        want.extend(1i32.to_le_bytes());
+        want.extend(2u32.to_le_bytes());
+        want.extend(2u32.to_le_bytes()); // "a\0"
+        want.extend(b"a\0");
+        want.extend([0, 0]); // pad to 4
+        want.extend(1u32.to_le_bytes()); // one name
+        want.extend(2u32.to_le_bytes());
+        want.extend(b"j\0");
+        want.extend([0, 0]);
+        want.extend(1u32.to_le_bytes()); // one position, at body offset 28..32
+        want.extend(1.5f64.to_le_bytes()); // offset 32 is 8-aligned: no padding
+        want.extend(0u32.to_le_bytes());
+        want.extend(0u32.to_le_bytes());
+        assert_eq!(bytes, want);
+        let back: JointState = decode(&bytes).unwrap();
+        assert_eq!(back, m);
+    }
+
+    #[test]
+    fn truncated_and_garbage_messages_are_errors() {
+        let m = TrackerFrame {
+            frame_number: 7,
+            sensors: vec![SensorPose::default(); 2],
+            ..Default::default()
+        };
+        let bytes = encode(&m).unwrap();
+        for cut in 0..bytes.len() {
+            assert!(decode::<TrackerFrame>(&bytes[..cut]).is_err(), "cut at {cut}");
+        }
+        assert!(decode::<JointState>(&[0, 7, 0, 0, 1, 2, 3]).is_err());
+    }
+}

@@ -1,0 +1,379 @@
+//! Reading logs, ours or any ROS 2 MCAP: a linear pass over the records that
+//! survives truncation (a killed recorder) by keeping every complete chunk,
+//! and says what it could not read.
+//!
+//! Every length read from the file is checked against what is left of the file
+//! or a cap before anything is allocated for it.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use mcap::records::Record;
+
+use crate::writer::LogMetadata;
+use crate::{FORMAT_MAJOR, METADATA_NAME, ROBOT_ATTACHMENT};
+
+/// The largest chunk we decompress, bytes. The writer closes chunks at 4 MiB.
+pub const MAX_CHUNK_UNCOMPRESSED: u64 = 512 * 1024 * 1024;
+
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// Errors that stop reading a log.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ReadError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path} is not an MCAP file (it does not start with the MCAP magic bytes)")]
+    NotMcap { path: PathBuf },
+    #[error("{path} is empty")]
+    Empty { path: PathBuf },
+    #[error("{path}: log format version {found} is not supported (this cannula reads {FORMAT_MAJOR}.x)")]
+    FormatVersion { path: PathBuf, found: String },
+    #[error("{path}: bad `cannula` metadata record: {reason}")]
+    BadMetadata { path: PathBuf, reason: String },
+    #[error("{path}: corrupt before any data could be read: {reason}")]
+    Corrupt { path: PathBuf, reason: String },
+}
+
+/// A message as it is in the log.
+#[derive(Debug, Clone, Copy)]
+pub struct RawMessage<'a> {
+    pub topic: &'a str,
+    /// Schema name, e.g. `sensor_msgs/msg/JointState`; empty if none.
+    pub schema_name: &'a str,
+    /// Message encoding, e.g. `cdr`.
+    pub encoding: &'a str,
+    /// Recorder receive time, ns.
+    pub log_time_ns: i64,
+    /// Source time, ns.
+    pub publish_time_ns: i64,
+    pub data: &'a [u8],
+}
+
+/// What a pass over the messages found.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReadReport {
+    /// The file ended with a footer and summary: nothing was lost.
+    pub complete: bool,
+    /// Messages handed to the caller.
+    pub messages: u64,
+    /// Chunks read whole.
+    pub chunks: u64,
+    /// What stopped the pass early, if anything (truncation, corruption).
+    pub problem: Option<String>,
+    /// Log time of the last message read, ns.
+    pub last_log_time_ns: Option<i64>,
+    /// Messages the summary says the log holds, when it has one.
+    pub expected_messages: Option<u64>,
+    /// Messages whose channel was never defined, skipped.
+    pub orphan_messages: u64,
+}
+
+/// A topic in a log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TopicInfo {
+    pub topic: String,
+    pub schema_name: String,
+    pub message_encoding: String,
+    pub messages: u64,
+    pub first_log_time_ns: i64,
+    pub last_log_time_ns: i64,
+}
+
+impl TopicInfo {
+    /// Messages per second over the topic's own span.
+    pub fn rate_hz(&self) -> f64 {
+        let span = (self.last_log_time_ns - self.first_log_time_ns) as f64 * 1e-9;
+        if self.messages > 1 && span > 0.0 {
+            (self.messages - 1) as f64 / span
+        } else {
+            0.0
+        }
+    }
+}
+
+/// A log's overview, for `cannula info`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogInfo {
+    pub profile: String,
+    pub library: String,
+    pub metadata: Option<LogMetadata>,
+    pub robot_toml: Option<String>,
+    pub topics: Vec<TopicInfo>,
+    pub first_log_time_ns: Option<i64>,
+    pub last_log_time_ns: Option<i64>,
+    pub report: ReadReport,
+}
+
+impl LogInfo {
+    /// Seconds from the first to the last message.
+    pub fn duration_s(&self) -> f64 {
+        match (self.first_log_time_ns, self.last_log_time_ns) {
+            (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+            _ => 0.0,
+        }
+    }
+}
+
+/// A log opened for reading (held in memory).
+#[derive(Debug)]
+pub struct LogReader {
+    path: PathBuf,
+    data: Vec<u8>,
+}
+
+struct ChannelEntry {
+    topic: String,
+    schema_name: String,
+    encoding: String,
+}
+
+impl LogReader {
+    /// Opens a log and checks it is MCAP.
+    pub fn open(path: &Path) -> Result<LogReader, ReadError> {
+        let data = std::fs::read(path).map_err(|source| ReadError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        LogReader::from_bytes(path, data)
+    }
+
+    /// A log already in memory; `path` is for messages.
+    pub fn from_bytes(path: &Path, data: Vec<u8>) -> Result<LogReader, ReadError> {
+        if data.is_empty() {
+            return Err(ReadError::Empty { path: path.to_owned() });
+        }
+        if !data.starts_with(MAGIC) {
+            return Err(ReadError::NotMcap { path: path.to_owned() });
+        }
+        Ok(LogReader {
+            path: path.to_owned(),
+            data,
+        })
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The file's size, bytes.
+    pub fn len_bytes(&self) -> usize {
+        self.data.len()
+    }
+
+    fn is_complete(&self) -> bool {
+        self.data.len() >= 2 * MAGIC.len() && self.data.ends_with(MAGIC) && mcap::read::footer(&self.data).is_ok()
+    }
+
+    /// Header, metadata and attachments from a linear pass over the top-level
+    /// records (chunks are skipped, not decompressed).
+    fn top_level(&self) -> Result<(String, String, Option<LogMetadata>, Option<String>), ReadError> {
+        let mut profile = String::new();
+        let mut library = String::new();
+        let mut metadata = None;
+        let mut robot = None;
+        let reader = mcap::read::LinearReader::new_with_options(&self.data, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| ReadError::Corrupt {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            })?;
+        for (i, record) in reader.enumerate() {
+            let record = match record {
+                Ok(r) => r,
+                Err(e) if i == 0 => {
+                    return Err(ReadError::Corrupt {
+                        path: self.path.clone(),
+                        reason: e.to_string(),
+                    });
+                }
+                Err(_) => break, // truncated: what came before stands
+            };
+            match record {
+                Record::Header(h) => {
+                    profile = h.profile;
+                    library = h.library;
+                }
+                Record::Metadata(m) if m.name == METADATA_NAME && metadata.is_none() => {
+                    let meta = LogMetadata::from_map(&m.metadata).map_err(|reason| ReadError::BadMetadata {
+                        path: self.path.clone(),
+                        reason,
+                    })?;
+                    metadata = Some(meta);
+                }
+                Record::Attachment { header, data, .. } if header.name == ROBOT_ATTACHMENT && robot.is_none() => {
+                    robot = Some(String::from_utf8_lossy(&data).into_owned());
+                }
+                Record::DataEnd(_) => break,
+                _ => {}
+            }
+        }
+        Ok((profile, library, metadata, robot))
+    }
+
+    /// The `cannula` metadata, if the log has it. Refuses an unknown major format version.
+    pub fn metadata(&self) -> Result<Option<LogMetadata>, ReadError> {
+        let (_, _, metadata, _) = self.top_level()?;
+        if let Some(m) = &metadata {
+            let major = m.format_version.split('.').next().and_then(|s| s.parse::<u32>().ok());
+            if major != Some(FORMAT_MAJOR) {
+                return Err(ReadError::FormatVersion {
+                    path: self.path.clone(),
+                    found: m.format_version.clone(),
+                });
+            }
+        }
+        Ok(metadata)
+    }
+
+    /// The robot file the log carries, if any.
+    pub fn robot_toml(&self) -> Result<Option<String>, ReadError> {
+        Ok(self.top_level()?.3)
+    }
+
+    /// Calls `f` for every message, in file order. Stops early, without error,
+    /// at the first damaged record, and says so in the report.
+    pub fn for_each_message(&self, mut f: impl FnMut(RawMessage<'_>)) -> Result<ReadReport, ReadError> {
+        let mut report = ReadReport {
+            complete: self.is_complete(),
+            ..Default::default()
+        };
+        if report.complete
+            && let Ok(Some(summary)) = mcap::Summary::read(&self.data)
+        {
+            report.expected_messages = summary.stats.map(|s| s.message_count);
+        }
+        let mut schemas: HashMap<u16, String> = HashMap::new();
+        let mut channels: HashMap<u16, ChannelEntry> = HashMap::new();
+        let reader = mcap::read::LinearReader::new_with_options(&self.data, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| ReadError::Corrupt {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            })?;
+        let mut handle = |record: Record<'_>,
+                          report: &mut ReadReport,
+                          schemas: &mut HashMap<u16, String>,
+                          channels: &mut HashMap<u16, ChannelEntry>| {
+            match record {
+                Record::Schema { header, .. } => {
+                    schemas.insert(header.id, header.name);
+                }
+                Record::Channel(c) => {
+                    let schema_name = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                    channels.insert(
+                        c.id,
+                        ChannelEntry {
+                            topic: c.topic,
+                            schema_name,
+                            encoding: c.message_encoding,
+                        },
+                    );
+                }
+                Record::Message { header, data } => match channels.get(&header.channel_id) {
+                    Some(ch) => {
+                        let log_time_ns = header.log_time.min(i64::MAX as u64) as i64;
+                        f(RawMessage {
+                            topic: &ch.topic,
+                            schema_name: &ch.schema_name,
+                            encoding: &ch.encoding,
+                            log_time_ns,
+                            publish_time_ns: header.publish_time.min(i64::MAX as u64) as i64,
+                            data: &data,
+                        });
+                        report.messages += 1;
+                        report.last_log_time_ns =
+                            Some(report.last_log_time_ns.map_or(log_time_ns, |t| t.max(log_time_ns)));
+                    }
+                    None => report.orphan_messages += 1,
+                },
+                _ => {}
+            }
+        };
+        for record in reader {
+            let record = match record {
+                Ok(r) => r,
+                Err(e) => {
+                    report.problem = Some(format!("the log is cut off or damaged: {e}"));
+                    report.complete = false;
+                    break;
+                }
+            };
+            match record {
+                Record::Chunk { header, data } => {
+                    if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
+                        report.problem = Some(format!(
+                            "a chunk claims {} bytes uncompressed, more than the {} MiB cap; reading stopped there",
+                            header.uncompressed_size,
+                            MAX_CHUNK_UNCOMPRESSED >> 20
+                        ));
+                        report.complete = false;
+                        break;
+                    }
+                    // Decode the chunk whole before handing any of it on, so a
+                    // damaged chunk is dropped whole rather than half-read.
+                    let mut inner = Vec::new();
+                    let mut bad = None;
+                    match mcap::read::ChunkReader::new(header, &data) {
+                        Ok(chunk) => {
+                            for r in chunk {
+                                match r {
+                                    Ok(r) => inner.push(r),
+                                    Err(e) => {
+                                        bad = Some(e.to_string());
+                                        break;
+                                    }
+                                }
+                            }
+                        }
+                        Err(e) => bad = Some(e.to_string()),
+                    }
+                    if let Some(reason) = bad {
+                        report.problem = Some(format!("a chunk is damaged: {reason}; reading stopped there"));
+                        report.complete = false;
+                        break;
+                    }
+                    for r in inner {
+                        handle(r, &mut report, &mut schemas, &mut channels);
+                    }
+                    report.chunks += 1;
+                }
+                Record::DataEnd(_) => break,
+                other => handle(other, &mut report, &mut schemas, &mut channels),
+            }
+        }
+        Ok(report)
+    }
+
+    /// Topics, counts, rates and time span, plus header and metadata.
+    pub fn info(&self) -> Result<LogInfo, ReadError> {
+        let (profile, library, _, robot_toml) = self.top_level()?;
+        let metadata = self.metadata()?;
+        let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
+        let report = self.for_each_message(|m| {
+            let entry = topics.entry(m.topic.to_owned()).or_insert_with(|| TopicInfo {
+                topic: m.topic.to_owned(),
+                schema_name: m.schema_name.to_owned(),
+                message_encoding: m.encoding.to_owned(),
+                messages: 0,
+                first_log_time_ns: m.log_time_ns,
+                last_log_time_ns: m.log_time_ns,
+            });
+            entry.messages += 1;
+            entry.first_log_time_ns = entry.first_log_time_ns.min(m.log_time_ns);
+            entry.last_log_time_ns = entry.last_log_time_ns.max(m.log_time_ns);
+        })?;
+        let first = topics.values().map(|t| t.first_log_time_ns).min();
+        let last = topics.values().map(|t| t.last_log_time_ns).max();
+        Ok(LogInfo {
+            profile,
+            library,
+            metadata,
+            robot_toml,
+            topics: topics.into_values().collect(),
+            first_log_time_ns: first,
+            last_log_time_ns: last,
+            report,
+        })
+    }
+}

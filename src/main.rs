@@ -1,0 +1,44 @@
+//! `cannula`: record, replay and analyze experiments on tendon-driven continuum
+//! robots. This binary only parses arguments, calls the libraries and maps the
+//! result to an exit code: 0 ok, 1 error, 2 usage, 3 done but data was skipped
+//! or lost.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod commands;
+
+#[derive(Debug, Parser)]
+#[command(name = "cannula", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Forward kinematics of one arm: tip pose for the given joint values.
+    Fk(commands::fk::Args),
+    /// Reachable workspace of every arm over its joint limits.
+    Workspace(commands::workspace::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Fk(args) => commands::fk::run(args),
+        Command::Workspace(args) => commands::workspace::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            if let Some(skipped) = err.downcast_ref::<commands::DataSkipped>() {
+                eprintln!("warning: {skipped}");
+                return ExitCode::from(3);
+            }
+            eprintln!("error: {err:#}");
+            ExitCode::from(1)
+        }
+    }
+}
