@@ -22,6 +22,18 @@ enum Command {
     Fk(commands::fk::Args),
     /// Reachable workspace of every arm over its joint limits.
     Workspace(commands::workspace::Args),
+    /// Record a protocol on the digital twin into an MCAP log.
+    Record(commands::record::Args),
+    /// List the built-in protocols.
+    Protocols(commands::protocols::Args),
+    /// Topics, counts, rates, duration and metadata of a log.
+    Info(commands::info::Args),
+    /// A log through the kinematic model into a Rerun .rrd.
+    Replay(commands::replay::Args),
+    /// Error tables (RMSE, MAE, max) of one log or an archive.
+    Errors(commands::errors::Args),
+    /// The paper's experiments on the twin, replayed, with a Table I.
+    Demo(commands::demo::Args),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +41,12 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Fk(args) => commands::fk::run(args),
         Command::Workspace(args) => commands::workspace::run(args),
+        Command::Record(args) => commands::record::run(args),
+        Command::Protocols(args) => commands::protocols::run(args),
+        Command::Info(args) => commands::info::run(args),
+        Command::Replay(args) => commands::replay::run(args),
+        Command::Errors(args) => commands::errors::run(args),
+        Command::Demo(args) => commands::demo::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -327,6 +327,24 @@ impl Robot {
         build(&ctx, raw)
     }
 
+    /// Recomputes every arm's base, segment positions and kinematics from
+    /// [`Robot::tool`] and the segments' lengths, after either was changed
+    /// (the digital twin perturbs a copy of the nominal robot this way).
+    pub fn rebuild(&mut self) {
+        let tool = self.tool.clone();
+        for arm in &mut self.arms {
+            let phi = tool.phi0_rad + (arm.index as f64 - 1.0) * std::f64::consts::TAU / tool.arm_count as f64;
+            arm.base_angle_rad = phi;
+            arm.base_position_m = [tool.w0_m * phi.cos(), tool.w0_m * phi.sin(), 0.0];
+            let mut z = tool.l_s_m;
+            for seg in &mut arm.segments {
+                seg.start_z_m = z;
+                z += seg.length_m();
+            }
+            arm.kinematics = ArmKinematics::new(arm.base_position_m, phi, &arm.segments, arm.joints.len());
+        }
+    }
+
     /// Arm `arm` (1-based).
     pub fn arm(&self, arm: usize) -> Result<&Arm, ModelError> {
         if arm == 0 || arm > self.arms.len() {

@@ -1,1 +1,243 @@
-//! placeholder
+//! Sources, the digital twin and the log writer of `cannula record`.
+//!
+//! Everything is stamped on one clock: the virtual clock of the twin, started
+//! at `start_time_ns` (Unix epoch ns), paced to the wall clock on request.
+
+pub mod protocol;
+pub mod twin;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use cannula_model::Robot;
+use cannula_schema::{
+    EncoderCounts, Header, JointState, LogMetadata, LogWriter, Pose, PoseStamped, SensorPose, TfMessage, Time,
+    TrackerFrame, TransformStamped, WriteError, joint_name, topics,
+};
+use nalgebra::Isometry3;
+
+pub use protocol::{Protocol, ProtocolError};
+pub use twin::{TwinConfig, TwinEvent};
+
+/// What to record and where.
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    pub protocol: Protocol,
+    /// Overrides the protocol's arm.
+    pub arm: Option<usize>,
+    pub seed: u64,
+    /// Start of the log, ns since the Unix epoch.
+    pub start_time_ns: i64,
+    /// Pace the virtual clock to the wall clock.
+    pub realtime: bool,
+    pub out: PathBuf,
+    /// Overwrite an existing file.
+    pub overwrite: bool,
+    pub twin: TwinConfig,
+}
+
+/// What a recording wrote.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RecordSummary {
+    /// Messages per topic.
+    pub messages: BTreeMap<String, u64>,
+    /// Seconds of protocol recorded.
+    pub recorded_s: f64,
+    /// The protocol's full length, s.
+    pub protocol_s: f64,
+    /// Stopped early (Ctrl-C).
+    pub interrupted: bool,
+    pub tracker_frames: u64,
+    /// Tracker frames without a valid tip-in-reference pose.
+    pub frames_without_tip: u64,
+}
+
+/// Errors of recording.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecordError {
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    #[error("actuation: {0}")]
+    Actuation(#[from] cannula_model::ActuationError),
+}
+
+fn time(ns: i64) -> Time {
+    Time::from_nanos(ns)
+}
+
+fn pose_of(iso: &Isometry3<f64>) -> Pose {
+    let t = iso.translation.vector;
+    let q = iso.rotation;
+    Pose {
+        position: cannula_schema::Point { x: t.x, y: t.y, z: t.z },
+        orientation: cannula_schema::Quaternion { x: q.i, y: q.j, z: q.k, w: q.w },
+    }
+}
+
+/// Records `options.protocol` on the digital twin into an MCAP log.
+///
+/// Nothing is written when the protocol does not fit the robot or the output
+/// exists (without `overwrite`). `stop` ends the recording early, cleanly;
+/// `progress(t_s, total_s)` is called about ten times a second of log time.
+pub fn record(
+    robot: &Robot,
+    options: &RecordOptions,
+    stop: &AtomicBool,
+    mut progress: impl FnMut(f64, f64),
+) -> Result<RecordSummary, RecordError> {
+    let mut protocol = options.protocol.clone();
+    if let Some(arm) = options.arm {
+        protocol.arm = arm;
+    }
+    protocol.check(robot)?;
+    let mut writer = LogWriter::create(&options.out, options.overwrite)?;
+    let result = record_into(&mut writer, robot, &protocol, options, stop, &mut progress);
+    // Whatever happened, close the file so that what was recorded stays readable.
+    let finished = writer.finish();
+    let summary = result?;
+    finished?;
+    Ok(summary)
+}
+
+fn record_into(
+    writer: &mut LogWriter,
+    robot: &Robot,
+    protocol: &Protocol,
+    options: &RecordOptions,
+    stop: &AtomicBool,
+    progress: &mut impl FnMut(f64, f64),
+) -> Result<RecordSummary, RecordError> {
+    let start = options.start_time_ns;
+    writer.write_metadata(&LogMetadata {
+        software_version: env!("CARGO_PKG_VERSION").to_owned(),
+        protocol: protocol.name.clone(),
+        segments: protocol.segments.clone(),
+        seed: Some(options.seed),
+        source: "sim".to_owned(),
+        robot: robot.name.clone(),
+        arm: Some(protocol.arm),
+        start_time_ns: start,
+        ..Default::default()
+    })?;
+    writer.attach_robot(&robot.source_toml, start)?;
+    let tf = TfMessage {
+        transforms: vec![TransformStamped {
+            header: Header { stamp: time(start), frame_id: "base".to_owned() },
+            child_frame_id: "reference".to_owned(),
+            transform: {
+                let p = pose_of(&options.twin.base_from_reference);
+                cannula_schema::Transform {
+                    translation: cannula_schema::Vector3 { x: p.position.x, y: p.position.y, z: p.position.z },
+                    rotation: p.orientation,
+                }
+            },
+        }],
+    };
+    writer.write(topics::TF_STATIC, start, start, &tf)?;
+    let mut summary = RecordSummary { protocol_s: protocol.duration_s, ..Default::default() };
+    *summary.messages.entry(topics::TF_STATIC.to_owned()).or_default() += 1;
+
+    let names: Vec<String> =
+        robot.arms.iter().flat_map(|a| a.joints.iter().map(move |j| joint_name(a.index, &j.name))).collect();
+    let wall_start = Instant::now();
+    let mut last_progress = -1.0;
+    let mut failure: Option<RecordError> = None;
+    let count = |topic: &str, summary: &mut RecordSummary| {
+        *summary.messages.entry(topic.to_owned()).or_default() += 1;
+    };
+    let twin_result = twin::run(robot, protocol, &options.twin, options.seed, |event| {
+        if stop.load(Ordering::Relaxed) {
+            summary.interrupted = true;
+            return false;
+        }
+        let t_ns = match &event {
+            TwinEvent::Joints { t_ns, .. } | TwinEvent::Tracker { t_ns, .. } => *t_ns,
+        };
+        if options.realtime {
+            let due = Duration::from_nanos(t_ns.max(0) as u64);
+            if let Some(wait) = due.checked_sub(wall_start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+            if stop.load(Ordering::Relaxed) {
+                summary.interrupted = true;
+                return false;
+            }
+        }
+        let t_s = t_ns as f64 * 1e-9;
+        if t_s - last_progress >= 0.1 {
+            progress(t_s, protocol.duration_s);
+            last_progress = t_s;
+        }
+        summary.recorded_s = t_s;
+        let stamp = start + t_ns;
+        let outcome: Result<(), WriteError> = (|| {
+            match event {
+                TwinEvent::Joints { commanded, measured, counts, .. } => {
+                    let header = Header { stamp: time(stamp), frame_id: String::new() };
+                    let js = |position: Vec<f64>| JointState {
+                        header: header.clone(),
+                        name: names.clone(),
+                        position,
+                        velocity: Vec::new(),
+                        effort: Vec::new(),
+                    };
+                    writer.write(topics::JOINTS_COMMANDED, stamp, stamp, &js(commanded))?;
+                    count(topics::JOINTS_COMMANDED, &mut summary);
+                    writer.write(topics::ENCODERS, stamp, stamp, &EncoderCounts { header: header.clone(), name: names.clone(), counts })?;
+                    count(topics::ENCODERS, &mut summary);
+                    writer.write(topics::JOINTS_MEASURED, stamp, stamp, &js(measured))?;
+                    count(topics::JOINTS_MEASURED, &mut summary);
+                }
+                TwinEvent::Tracker { latency_ns, frame_number, reference, tip, .. } => {
+                    let received = stamp + latency_ns;
+                    let sensor = |name: &str, handle: u8, r: &twin::SensorReading| SensorPose {
+                        name: name.to_owned(),
+                        port_handle: handle,
+                        status: r.status,
+                        pose: pose_of(&r.tracker_from_sensor),
+                        rms_error_m: r.rms_error_m,
+                        port_status: r.port_status,
+                    };
+                    let frame = TrackerFrame {
+                        header: Header { stamp: time(stamp), frame_id: "tracker".to_owned() },
+                        frame_number,
+                        sensors: vec![sensor("reference", 0x0A, &reference), sensor("tip", 0x0B, &tip)],
+                    };
+                    writer.write(topics::TRACKER_FRAMES, received, stamp, &frame)?;
+                    count(topics::TRACKER_FRAMES, &mut summary);
+                    summary.tracker_frames += 1;
+                    if reference.status == 1 && tip.status == 1 {
+                        // reference_from_tip = (tracker_from_reference)⁻¹ · tracker_from_tip
+                        let reference_from_tip = reference.tracker_from_sensor.inverse() * tip.tracker_from_sensor;
+                        let msg = PoseStamped {
+                            header: Header { stamp: time(stamp), frame_id: "reference".to_owned() },
+                            pose: pose_of(&reference_from_tip),
+                        };
+                        writer.write(topics::TIP_IN_REFERENCE, received, stamp, &msg)?;
+                        count(topics::TIP_IN_REFERENCE, &mut summary);
+                    } else {
+                        summary.frames_without_tip += 1;
+                    }
+                }
+            }
+            Ok(())
+        })();
+        match outcome {
+            Ok(()) => true,
+            Err(e) => {
+                failure = Some(e.into());
+                false
+            }
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    twin_result?;
+    Ok(summary)
+}

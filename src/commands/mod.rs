@@ -5,7 +5,14 @@ use std::path::Path;
 use anyhow::Context;
 use cannula_model::Robot;
 
+pub mod analysis_args;
+pub mod demo;
+pub mod errors;
 pub mod fk;
+pub mod info;
+pub mod protocols;
+pub mod record;
+pub mod replay;
 pub mod workspace;
 
 /// The command finished, but some data was skipped or lost (exit code 3).

@@ -1,0 +1,251 @@
+//! Time association, registration and the errors of one log.
+
+use cannula_model::{Arm, JointKind, SegmentKind};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+use crate::AnalyzeError;
+use crate::frames::LogData;
+
+/// How the tracker's reference frame is registered to the robot base.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Align {
+    /// The paper's way: displacements from the unactuated tip. The mean tracked
+    /// pose before the joints first move is registered onto the model's home tip
+    /// frame (position and orientation).
+    #[default]
+    Home,
+    /// Least-squares SE(3) fit of the tracked positions onto the model's (Kabsch/Umeyama).
+    Rigid,
+    /// The log's `/tf_static` base ↔ reference transform.
+    Tf,
+    /// None: the reference frame is taken as the base frame.
+    None,
+}
+
+impl Align {
+    /// As written in tables.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Align::Home => "home",
+            Align::Rigid => "rigid",
+            Align::Tf => "tf",
+            Align::None => "none",
+        }
+    }
+}
+
+/// Tracked and modelled tip at every tracker stamp inside the joint stream's span.
+#[derive(Debug, Clone)]
+pub struct Association {
+    /// Tracker stamps kept, ns.
+    pub t_ns: Vec<i64>,
+    /// Index into the log's tip samples.
+    pub tip_index: Vec<usize>,
+    /// The arm's joints interpolated at each stamp, SI.
+    pub q: Vec<Vec<f64>>,
+    /// Model tip frame in the base frame.
+    pub base_from_tip_model: Vec<Isometry3<f64>>,
+    /// Tracked samples outside the joint stream's time span, dropped.
+    pub dropped: usize,
+}
+
+/// Linear interpolation of the joint stream at `t` (inside its span).
+fn interpolate(t_ns: &[i64], q: &[Vec<f64>], t: i64, hint: &mut usize) -> Option<Vec<f64>> {
+    if t_ns.is_empty() || t < t_ns[0] || t > t_ns[t_ns.len() - 1] {
+        return None;
+    }
+    // Tracker stamps arrive sorted: walk forward from the last position.
+    while *hint + 1 < t_ns.len() && t_ns[*hint + 1] <= t {
+        *hint += 1;
+    }
+    while *hint > 0 && t_ns[*hint] > t {
+        *hint -= 1;
+    }
+    let i = *hint;
+    if i + 1 >= t_ns.len() || t_ns[i + 1] == t_ns[i] {
+        return Some(q[i].clone());
+    }
+    let w = (t - t_ns[i]) as f64 / (t_ns[i + 1] - t_ns[i]) as f64;
+    Some(q[i].iter().zip(&q[i + 1]).map(|(a, b)| a + (b - a) * w).collect())
+}
+
+/// Evaluates the model at every tracker stamp from joints interpolated in time.
+pub fn associate(data: &LogData) -> Association {
+    let arm = &data.robot.arms[data.arm - 1];
+    let kin = arm.kinematics();
+    let mut out = Association { t_ns: Vec::new(), tip_index: Vec::new(), q: Vec::new(), base_from_tip_model: Vec::new(), dropped: 0 };
+    let mut hint = 0;
+    for (i, &t) in data.tip_t_ns.iter().enumerate() {
+        match interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint) {
+            Some(q) => {
+                out.base_from_tip_model.push(kin.tip_pose(&q));
+                out.t_ns.push(t);
+                out.tip_index.push(i);
+                out.q.push(q);
+            }
+            None => out.dropped += 1,
+        }
+    }
+    out
+}
+
+/// Mean of unit quaternions (sign-aligned normalized sum), good for a tight cluster.
+fn mean_rotation(rotations: impl Iterator<Item = UnitQuaternion<f64>>) -> Option<UnitQuaternion<f64>> {
+    let mut sum = nalgebra::Vector4::zeros();
+    let mut first: Option<nalgebra::Vector4<f64>> = None;
+    for r in rotations {
+        let v = r.coords;
+        let f = *first.get_or_insert(v);
+        sum += if f.dot(&v) < 0.0 { -v } else { v };
+    }
+    (sum.norm() > 0.0).then(|| UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(sum)))
+}
+
+/// Least-squares rotation and translation taking `from` onto `to` (Kabsch/Umeyama
+/// without scale), with the reflection case handled.
+pub fn rigid_fit(from: &[Point3<f64>], to: &[Point3<f64>]) -> Option<Isometry3<f64>> {
+    if from.len() < 3 || from.len() != to.len() {
+        return None;
+    }
+    let n = from.len() as f64;
+    let ca = from.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let cb = to.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (a, b) in from.iter().zip(to) {
+        h += (a.coords - ca) * (b.coords - cb).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let v = v_t.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, if d == 0.0 { 1.0 } else { d })) * u.transpose();
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let t = cb - rotation * ca;
+    Some(Isometry3::from_parts(Translation3::from(t), rotation))
+}
+
+/// The registration base_from_reference for `align`.
+pub fn register(data: &LogData, assoc: &Association, align: Align) -> Result<Isometry3<f64>, AnalyzeError> {
+    let path = data.path.clone();
+    match align {
+        Align::None => Ok(Isometry3::identity()),
+        Align::Tf => data.base_from_reference_tf.ok_or_else(|| AnalyzeError::Registration {
+            path,
+            reason: "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)".to_owned(),
+        }),
+        Align::Rigid => {
+            let from: Vec<Point3<f64>> =
+                assoc.tip_index.iter().map(|&i| Point3::from(data.reference_from_tip[i].translation.vector)).collect();
+            let to: Vec<Point3<f64>> = assoc.base_from_tip_model.iter().map(|g| Point3::from(g.translation.vector)).collect();
+            rigid_fit(&from, &to).ok_or_else(|| AnalyzeError::Registration {
+                path,
+                reason: format!("a rigid fit needs at least 3 associated samples, got {}", from.len()),
+            })
+        }
+        Align::Home => {
+            let q0 = data.joint_q.first().ok_or_else(|| AnalyzeError::Registration { path: path.clone(), reason: "no joint samples".into() })?;
+            // The joint stream first changes at the first sample that differs from the first.
+            let moved = data
+                .joint_q
+                .iter()
+                .position(|q| q.iter().zip(q0).any(|(a, b)| (a - b).abs() > 1e-7))
+                .map_or(i64::MAX, |k| data.joint_t_ns[k]);
+            let home: Vec<usize> = (0..data.tip_t_ns.len()).filter(|&i| data.tip_t_ns[i] < moved).collect();
+            if home.is_empty() {
+                return Err(AnalyzeError::Registration {
+                    path,
+                    reason: "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)".into(),
+                });
+            }
+            let n = home.len() as f64;
+            let p = home.iter().map(|&i| data.reference_from_tip[i].translation.vector).sum::<Vector3<f64>>() / n;
+            let r = mean_rotation(home.iter().map(|&i| data.reference_from_tip[i].rotation)).unwrap_or_default();
+            let reference_from_tip_home = Isometry3::from_parts(Translation3::from(p), r);
+            let base_from_tip_home = data.robot.arms[data.arm - 1].kinematics().tip_pose(q0);
+            Ok(base_from_tip_home * reference_from_tip_home.inverse())
+        }
+    }
+}
+
+/// Joint values recovered from the tracked tip pose (in the base frame): the
+/// paper's joint-space check of the static models.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RecoveredJoints {
+    /// Per joint of the arm, SI; `None` where this pose does not determine it.
+    pub values: [Option<f64>; 8],
+}
+
+/// The bending plane of an arm whose bends all lie in one plane: `ψ` (angle of
+/// the plane's rotation axis frame) and the sign of each bend joint.
+fn bend_plane(arm: &Arm) -> Option<(f64, Vec<(usize, f64)>)> {
+    let bends: Vec<_> = arm
+        .segments
+        .iter()
+        .filter_map(|s| if let SegmentKind::Bend(b) = &s.kind { Some(b) } else { None })
+        .collect();
+    let first = bends.first()?;
+    let mut signs = Vec::new();
+    for b in &bends {
+        let d = (b.bend_toward_rad - first.bend_toward_rad).rem_euclid(std::f64::consts::TAU);
+        let sign = if d.abs() < 1e-9 || (d - std::f64::consts::TAU).abs() < 1e-9 {
+            -1.0
+        } else if (d - std::f64::consts::PI).abs() < 1e-9 {
+            1.0
+        } else {
+            return None;
+        };
+        signs.push((b.joint, sign));
+    }
+    Some((arm.base_angle_rad + first.bend_toward_rad - std::f64::consts::FRAC_PI_2, signs))
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// Recovers joints from a tracked tip frame `tracked` (base frame), near the
+/// model's joints `q` and model tip `model`.
+///
+/// For an arm with a rotation and bends in one plane the tip rotation is
+/// `Rz(ψ+θ_r)·Rx(b)·Rz(−ψ)` with `b = Σ s_k θ_k`: ZXZ Euler angles give `b`
+/// and `θ_r`. A single bend is recovered when the other bends are at zero in
+/// the model; insertion from the position along the arm axis.
+pub fn recover_joints(arm: &Arm, q: &[f64], model: &Isometry3<f64>, tracked: &Isometry3<f64>) -> RecoveredJoints {
+    let mut out = RecoveredJoints::default();
+    let small = 0.5f64.to_radians();
+    for (k, j) in arm.joints.iter().enumerate().take(8) {
+        if j.kind == JointKind::Insertion {
+            out.values[k] = Some(q[k] + (tracked.translation.z - model.translation.z));
+        }
+    }
+    let Some((psi, signs)) = bend_plane(arm) else { return out };
+    let r = tracked.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    let rotation_joint = arm.joints.iter().position(|j| j.kind == JointKind::Rotation);
+    let model_a = psi + rotation_joint.map_or(0.0, |i| q[i]);
+    let model_b: f64 = signs.iter().map(|(j, s)| s * q[*j]).sum();
+    // ZXZ: R22 = cos b, R02 = sin a sin b, R12 = −cos a sin b.
+    let b_abs = m[(2, 2)].clamp(-1.0, 1.0).acos();
+    let (a, b) = if b_abs > 3f64.to_radians() {
+        let a1 = m[(0, 2)].atan2(-m[(1, 2)]);
+        // The twin solution (a + π, −b): take the one nearer the model.
+        if wrap(a1 - model_a).abs() <= wrap(a1 + std::f64::consts::PI - model_a).abs() {
+            (a1, b_abs)
+        } else {
+            (a1 + std::f64::consts::PI, -b_abs)
+        }
+    } else {
+        // Nearly straight: only a + c = ψ + θ_r − ψ is defined.
+        (m[(1, 0)].atan2(m[(0, 0)]) + psi, if model_b >= 0.0 { b_abs } else { -b_abs })
+    };
+    if let Some(i) = rotation_joint.filter(|&i| i < 8) {
+        out.values[i] = Some(q[i] + wrap(a - model_a));
+    }
+    for (j, s) in &signs {
+        let others_still = signs.iter().all(|(o, _)| o == j || q[*o].abs() < small);
+        if others_still && *j < 8 {
+            out.values[*j] = Some(s * b);
+        }
+    }
+    out
+}

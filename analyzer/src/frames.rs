@@ -1,0 +1,372 @@
+//! Reading a log (ours or any ROS 2 MCAP with a JointState and a PoseStamped
+//! topic) into time-sorted joint and tip samples, and into polars DataFrames.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use cannula_model::Robot;
+use cannula_schema::{
+    JointState, LogMetadata, LogReader, PoseStamped, ReadReport, RosMessage, TfMessage, decode, joint_name, topics,
+};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use polars::prelude::{Column, DataFrame, NamedFrom, PolarsError, Series};
+
+use crate::AnalyzeError;
+
+/// Which joint stream drives the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum JointSource {
+    /// `/cannula/joints/commanded`.
+    #[default]
+    Commanded,
+    /// `/cannula/joints/measured` (encoders through the static models).
+    Measured,
+}
+
+impl JointSource {
+    /// As written in tables.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JointSource::Commanded => "commanded",
+            JointSource::Measured => "measured",
+        }
+    }
+}
+
+/// How to find things in a log. Logs from our recorder need none of the overrides.
+#[derive(Debug, Clone, Default)]
+pub struct ReadOptions {
+    pub joints: JointSource,
+    /// JointState topic (default from `joints`).
+    pub joints_topic: Option<String>,
+    /// PoseStamped topic of the tracked tip (default `/tracker/tip_in_reference`).
+    pub tip_topic: Option<String>,
+    /// The arm (default: the log's metadata, else 1).
+    pub arm: Option<usize>,
+    /// Joint (robot name, e.g. `insertion`) → name in the JointState message.
+    pub joint_names: BTreeMap<String, String>,
+    /// Robot file (default: the log's attachment, else the built-in tool).
+    pub robot: Option<Robot>,
+}
+
+/// A log read into samples, sorted by stamp.
+#[derive(Debug, Clone)]
+pub struct LogData {
+    pub path: PathBuf,
+    pub metadata: Option<LogMetadata>,
+    pub robot: Robot,
+    /// The arm analyzed, 1-based.
+    pub arm: usize,
+    pub joint_source: JointSource,
+    /// Joint sample stamps (device time where the message has one), ns.
+    pub joint_t_ns: Vec<i64>,
+    /// Log (receive) times of the joint samples, ns.
+    pub joint_log_t_ns: Vec<i64>,
+    /// Per joint sample, the analyzed arm's joints (SI, robot order).
+    pub joint_q: Vec<Vec<f64>>,
+    /// Per joint sample, every arm's joints, when the log names them all (for drawing).
+    pub all_arms_q: Vec<Vec<Vec<f64>>>,
+    /// Tracked tip stamps, ns.
+    pub tip_t_ns: Vec<i64>,
+    /// Log (receive) times of the tracked tip samples, ns.
+    pub tip_log_t_ns: Vec<i64>,
+    /// reference_from_tip for each tracked sample.
+    pub reference_from_tip: Vec<Isometry3<f64>>,
+    /// base_from_reference from `/tf_static`, if the log has it.
+    pub base_from_reference_tf: Option<Isometry3<f64>>,
+    /// Start of the log for segment times, ns.
+    pub start_ns: i64,
+    pub report: ReadReport,
+    /// Things a person should know (skipped messages, reordered stamps).
+    pub warnings: Vec<String>,
+    /// Messages that could not be decoded and were skipped.
+    pub skipped_messages: u64,
+}
+
+fn stamp_or(log_time_ns: i64, stamp_ns: i64) -> i64 {
+    if stamp_ns > 0 { stamp_ns } else { log_time_ns }
+}
+
+fn iso_from_pose(p: &cannula_schema::Pose) -> Option<Isometry3<f64>> {
+    let q = Quaternion::new(p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z);
+    let values = [p.position.x, p.position.y, p.position.z, q.w, q.i, q.j, q.k];
+    if values.iter().any(|v| !v.is_finite()) || q.norm() < 1e-9 {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        Translation3::new(p.position.x, p.position.y, p.position.z),
+        UnitQuaternion::from_quaternion(q),
+    ))
+}
+
+/// Sorts samples by stamp (stable), keeping `rest` in step.
+fn sort_by_stamp<T>(t: &mut Vec<i64>, rest: &mut Vec<T>) {
+    let mut idx: Vec<usize> = (0..t.len()).collect();
+    idx.sort_by_key(|&i| t[i]);
+    let mut taken: Vec<Option<T>> = rest.drain(..).map(Some).collect();
+    *rest = idx.iter().filter_map(|&i| taken[i].take()).collect();
+    *t = idx.iter().map(|&i| t[i]).collect();
+}
+
+/// Reads a log into samples.
+pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
+    let reader = LogReader::open(path)?;
+    let metadata = reader.metadata()?;
+    let robot = match &options.robot {
+        Some(r) => r.clone(),
+        None => match reader.robot_toml()? {
+            Some(text) => Robot::from_toml_str(&text, &format!("{} (attached robot.toml)", path.display()))
+                .map_err(|e| AnalyzeError::Robot(e.into()))?,
+            None => Robot::three_arm_tool(),
+        },
+    };
+    let arm_index = options.arm.or(metadata.as_ref().and_then(|m| m.arm)).unwrap_or(1);
+    let arm = robot.arm(arm_index).map_err(AnalyzeError::Robot)?;
+    let joints_topic = options.joints_topic.clone().unwrap_or_else(|| {
+        match options.joints {
+            JointSource::Commanded => topics::JOINTS_COMMANDED,
+            JointSource::Measured => topics::JOINTS_MEASURED,
+        }
+        .to_owned()
+    });
+    let tip_topic = options.tip_topic.clone().unwrap_or_else(|| topics::TIP_IN_REFERENCE.to_owned());
+    // The names to look for in the JointState messages, per joint of the arm.
+    let wanted: Vec<String> = arm
+        .joints
+        .iter()
+        .map(|j| options.joint_names.get(&j.name).cloned().unwrap_or_else(|| joint_name(arm_index, &j.name)))
+        .collect();
+    for key in options.joint_names.keys() {
+        if arm.joint_index(key).is_none() {
+            return Err(AnalyzeError::Usage(format!(
+                "--joint-name {key}=…: arm {arm_index} has no joint `{key}` (it has: {})",
+                arm.joint_names().join(", ")
+            )));
+        }
+    }
+    let all_names: Vec<Vec<String>> = robot
+        .arms
+        .iter()
+        .map(|a| a.joints.iter().map(|j| joint_name(a.index, &j.name)).collect())
+        .collect();
+
+    let mut data = LogData {
+        path: path.to_owned(),
+        metadata: metadata.clone(),
+        robot: robot.clone(),
+        arm: arm_index,
+        joint_source: options.joints,
+        joint_t_ns: Vec::new(),
+        joint_log_t_ns: Vec::new(),
+        joint_q: Vec::new(),
+        all_arms_q: Vec::new(),
+        tip_t_ns: Vec::new(),
+        tip_log_t_ns: Vec::new(),
+        reference_from_tip: Vec::new(),
+        base_from_reference_tf: None,
+        start_ns: metadata.as_ref().map_or(0, |m| m.start_time_ns),
+        report: ReadReport::default(),
+        warnings: Vec::new(),
+        skipped_messages: 0,
+    };
+    let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
+    let mut names_in_log: Option<Vec<String>> = None;
+    let mut name_index: Vec<Option<usize>> = Vec::new();
+    let mut all_index: Vec<Vec<Option<usize>>> = Vec::new();
+    let mut decode_errors: BTreeMap<String, (u64, String)> = BTreeMap::new();
+    let mut first_log_ns: Option<i64> = None;
+    let report = reader.for_each_message(|m| {
+        first_log_ns.get_or_insert(m.log_time_ns);
+        seen_topics.entry(m.topic.to_owned()).or_insert_with(|| m.schema_name.to_owned());
+        let mut fail = |e: String| {
+            let entry = decode_errors.entry(m.topic.to_owned()).or_insert((0, e));
+            entry.0 += 1;
+        };
+        if m.topic == joints_topic {
+            if m.schema_name != JointState::TYPE_NAME {
+                return;
+            }
+            match decode::<JointState>(m.data) {
+                Ok(js) => {
+                    if names_in_log.as_ref() != Some(&js.name) {
+                        name_index = wanted.iter().map(|w| js.name.iter().position(|n| n == w)).collect();
+                        all_index = all_names
+                            .iter()
+                            .map(|arm_names| arm_names.iter().map(|w| js.name.iter().position(|n| n == w)).collect())
+                            .collect();
+                        names_in_log = Some(js.name.clone());
+                    }
+                    if name_index.iter().any(|i| i.is_none()) {
+                        return;
+                    }
+                    let get = |i: usize| js.position.get(i).copied().filter(|v| v.is_finite());
+                    let q: Option<Vec<f64>> = name_index.iter().map(|i| i.and_then(get)).collect();
+                    let Some(q) = q else {
+                        fail("a joint position is missing or not finite".to_owned());
+                        return;
+                    };
+                    data.joint_t_ns.push(stamp_or(m.log_time_ns, js.header.stamp.as_nanos()));
+                    data.joint_log_t_ns.push(m.log_time_ns);
+                    data.joint_q.push(q);
+                    let all: Vec<Vec<f64>> = all_index
+                        .iter()
+                        .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
+                        .collect();
+                    data.all_arms_q.push(all);
+                }
+                Err(e) => fail(e.to_string()),
+            }
+        } else if m.topic == tip_topic {
+            if m.schema_name != PoseStamped::TYPE_NAME {
+                return;
+            }
+            match decode::<PoseStamped>(m.data) {
+                Ok(p) => match iso_from_pose(&p.pose) {
+                    Some(iso) => {
+                        data.tip_t_ns.push(stamp_or(m.log_time_ns, p.header.stamp.as_nanos()));
+                        data.tip_log_t_ns.push(m.log_time_ns);
+                        data.reference_from_tip.push(iso);
+                    }
+                    None => fail("a pose is not finite or its quaternion is zero".to_owned()),
+                },
+                Err(e) => fail(e.to_string()),
+            }
+        } else if m.topic == topics::TF_STATIC && m.schema_name == TfMessage::TYPE_NAME {
+            match decode::<TfMessage>(m.data) {
+                Ok(tf) => {
+                    for t in tf.transforms {
+                        let tr = &t.transform;
+                        let pose = cannula_schema::Pose {
+                            position: cannula_schema::Point { x: tr.translation.x, y: tr.translation.y, z: tr.translation.z },
+                            orientation: tr.rotation,
+                        };
+                        let Some(iso) = iso_from_pose(&pose) else { continue };
+                        match (t.header.frame_id.as_str(), t.child_frame_id.as_str()) {
+                            ("base", "reference") => data.base_from_reference_tf = Some(iso),
+                            ("reference", "base") => data.base_from_reference_tf = Some(iso.inverse()),
+                            _ => {}
+                        }
+                    }
+                }
+                Err(e) => fail(e.to_string()),
+            }
+        }
+    })?;
+    data.report = report;
+    if metadata.is_none() {
+        data.start_ns = first_log_ns.unwrap_or(0);
+    }
+    if data.report.messages == 0 {
+        return Err(AnalyzeError::Empty { path: path.to_owned() });
+    }
+    let schema_of = |topic: &str| seen_topics.get(topic).cloned();
+    match schema_of(&joints_topic) {
+        None => {
+            return Err(AnalyzeError::MissingTopic {
+                path: path.to_owned(),
+                topic: joints_topic,
+                what: "joint",
+                available: seen_topics.keys().cloned().collect::<Vec<_>>().join(", "),
+            });
+        }
+        Some(s) if s != JointState::TYPE_NAME => {
+            return Err(AnalyzeError::WrongType { path: path.to_owned(), topic: joints_topic, found: s, expected: JointState::TYPE_NAME });
+        }
+        Some(_) => {}
+    }
+    match schema_of(&tip_topic) {
+        None => {
+            return Err(AnalyzeError::MissingTopic {
+                path: path.to_owned(),
+                topic: tip_topic,
+                what: "tracked tip",
+                available: seen_topics.keys().cloned().collect::<Vec<_>>().join(", "),
+            });
+        }
+        Some(s) if s != PoseStamped::TYPE_NAME => {
+            return Err(AnalyzeError::WrongType { path: path.to_owned(), topic: tip_topic, found: s, expected: PoseStamped::TYPE_NAME });
+        }
+        Some(_) => {}
+    }
+    if data.joint_q.is_empty() {
+        let have = names_in_log.unwrap_or_default();
+        let missing: Vec<&str> =
+            wanted.iter().filter(|w| !have.contains(w)).map(|s| s.as_str()).collect();
+        return Err(AnalyzeError::JointNames {
+            path: path.to_owned(),
+            topic: joints_topic,
+            missing: missing.join(", "),
+            found: have.join(", "),
+        });
+    }
+    if data.tip_t_ns.is_empty() {
+        return Err(AnalyzeError::NoSamples { path: path.to_owned(), topic: tip_topic });
+    }
+    for (topic, (n, first)) in &decode_errors {
+        data.skipped_messages += n;
+        data.warnings.push(format!("{n} messages on {topic} could not be decoded and were skipped (first: {first})"));
+    }
+    if !data.joint_t_ns.is_sorted() {
+        let mut t = std::mem::take(&mut data.joint_t_ns);
+        let mut rows: Vec<(i64, (Vec<f64>, Vec<Vec<f64>>))> = data
+            .joint_log_t_ns
+            .drain(..)
+            .zip(data.joint_q.drain(..).zip(data.all_arms_q.drain(..)))
+            .collect();
+        sort_by_stamp(&mut t, &mut rows);
+        data.joint_t_ns = t;
+        let (log_t, rest): (Vec<i64>, Vec<_>) = rows.into_iter().unzip();
+        data.joint_log_t_ns = log_t;
+        (data.joint_q, data.all_arms_q) = rest.into_iter().unzip();
+        data.warnings.push(format!("joint stamps on {joints_topic} go backwards; analyzed in stamp order"));
+    }
+    if !data.tip_t_ns.is_sorted() {
+        let mut t = std::mem::take(&mut data.tip_t_ns);
+        let mut tips: Vec<(i64, Isometry3<f64>)> =
+            data.tip_log_t_ns.drain(..).zip(data.reference_from_tip.drain(..)).collect();
+        sort_by_stamp(&mut t, &mut tips);
+        data.tip_t_ns = t;
+        (data.tip_log_t_ns, data.reference_from_tip) = tips.into_iter().unzip();
+        data.warnings.push(format!("tip stamps on {tip_topic} go backwards; analyzed in stamp order"));
+    }
+    Ok(data)
+}
+
+impl LogData {
+    /// The joint samples as a DataFrame: `t_s` (from the log start) and one
+    /// column per joint of the analyzed arm, SI, named `arm{j}/{joint}`.
+    pub fn joints_frame(&self) -> Result<DataFrame, PolarsError> {
+        let arm = &self.robot.arms[self.arm - 1];
+        let mut columns = vec![Column::new(
+            "t_s".into(),
+            self.joint_t_ns.iter().map(|t| (t - self.start_ns) as f64 * 1e-9).collect::<Vec<f64>>(),
+        )];
+        for (k, j) in arm.joints.iter().enumerate() {
+            let values: Vec<f64> = self.joint_q.iter().map(|q| q[k]).collect();
+            columns.push(Series::new(joint_name(self.arm, &j.name).into(), values).into());
+        }
+        DataFrame::new(self.joint_t_ns.len(), columns)
+    }
+
+    /// The tracked tip samples as a DataFrame: `t_s` and reference_from_tip as
+    /// `x_m, y_m, z_m, qx, qy, qz, qw`.
+    pub fn tip_frame(&self) -> Result<DataFrame, PolarsError> {
+        let col = |name: &str, f: &dyn Fn(&Isometry3<f64>) -> f64| -> Column {
+            Series::new(name.into(), self.reference_from_tip.iter().map(f).collect::<Vec<f64>>()).into()
+        };
+        let t: Vec<f64> = self.tip_t_ns.iter().map(|t| (t - self.start_ns) as f64 * 1e-9).collect();
+        DataFrame::new(
+            t.len(),
+            vec![
+                Column::new("t_s".into(), t),
+                col("x_m", &|p| p.translation.x),
+                col("y_m", &|p| p.translation.y),
+                col("z_m", &|p| p.translation.z),
+                col("qx", &|p| p.rotation.i),
+                col("qy", &|p| p.rotation.j),
+                col("qz", &|p| p.rotation.k),
+                col("qw", &|p| p.rotation.w),
+            ],
+        )
+    }
+}

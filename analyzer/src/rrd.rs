@@ -1,0 +1,199 @@
+//! Rerun export: a replayed log (tracked vs modelled tip, the arms' shapes,
+//! the errors, time series and the error table) and a workspace point cloud,
+//! written as `.rrd` files with a blueprint that opens on a 3D view beside the plots.
+//!
+//! Entities (mm in the 3D view; the base frame is `world`):
+//! - `world/major_cannula`, `world/reference` (frame axes), `world/arm{j}/backbone`
+//! - `world/tip/tracked`, `world/tip/model` (current point) and `…_path` (whole trajectory)
+//! - `world/tip/error` (segment from model to tracked), `world/arm{j}/tip_frame`
+//! - `plots/tip/{x,y,z}/{tracked,model}`, `plots/error/{x,y,z,norm}`, `plots/joints/arm{j}/{joint}`
+//! - `errors/table` (Markdown)
+//!
+//! Timelines: `log_time` (recorder receive time) and `device_time` (message stamps).
+
+use std::path::Path;
+
+use cannula_model::{Robot, WorkspaceSampling, for_each_sample};
+use nalgebra::{Isometry3, Point3, Vector3};
+use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
+
+use crate::frames::LogData;
+use crate::metrics::LogAnalysis;
+
+/// Errors of Rerun export.
+#[derive(Debug, thiserror::Error)]
+#[error("writing {path}: {reason}")]
+pub struct RrdError {
+    pub path: String,
+    pub reason: String,
+}
+
+const MM: f32 = 1e3;
+const SAMPLES_PER_BEND: usize = 6;
+
+fn mm(p: &Vector3<f64>) -> [f32; 3] {
+    [p.x as f32 * MM, p.y as f32 * MM, p.z as f32 * MM]
+}
+
+fn err(path: &Path) -> impl Fn(String) -> RrdError + '_ {
+    move |reason| RrdError { path: path.display().to_string(), reason }
+}
+
+fn open(path: &Path, app: &'static str) -> Result<RecordingStream, RrdError> {
+    RecordingStreamBuilder::new(app).save(path).map_err(|e| err(path)(e.to_string()))
+}
+
+fn frame_arrows(iso: &Isometry3<f64>, length_mm: f32) -> rerun::Arrows3D {
+    let o = mm(&iso.translation.vector);
+    let axes = [Vector3::x(), Vector3::y(), Vector3::z()].map(|a| {
+        let v = iso.rotation * a * length_mm as f64;
+        [v.x as f32, v.y as f32, v.z as f32]
+    });
+    rerun::Arrows3D::from_vectors(axes)
+        .with_origins([o, o, o])
+        .with_colors([rerun::Color::from_rgb(230, 60, 60), rerun::Color::from_rgb(60, 200, 60), rerun::Color::from_rgb(60, 90, 230)])
+}
+
+fn blueprint() -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial3DView, TextDocumentView, TimeSeriesView, Vertical};
+    let plots: Vec<ContainerLike> = vec![
+        TimeSeriesView::new("tip (mm)").with_origin("plots/tip").into(),
+        TimeSeriesView::new("error (mm)").with_origin("plots/error").into(),
+        TimeSeriesView::new("joints (mm, deg)").with_origin("plots/joints").into(),
+        TextDocumentView::new("error table").with_origin("errors/table").into(),
+    ];
+    Blueprint::new(Horizontal::new([
+        Spatial3DView::new("robot (mm)").with_origin("world").into(),
+        Vertical::new(plots).into(),
+    ]))
+    .with_auto_views(false)
+}
+
+fn send_blueprint(rec: &RecordingStream, path: &Path) -> Result<(), RrdError> {
+    blueprint()
+        .send(rec, rerun::blueprint::BlueprintActivation { make_active: true, make_default: true })
+        .map_err(|e| err(path)(e.to_string()))
+}
+
+/// Writes the replay of one analyzed log; `table_markdown` goes in `errors/table`.
+pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str, path: &Path) -> Result<(), RrdError> {
+    let e = err(path);
+    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
+    let ser = |x: rerun::SerializationError| e(x.to_string());
+    let rec = open(path, "cannula")?;
+    send_blueprint(&rec, path)?;
+    let robot = &data.robot;
+    re(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
+    re(rec.log_static(
+        "world/major_cannula",
+        &rerun::LineStrips3D::new([[[0.0, 0.0, 0.0], [0.0, 0.0, robot.tool.l_s_m as f32 * MM]]])
+            .with_radii([3.57f32])
+            .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 170, 90)]),
+    ))?;
+    re(rec.log_static("world/reference", &frame_arrows(&analysis.base_from_reference, 10.0)))?;
+    re(rec.log_static("errors/table", &rerun::TextDocument::new(table_markdown).with_media_type(rerun::MediaType::markdown())))?;
+
+    // Joint-rate entities: every arm's backbone and every joint's value.
+    let jt: Vec<i64> = data.joint_t_ns.clone();
+    let joint_cols = || {
+        [
+            TimeColumn::new_timestamp_nanos_since_epoch("log_time", data.joint_log_t_ns.iter().copied()),
+            TimeColumn::new_timestamp_nanos_since_epoch("device_time", jt.iter().copied()),
+        ]
+    };
+    for arm in &robot.arms {
+        let a = arm.index - 1;
+        let kin = arm.kinematics();
+        let strips: Vec<Vec<[f32; 3]>> = data
+            .all_arms_q
+            .iter()
+            .map(|all| kin.backbone(&all[a], SAMPLES_PER_BEND).iter().map(|p| mm(&p.coords)).collect())
+            .collect();
+        let color = [rerun::Color::from_rgb(240, 180, 60), rerun::Color::from_rgb(90, 170, 240), rerun::Color::from_rgb(150, 220, 120)][a % 3];
+        re(rec.log_static(format!("world/arm{}/backbone", arm.index), &rerun::LineStrips3D::update_fields().with_radii([0.965f32]).with_colors([color])))?;
+        let cols = rerun::LineStrips3D::update_fields().with_strips(strips).columns_of_unit_batches().map_err(ser)?;
+        re(rec.send_columns(format!("world/arm{}/backbone", arm.index), joint_cols(), cols))?;
+        for (k, joint) in arm.joints.iter().enumerate() {
+            let values: Vec<f64> = data.all_arms_q.iter().map(|all| joint.kind.to_display(all[a][k])).collect();
+            let cols = rerun::Scalars::new(values).columns_of_unit_batches().map_err(ser)?;
+            re(rec.send_columns(format!("plots/joints/arm{}/{}", arm.index, joint.name), joint_cols(), cols))?;
+        }
+    }
+
+    // Tracker-rate entities.
+    let assoc = &analysis.association;
+    let tip_cols = || {
+        [
+            TimeColumn::new_timestamp_nanos_since_epoch("log_time", assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i])),
+            TimeColumn::new_timestamp_nanos_since_epoch("device_time", assoc.t_ns.iter().copied()),
+        ]
+    };
+    let tracked: Vec<[f32; 3]> = analysis.base_from_tip_tracked.iter().map(|g| mm(&g.translation.vector)).collect();
+    let model: Vec<[f32; 3]> = assoc.base_from_tip_model.iter().map(|g| mm(&g.translation.vector)).collect();
+    re(rec.log_static("world/tip/tracked_path", &rerun::LineStrips3D::new([tracked.clone()]).with_radii([0.05f32]).with_colors([rerun::Color::from_rgb(255, 80, 80)])))?;
+    re(rec.log_static("world/tip/model_path", &rerun::LineStrips3D::new([model.clone()]).with_radii([0.05f32]).with_colors([rerun::Color::from_rgb(80, 220, 255)])))?;
+    re(rec.log_static("world/tip/tracked", &rerun::Points3D::update_fields().with_radii([0.25f32]).with_colors([rerun::Color::from_rgb(255, 80, 80)])))?;
+    re(rec.log_static("world/tip/model", &rerun::Points3D::update_fields().with_radii([0.25f32]).with_colors([rerun::Color::from_rgb(80, 220, 255)])))?;
+    re(rec.send_columns("world/tip/tracked", tip_cols(), rerun::Points3D::update_fields().with_positions(tracked.clone()).columns_of_unit_batches().map_err(ser)?))?;
+    re(rec.send_columns("world/tip/model", tip_cols(), rerun::Points3D::update_fields().with_positions(model.clone()).columns_of_unit_batches().map_err(ser)?))?;
+    let segments: Vec<Vec<[f32; 3]>> = model.iter().zip(&tracked).map(|(m, t)| vec![*m, *t]).collect();
+    re(rec.log_static("world/tip/error", &rerun::LineStrips3D::update_fields().with_radii([0.08f32]).with_colors([rerun::Color::from_rgb(255, 255, 255)])))?;
+    re(rec.send_columns("world/tip/error", tip_cols(), rerun::LineStrips3D::update_fields().with_strips(segments).columns_of_unit_batches().map_err(ser)?))?;
+    // The modelled tip frame of the analyzed arm, as three arrows per sample.
+    let axes: Vec<[f32; 3]> = assoc
+        .base_from_tip_model
+        .iter()
+        .flat_map(|g| [Vector3::x(), Vector3::y(), Vector3::z()].map(|a| {
+            let v = g.rotation * a * 3.0;
+            [v.x as f32, v.y as f32, v.z as f32]
+        }))
+        .collect();
+    let origins: Vec<[f32; 3]> = model.iter().flat_map(|m| [*m, *m, *m]).collect();
+    let frame_entity = format!("world/arm{}/tip_frame", data.arm);
+    re(rec.log_static(frame_entity.as_str(), &rerun::Arrows3D::update_fields().with_colors([rerun::Color::from_rgb(230, 60, 60), rerun::Color::from_rgb(60, 200, 60), rerun::Color::from_rgb(60, 90, 230)])))?;
+    let cols = rerun::Arrows3D::update_fields()
+        .with_vectors(axes)
+        .with_origins(origins)
+        .columns(std::iter::repeat_n(3, model.len()))
+        .map_err(ser)?;
+    re(rec.send_columns(frame_entity.as_str(), tip_cols(), cols))?;
+    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+        let send = |entity: String, values: Vec<f64>| -> Result<(), RrdError> {
+            let cols = rerun::Scalars::new(values).columns_of_unit_batches().map_err(ser)?;
+            re(rec.send_columns(entity, tip_cols(), cols))
+        };
+        send(format!("plots/tip/{axis}/tracked"), tracked.iter().map(|p| p[i] as f64).collect())?;
+        send(format!("plots/tip/{axis}/model"), model.iter().map(|p| p[i] as f64).collect())?;
+        send(format!("plots/error/{axis}"), analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect())?;
+    }
+    let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
+    re(rec.send_columns("plots/error/norm", tip_cols(), rerun::Scalars::new(norms).columns_of_unit_batches().map_err(ser)?))?;
+    rec.flush_blocking().map_err(|x| e(x.to_string()))?;
+    Ok(())
+}
+
+/// Writes the reachable workspace of every arm as a point cloud (the paper's Fig. 5).
+pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path) -> Result<usize, RrdError> {
+    let e = err(path);
+    let rec = open(path, "cannula-workspace")?;
+    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
+    re(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
+    let colors = [rerun::Color::from_rgb(240, 180, 60), rerun::Color::from_rgb(90, 170, 240), rerun::Color::from_rgb(150, 220, 120)];
+    let mut total = 0;
+    for arm in &robot.arms {
+        let mut points: Vec<[f32; 3]> = Vec::new();
+        for_each_sample(arm, sampling, |_, p: Point3<f64>| points.push(mm(&p.coords)));
+        total += points.len();
+        re(rec.log_static(
+            format!("world/arm{}/workspace", arm.index),
+            &rerun::Points3D::new(points).with_radii([0.15f32]).with_colors([colors[(arm.index - 1) % 3]]),
+        ))?;
+        let home = arm.kinematics().backbone(&vec![0.0; arm.joints.len()], SAMPLES_PER_BEND);
+        re(rec.log_static(
+            format!("world/arm{}/home", arm.index),
+            &rerun::LineStrips3D::new([home.iter().map(|p| mm(&p.coords)).collect::<Vec<_>>()]).with_radii([0.965f32]),
+        ))?;
+    }
+    rec.flush_blocking().map_err(|x| e(x.to_string()))?;
+    Ok(total)
+}

@@ -1,0 +1,345 @@
+//! The digital twin: a simulated bench that runs on a virtual clock,
+//! deterministically for a seed.
+//!
+//! command protocol → per-joint motor position controller (gearmotor speed
+//! limits) → encoder counts → the plant (the static models plus deviations the
+//! nominal model does not know: backlash/hysteresis on the bends, a wider
+//! rotation slack, compliance, small geometric offsets) → true joints → FK →
+//! tracker frame through a fixed robot-to-tracker placement → Aurora-like
+//! measurement of the tip and reference sensors → tip relative to reference.
+
+use cannula_model::{ActuationChain, JointKind, Play, Robot, SegmentKind, Transmission};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use crate::protocol::Protocol;
+
+/// Parameters of the twin. The defaults give errors of the paper's order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TwinConfig {
+    /// Simulation step rate, Hz.
+    pub sim_rate_hz: u32,
+    /// Commanded, measured and encoder topics' rate, Hz (divides `sim_rate_hz`).
+    pub joint_rate_hz: u32,
+    /// Tracker frame rate, Hz (divides `sim_rate_hz`).
+    pub tracker_rate_hz: u32,
+    /// Gearmotor free-running speed at the motor shaft, rev/min (Pololu HPCB 6 V ≈ 31 000).
+    pub motor_free_speed_rpm: f64,
+    /// Proportional gain of the motor position controllers, 1/s.
+    pub controller_gain_per_s: f64,
+    /// Relative error of the lead screw travel.
+    pub insertion_gain_error: f64,
+    /// Backlash of the insertion drive, m.
+    pub insertion_backlash_m: f64,
+    /// Tendon backlash of the bending joints (hysteresis), m of stroke.
+    pub bend_backlash_m: f64,
+    /// Relative error of the notch lever arm r_i + ȳ.
+    pub bend_lever_error: f64,
+    /// Fraction of bend lost to compliance under load.
+    pub bend_compliance: f64,
+    /// True rotation tendon slack, m (the nominal model says 0.9 mm).
+    pub rotation_slack_m: f64,
+    /// Relative error of the rotation sleeve radius.
+    pub sleeve_radius_error: f64,
+    /// Offset of l_s, m.
+    pub l_s_offset_m: f64,
+    /// Offset of w0, m.
+    pub w0_offset_m: f64,
+    /// Offset of φ0, rad.
+    pub phi0_offset_rad: f64,
+    /// Scale of the bending sections' lengths.
+    pub bend_length_scale: f64,
+    /// Offset of the tip length, m.
+    pub tip_length_offset_m: f64,
+    /// Tracker white jitter per axis (1σ), m.
+    pub jitter_m: f64,
+    /// Tracker orientation jitter per axis (1σ), rad.
+    pub orientation_jitter_rad: f64,
+    /// Amplitude of the smooth field distortion per axis, m.
+    pub distortion_m: f64,
+    /// Amplitude of the orientation distortion per axis, rad.
+    pub orientation_distortion_rad: f64,
+    /// Fraction of frames missing in mid-volume (more near the edge).
+    pub missing_fraction: f64,
+    /// Transport latency from device to recorder, s.
+    pub latency_s: f64,
+    /// Tracker (field generator) frame ← robot base frame.
+    pub tracker_from_base: Isometry3<f64>,
+    /// Robot base frame ← reference sensor.
+    pub base_from_reference: Isometry3<f64>,
+}
+
+impl Default for TwinConfig {
+    fn default() -> Self {
+        TwinConfig {
+            sim_rate_hz: 1000,
+            joint_rate_hz: 100,
+            tracker_rate_hz: 40,
+            motor_free_speed_rpm: 31_000.0,
+            controller_gain_per_s: 25.0,
+            insertion_gain_error: 0.02,
+            insertion_backlash_m: 0.1e-3,
+            bend_backlash_m: 0.05e-3,
+            bend_lever_error: 0.04,
+            bend_compliance: 0.05,
+            rotation_slack_m: 1.2e-3,
+            sleeve_radius_error: 0.02,
+            l_s_offset_m: 0.4e-3,
+            w0_offset_m: 0.1e-3,
+            phi0_offset_rad: 1.5f64.to_radians(),
+            bend_length_scale: 1.03,
+            tip_length_offset_m: 0.3e-3,
+            jitter_m: 0.02e-3,
+            orientation_jitter_rad: 0.05f64.to_radians(),
+            distortion_m: 0.3e-3,
+            orientation_distortion_rad: 0.3f64.to_radians(),
+            missing_fraction: 0.02,
+            latency_s: 0.003,
+            tracker_from_base: Isometry3::from_parts(
+                Translation3::new(0.010, -0.020, 0.055),
+                UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 25f64.to_radians()),
+            ),
+            base_from_reference: Isometry3::from_parts(
+                Translation3::new(0.025, 0.010, 0.335),
+                UnitQuaternion::from_euler_angles(10f64.to_radians(), 0.0, std::f64::consts::FRAC_PI_2),
+            ),
+        }
+    }
+}
+
+/// One sensor in one tracker frame, as a device reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorReading {
+    /// 1 ok, 2 missing, 3 out of volume (`cannula_msgs/SensorPose` constants).
+    pub status: u8,
+    /// Tracker frame ← sensor; identity unless ok.
+    pub tracker_from_sensor: Isometry3<f64>,
+    pub rms_error_m: f64,
+    pub port_status: u32,
+}
+
+/// What the twin produces, in time order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TwinEvent {
+    /// Joint-rate sample of all arms' joints, in robot order (arm 1 joints, arm 2 …).
+    Joints { t_ns: i64, commanded: Vec<f64>, measured: Vec<f64>, counts: Vec<i64> },
+    /// One tracker frame. `t_ns` is device time; it reaches the recorder `latency_ns` later.
+    Tracker { t_ns: i64, latency_ns: i64, frame_number: u32, reference: SensorReading, tip: SensorReading },
+}
+
+struct Motor {
+    arm: usize,
+    joint: usize,
+    nominal: ActuationChain,
+    actual: ActuationChain,
+    /// Nominal play state of the command inverse (slack compensation).
+    command_play: Play,
+    /// Nominal play state of the measured-joint model.
+    measure_play: Play,
+    /// The plant's play state.
+    plant_play: Play,
+    angle_rad: f64,
+    max_speed_rad_s: f64,
+    compliance: f64,
+}
+
+/// The twin's copy of the robot as it really is (perturbed geometry).
+fn actual_robot(nominal: &Robot, c: &TwinConfig) -> Robot {
+    let mut r = nominal.clone();
+    r.tool.l_s_m += c.l_s_offset_m;
+    r.tool.w0_m += c.w0_offset_m;
+    r.tool.phi0_rad += c.phi0_offset_rad;
+    for arm in &mut r.arms {
+        for seg in &mut arm.segments {
+            match &mut seg.kind {
+                SegmentKind::Bend(b) => b.length_m *= c.bend_length_scale,
+                SegmentKind::Tip { length_m } => *length_m += c.tip_length_offset_m,
+                _ => {}
+            }
+        }
+    }
+    r.rebuild();
+    r
+}
+
+fn actual_chain(nominal: &ActuationChain, kind: JointKind, c: &TwinConfig) -> ActuationChain {
+    let mut a = *nominal;
+    match (&mut a.transmission, kind) {
+        (Transmission::LeadScrew { pitch_m }, _) => {
+            *pitch_m *= 1.0 + c.insertion_gain_error;
+            a.backlash_m = c.insertion_backlash_m;
+        }
+        (Transmission::TendonNotch { lever_m, .. }, _) => {
+            *lever_m *= 1.0 + c.bend_lever_error;
+            a.backlash_m = c.bend_backlash_m;
+        }
+        (Transmission::TendonSleeve { sleeve_radius_m, .. }, _) => {
+            *sleeve_radius_m *= 1.0 + c.sleeve_radius_error;
+            a.backlash_m = c.rotation_slack_m;
+        }
+    }
+    a
+}
+
+/// Smooth, position-dependent field distortion: a sum of plane waves with seeded directions.
+struct Field {
+    waves: [(Vector3<f64>, f64); 6],
+}
+
+impl Field {
+    fn new(rng: &mut ChaCha8Rng) -> Field {
+        let wavelength = 0.25;
+        let waves = std::array::from_fn(|_| {
+            let d = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let d = if d.norm() < 1e-3 { Vector3::x() } else { d.normalize() };
+            (d * std::f64::consts::TAU / wavelength, rng.random_range(0.0..std::f64::consts::TAU))
+        });
+        Field { waves }
+    }
+
+    /// Three smooth values in [−1, 1] at tracker position `p`, starting at wave `first`.
+    fn at(&self, p: &Vector3<f64>, first: usize) -> Vector3<f64> {
+        Vector3::from_fn(|i, _| {
+            let (k, phase) = self.waves[(first + i) % 6];
+            (k.dot(p) + phase).sin()
+        })
+    }
+}
+
+fn gaussian3(rng: &mut ChaCha8Rng) -> Vector3<f64> {
+    Vector3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal))
+}
+
+/// Runs the twin over `protocol` and hands every event to `sink`, which
+/// returns `false` to stop early. `t_ns` values start at 0.
+pub fn run(
+    robot: &Robot,
+    protocol: &Protocol,
+    config: &TwinConfig,
+    seed: u64,
+    mut sink: impl FnMut(TwinEvent) -> bool,
+) -> Result<(), cannula_model::ActuationError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let field = Field::new(&mut rng);
+    let actual = actual_robot(robot, config);
+    let arm_index = protocol.arm;
+    let mut motors: Vec<Motor> = Vec::new();
+    for arm in &robot.arms {
+        for (k, joint) in arm.joints.iter().enumerate() {
+            let speed_rad_s = config.motor_free_speed_rpm / joint.actuation.gear_ratio * std::f64::consts::TAU / 60.0;
+            motors.push(Motor {
+                arm: arm.index,
+                joint: k,
+                nominal: joint.actuation,
+                actual: actual_chain(&joint.actuation, joint.kind, config),
+                command_play: joint.actuation.new_play(),
+                measure_play: joint.actuation.new_play(),
+                plant_play: Play::new(actual_chain(&joint.actuation, joint.kind, config).backlash_m),
+                angle_rad: 0.0,
+                max_speed_rad_s: speed_rad_s,
+                compliance: if joint.kind == JointKind::Bend { config.bend_compliance } else { 0.0 },
+            });
+        }
+    }
+    // Arm joints as the protocol names them: (motor index, name).
+    let driven: Vec<(usize, String)> = motors
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| m.arm == arm_index)
+        .map(|(i, m)| (i, robot.arms[m.arm - 1].joints[m.joint].name.clone()))
+        .collect();
+    let dt = 1.0 / config.sim_rate_hz as f64;
+    let joint_every = (config.sim_rate_hz / config.joint_rate_hz.max(1)).max(1) as u64;
+    let tracker_every = (config.sim_rate_hz / config.tracker_rate_hz.max(1)).max(1) as u64;
+    let steps = (protocol.duration_s * config.sim_rate_hz as f64).round() as u64;
+    let first_frame: u32 = rng.random_range(1_000..100_000);
+    let (sigma_p, sigma_r) = (config.jitter_m, config.orientation_jitter_rad);
+    let mut commanded = vec![0.0; motors.len()];
+    let mut target_rad = vec![0.0; motors.len()];
+    let tracker_from_reference_true = config.tracker_from_base * config.base_from_reference;
+    let latency_ns = (config.latency_s * 1e9) as i64;
+
+    for step in 0..=steps {
+        let t = step as f64 * dt;
+        let t_ns = (step as i128 * 1_000_000_000 / config.sim_rate_hz as i128) as i64;
+        // Commands change at the joint rate, as a host would send them.
+        if step % joint_every == 0 {
+            for (i, name) in &driven {
+                let q = protocol.value(name, t);
+                commanded[*i] = q;
+                let m = &mut motors[*i];
+                let counts = m.nominal.counts_from_joint(q, &mut m.command_play)?;
+                target_rad[*i] = m.nominal.motor_angle_from_counts(counts);
+            }
+        }
+        for (m, target) in motors.iter_mut().zip(&target_rad) {
+            let v = (config.controller_gain_per_s * (target - m.angle_rad)).clamp(-m.max_speed_rad_s, m.max_speed_rad_s);
+            m.angle_rad += v * dt;
+        }
+        if step % joint_every == 0 {
+            let mut counts = Vec::with_capacity(motors.len());
+            let mut measured = Vec::with_capacity(motors.len());
+            for m in &mut motors {
+                let c = (m.angle_rad * m.nominal.counts_per_motor_rev * m.nominal.gear_ratio / std::f64::consts::TAU).floor() as i64;
+                counts.push(c);
+                measured.push(m.nominal.joint_from_counts(c, &mut m.measure_play));
+            }
+            if !sink(TwinEvent::Joints { t_ns, commanded: commanded.clone(), measured, counts }) {
+                return Ok(());
+            }
+        }
+        // The plant moves every step (its play is path dependent).
+        let mut q_true = [0.0f64; 8];
+        for m in &mut motors {
+            let drive = m.actual.drive_from_motor_angle(m.angle_rad);
+            let q = m.actual.joint_from_drive(m.plant_play.update(drive)) * (1.0 - m.compliance);
+            if m.arm == arm_index && m.joint < q_true.len() {
+                q_true[m.joint] = q;
+            }
+        }
+        if step % tracker_every == 0 {
+            let frame = first_frame.wrapping_add((step / tracker_every) as u32);
+            let arm = &actual.arms[arm_index - 1];
+            let n = arm.joints.len().min(q_true.len());
+            let base_from_tip = arm.kinematics().tip_pose(&q_true[..n]);
+            let tracker_from_tip_true = config.tracker_from_base * base_from_tip;
+            let mut measure = |truth: &Isometry3<f64>, wave: usize| -> SensorReading {
+                let p = truth.translation.vector;
+                let center = Vector3::new(0.0, 0.0, -0.30);
+                let half = Vector3::new(0.24, 0.24, 0.25);
+                let r = (p - center).component_div(&half);
+                let edge = r.abs().max();
+                if edge > 1.0 {
+                    return SensorReading { status: 3, tracker_from_sensor: Isometry3::identity(), rms_error_m: 0.0, port_status: 0x31 | 0x40 };
+                }
+                let p_missing = config.missing_fraction * (1.0 + 4.0 * edge * edge);
+                if rng.random::<f64>() < p_missing {
+                    return SensorReading { status: 2, tracker_from_sensor: Isometry3::identity(), rms_error_m: 0.0, port_status: 0x31 };
+                }
+                let dp = field.at(&p, wave) * config.distortion_m
+                    + gaussian3(&mut rng) * sigma_p;
+                let dr = field.at(&p, wave + 3) * config.orientation_distortion_rad
+                    + gaussian3(&mut rng) * sigma_r;
+                let measured = Isometry3::from_parts(
+                    Translation3::from(p + dp),
+                    UnitQuaternion::from_scaled_axis(dr) * truth.rotation,
+                );
+                SensorReading {
+                    status: 1,
+                    tracker_from_sensor: measured,
+                    rms_error_m: 0.1e-3 + 0.2e-3 * rng.random::<f64>(),
+                    port_status: if edge > 0.9 { 0x31 | 0x80 } else { 0x31 },
+                }
+            };
+            let reference = measure(&tracker_from_reference_true, 0);
+            let tip = measure(&tracker_from_tip_true, 1);
+            let lat = latency_ns + (rng.random::<f64>() * 2e6) as i64;
+            if !sink(TwinEvent::Tracker { t_ns, latency_ns: lat, frame_number: frame, reference, tip }) {
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,145 @@
+//! `cannula errors`: error tables of one log or an archive of thousands.
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use anyhow::{Context, bail};
+use cannula_analyzer::{ErrorRow, Format, analyze, collect_logs, read_log, table};
+use rayon::prelude::*;
+
+use super::DataSkipped;
+use super::analysis_args::AnalysisArgs;
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum FormatArg {
+    Table,
+    Markdown,
+    Csv,
+    Json,
+    Parquet,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ByArg {
+    /// A row set per protocol segment and one for the whole log (`all`).
+    Segment,
+    /// Only the whole log.
+    Log,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Logs, or directories: every .mcap under them.
+    #[arg(required = true)]
+    logs: Vec<PathBuf>,
+    #[arg(long, value_enum, default_value = "table")]
+    format: FormatArg,
+    /// Write here instead of standard output.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "segment")]
+    by: ByArg,
+    #[command(flatten)]
+    analysis: AnalysisArgs,
+}
+
+/// The rows of every log, and what went wrong where (path, reason).
+pub fn rows_for(paths: &[PathBuf], analysis: &AnalysisArgs, progress: bool) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
+    let options = analysis.read_options()?;
+    let align = analysis.align();
+    let bar = (progress && paths.len() > 1 && std::io::stderr().is_terminal()).then(|| {
+        let bar = indicatif::ProgressBar::new(paths.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} analyzing [{bar:40}] {pos}/{len} logs, {eta} left")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar
+    });
+    let done = AtomicU64::new(0);
+    let results: Vec<(Vec<ErrorRow>, Vec<String>)> = paths
+        .par_iter()
+        .map(|path| {
+            let out = match read_log(path, &options).and_then(|data| {
+                let a = analyze(&data, align)?;
+                Ok((data, a))
+            }) {
+                Ok((data, a)) => {
+                    let mut notes: Vec<String> = data.warnings.iter().map(|w| format!("{}: {w}", path.display())).collect();
+                    if !data.report.complete {
+                        notes.push(format!(
+                            "{}: {}; analyzed the {} complete chunks ({} messages){}",
+                            path.display(),
+                            data.report.problem.clone().unwrap_or_else(|| "the log has no summary (cut off)".into()),
+                            data.report.chunks,
+                            data.report.messages,
+                            data.report
+                                .last_log_time_ns
+                                .map(|t| format!(", up to {:.3} s", (t - data.start_ns) as f64 * 1e-9))
+                                .unwrap_or_default()
+                        ));
+                    }
+                    (a.rows, notes)
+                }
+                Err(e) => (Vec::new(), vec![format!("{e}")]),
+            };
+            if let Some(bar) = &bar {
+                bar.set_position(done.fetch_add(1, Ordering::Relaxed) + 1);
+            }
+            out
+        })
+        .collect();
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    let mut rows = Vec::new();
+    let mut problems = Vec::new();
+    for (r, p) in results {
+        rows.extend(r);
+        problems.extend(p);
+    }
+    Ok((rows, problems))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut paths = Vec::new();
+    for p in &args.logs {
+        let found = collect_logs(p).with_context(|| format!("listing {}", p.display()))?;
+        if found.is_empty() {
+            bail!("{} holds no .mcap logs", p.display());
+        }
+        paths.extend(found);
+    }
+    let format = match args.format {
+        FormatArg::Table => Format::Table,
+        FormatArg::Markdown => Format::Markdown,
+        FormatArg::Csv => Format::Csv,
+        FormatArg::Json => Format::Json,
+        FormatArg::Parquet => Format::Parquet,
+    };
+    if matches!(format, Format::Parquet) && args.out.is_none() && std::io::stdout().is_terminal() {
+        bail!("Parquet is binary: give --out FILE.parquet");
+    }
+    let (mut rows, problems) = rows_for(&paths, &args.analysis, true)?;
+    if matches!(args.by, ByArg::Log) {
+        rows.retain(|r| r.segment == "all");
+    }
+    for p in &problems {
+        eprintln!("warning: {p}");
+    }
+    if rows.is_empty() {
+        bail!("no log could be analyzed ({} tried)", paths.len());
+    }
+    let mut out: Box<dyn Write> = match &args.out {
+        Some(p) => Box::new(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
+        None => Box::new(std::io::stdout().lock()),
+    };
+    table::write(&rows, format, &mut out).context("writing the table")?;
+    out.flush()?;
+    if !problems.is_empty() {
+        return Err(DataSkipped(format!("{} problem(s) above; the table holds what could be read", problems.len())).into());
+    }
+    Ok(())
+}

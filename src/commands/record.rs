@@ -1,0 +1,134 @@
+//! `cannula record`: run a protocol on the digital twin into an MCAP log.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context;
+use cannula_recorder::{RecordOptions, TwinConfig, protocol};
+
+use super::load_robot;
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A built-in protocol (see `cannula protocols`) or a protocol .toml file.
+    #[arg(long)]
+    protocol: String,
+    /// Robot description file (default: the built-in three-arm tool).
+    #[arg(long)]
+    robot: Option<PathBuf>,
+    /// The arm to drive (default: the protocol's, usually 1).
+    #[arg(long)]
+    arm: Option<usize>,
+    /// Seed of the twin's noise and deviations.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Start of the log: Unix seconds, or UTC as 2026-01-31T12:00:00Z (default: now).
+    #[arg(long)]
+    start_time: Option<String>,
+    /// Pace the virtual clock to the wall clock.
+    #[arg(long)]
+    realtime: bool,
+    /// Overwrite the output if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Output log.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let robot = load_robot(args.robot.as_deref())?;
+    let protocol = protocol::resolve(&args.protocol)?;
+    let start_time_ns = match &args.start_time {
+        Some(s) => parse_start_time(s).with_context(|| format!("--start-time {s}"))?,
+        None => now_ns(),
+    };
+    let options = RecordOptions {
+        protocol,
+        arm: args.arm,
+        seed: args.seed,
+        start_time_ns,
+        realtime: args.realtime,
+        out: args.out.clone(),
+        overwrite: args.force,
+        twin: TwinConfig::default(),
+    };
+    // Ctrl-C (and SIGTERM) end the recording cleanly; a second one is not needed.
+    ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let bar = indicatif::ProgressBar::new(1000);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} recording [{bar:40}] {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar
+    });
+    let summary = cannula_recorder::record(&robot, &options, &STOP, |t, total| {
+        if let Some(bar) = &bar {
+            bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64);
+            bar.set_message(format!("{t:.0} / {total:.0} s"));
+        }
+    })
+    .with_context(|| format!("recording {}", args.out.display()))?;
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    let total: u64 = summary.messages.values().sum();
+    if summary.interrupted {
+        eprintln!(
+            "stopped at {:.1} s of {:.1} s; the log is complete up to there: {total} messages in {}",
+            summary.recorded_s,
+            summary.protocol_s,
+            args.out.display()
+        );
+    } else if std::io::stderr().is_terminal() {
+        eprintln!("recorded {:.1} s, {total} messages, to {}", summary.recorded_s, args.out.display());
+    }
+    Ok(())
+}
+
+fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos().min(i64::MAX as u128) as i64)
+}
+
+/// Unix seconds (`1767225600` or `1767225600.5`) or `YYYY-MM-DDTHH:MM:SS[.f]Z`.
+fn parse_start_time(s: &str) -> anyhow::Result<i64> {
+    if let Ok(secs) = s.parse::<f64>() {
+        anyhow::ensure!(secs.is_finite() && (0.0..9.2e9).contains(&secs), "must be between 1970 and 2261");
+        return Ok((secs * 1e9).round() as i64);
+    }
+    let rest = s.strip_suffix('Z').context("expected Unix seconds or UTC time ending in Z")?;
+    let (date, clock) = rest.split_once('T').context("expected YYYY-MM-DDTHH:MM:SSZ")?;
+    let d: Vec<&str> = date.split('-').collect();
+    let c: Vec<&str> = clock.split(':').collect();
+    anyhow::ensure!(d.len() == 3 && c.len() == 3, "expected YYYY-MM-DDTHH:MM:SSZ");
+    let (y, m, day): (i64, i64, i64) = (d[0].parse()?, d[1].parse()?, d[2].parse()?);
+    let (hh, mm, ss): (i64, i64, f64) = (c[0].parse()?, c[1].parse()?, c[2].parse()?);
+    anyhow::ensure!((1..=12).contains(&m) && (1..=31).contains(&day) && hh < 24 && mm < 60 && (0.0..61.0).contains(&ss), "out of range");
+    // Days from the civil date (Howard Hinnant's algorithm).
+    let y2 = if m <= 2 { y - 1 } else { y };
+    let era = y2.div_euclid(400);
+    let yoe = y2 - era * 400;
+    let doy = (153 * (m + if m > 2 { -3 } else { 9 }) + 2) / 5 + day - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    anyhow::ensure!(days >= 0, "must be after 1970");
+    Ok(((days * 86_400 + hh * 3600 + mm * 60) as f64 * 1e9 + ss * 1e9).round() as i64)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn start_times_parse() {
+        assert_eq!(super::parse_start_time("0").unwrap(), 0);
+        // 2026-01-01T00:00:00Z is 1767225600 s after the epoch.
+        assert_eq!(super::parse_start_time("2026-01-01T00:00:00Z").unwrap(), 1_767_225_600_000_000_000);
+        assert_eq!(super::parse_start_time("2000-03-01T12:30:15.5Z").unwrap(), 951_913_815_500_000_000);
+        assert!(super::parse_start_time("yesterday").is_err());
+    }
+}

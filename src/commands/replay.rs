@@ -1,0 +1,56 @@
+//! `cannula replay`: a log through the kinematic model into a Rerun `.rrd`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use cannula_analyzer::{Align, ErrorRow, Format, ReadOptions, analyze, read_log, rrd, table};
+
+use super::DataSkipped;
+use super::analysis_args::AnalysisArgs;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The log.
+    log: PathBuf,
+    /// Output Rerun recording.
+    #[arg(long)]
+    rrd: PathBuf,
+    #[command(flatten)]
+    analysis: AnalysisArgs,
+}
+
+/// Replays one log into `rrd_path`; returns the error rows and the notes a person should see.
+pub fn replay(
+    log: &std::path::Path,
+    rrd_path: &std::path::Path,
+    options: &ReadOptions,
+    align: Align,
+) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
+    let data = read_log(log, options)?;
+    let a = analyze(&data, align)?;
+    let mut md = Vec::new();
+    table::write(&a.rows, Format::Markdown, &mut md).context("formatting the error table")?;
+    rrd::write_replay(&data, &a, &String::from_utf8_lossy(&md), rrd_path)?;
+    let mut notes = data.warnings.clone();
+    if !data.report.complete {
+        notes.push(format!(
+            "{}: {}; replayed the {} complete chunks",
+            log.display(),
+            data.report.problem.clone().unwrap_or_else(|| "the log has no summary (cut off)".into()),
+            data.report.chunks
+        ));
+    }
+    if a.association.dropped > 0 {
+        eprintln!("note: {} tracked samples outside the joint stream's time span were dropped", a.association.dropped);
+    }
+    Ok((a.rows, notes))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (_, notes) = replay(&args.log, &args.rrd, &args.analysis.read_options()?, args.analysis.align())?;
+    eprintln!("wrote {} (open it with: rerun {})", args.rrd.display(), args.rrd.display());
+    if !notes.is_empty() {
+        return Err(DataSkipped(notes.join("; ")).into());
+    }
+    Ok(())
+}
