@@ -73,7 +73,13 @@ fn interpolate(t_ns: &[i64], q: &[Vec<f64>], t: i64, hint: &mut usize) -> Option
 pub fn associate(data: &LogData) -> Association {
     let arm = &data.robot.arms[data.arm - 1];
     let kin = arm.kinematics();
-    let mut out = Association { t_ns: Vec::new(), tip_index: Vec::new(), q: Vec::new(), base_from_tip_model: Vec::new(), dropped: 0 };
+    let mut out = Association {
+        t_ns: Vec::new(),
+        tip_index: Vec::new(),
+        q: Vec::new(),
+        base_from_tip_model: Vec::new(),
+        dropped: 0,
+    };
     let mut hint = 0;
     for (i, &t) in data.tip_t_ns.iter().enumerate() {
         match interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint) {
@@ -131,19 +137,30 @@ pub fn register(data: &LogData, assoc: &Association, align: Align) -> Result<Iso
         Align::None => Ok(Isometry3::identity()),
         Align::Tf => data.base_from_reference_tf.ok_or_else(|| AnalyzeError::Registration {
             path,
-            reason: "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)".to_owned(),
+            reason: "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)"
+                .to_owned(),
         }),
         Align::Rigid => {
-            let from: Vec<Point3<f64>> =
-                assoc.tip_index.iter().map(|&i| Point3::from(data.reference_from_tip[i].translation.vector)).collect();
-            let to: Vec<Point3<f64>> = assoc.base_from_tip_model.iter().map(|g| Point3::from(g.translation.vector)).collect();
+            let from: Vec<Point3<f64>> = assoc
+                .tip_index
+                .iter()
+                .map(|&i| Point3::from(data.reference_from_tip[i].translation.vector))
+                .collect();
+            let to: Vec<Point3<f64>> = assoc
+                .base_from_tip_model
+                .iter()
+                .map(|g| Point3::from(g.translation.vector))
+                .collect();
             rigid_fit(&from, &to).ok_or_else(|| AnalyzeError::Registration {
                 path,
                 reason: format!("a rigid fit needs at least 3 associated samples, got {}", from.len()),
             })
         }
         Align::Home => {
-            let q0 = data.joint_q.first().ok_or_else(|| AnalyzeError::Registration { path: path.clone(), reason: "no joint samples".into() })?;
+            let q0 = data.joint_q.first().ok_or_else(|| AnalyzeError::Registration {
+                path: path.clone(),
+                reason: "no joint samples".into(),
+            })?;
             // The joint stream first changes at the first sample that differs from the first.
             let moved = data
                 .joint_q
@@ -158,7 +175,11 @@ pub fn register(data: &LogData, assoc: &Association, align: Align) -> Result<Iso
                 });
             }
             let n = home.len() as f64;
-            let p = home.iter().map(|&i| data.reference_from_tip[i].translation.vector).sum::<Vector3<f64>>() / n;
+            let p = home
+                .iter()
+                .map(|&i| data.reference_from_tip[i].translation.vector)
+                .sum::<Vector3<f64>>()
+                / n;
             let r = mean_rotation(home.iter().map(|&i| data.reference_from_tip[i].rotation)).unwrap_or_default();
             let reference_from_tip_home = Isometry3::from_parts(Translation3::from(p), r);
             let base_from_tip_home = data.robot.arms[data.arm - 1].kinematics().tip_pose(q0);
@@ -181,7 +202,13 @@ fn bend_plane(arm: &Arm) -> Option<(f64, Vec<(usize, f64)>)> {
     let bends: Vec<_> = arm
         .segments
         .iter()
-        .filter_map(|s| if let SegmentKind::Bend(b) = &s.kind { Some(b) } else { None })
+        .filter_map(|s| {
+            if let SegmentKind::Bend(b) = &s.kind {
+                Some(b)
+            } else {
+                None
+            }
+        })
         .collect();
     let first = bends.first()?;
     let mut signs = Vec::new();
@@ -196,7 +223,10 @@ fn bend_plane(arm: &Arm) -> Option<(f64, Vec<(usize, f64)>)> {
         };
         signs.push((b.joint, sign));
     }
-    Some((arm.base_angle_rad + first.bend_toward_rad - std::f64::consts::FRAC_PI_2, signs))
+    Some((
+        arm.base_angle_rad + first.bend_toward_rad - std::f64::consts::FRAC_PI_2,
+        signs,
+    ))
 }
 
 fn wrap(a: f64) -> f64 {
@@ -218,7 +248,9 @@ pub fn recover_joints(arm: &Arm, q: &[f64], model: &Isometry3<f64>, tracked: &Is
             out.values[k] = Some(q[k] + (tracked.translation.z - model.translation.z));
         }
     }
-    let Some((psi, signs)) = bend_plane(arm) else { return out };
+    let Some((psi, signs)) = bend_plane(arm) else {
+        return out;
+    };
     let r = tracked.rotation.to_rotation_matrix();
     let m = r.matrix();
     let rotation_joint = arm.joints.iter().position(|j| j.kind == JointKind::Rotation);
@@ -236,7 +268,10 @@ pub fn recover_joints(arm: &Arm, q: &[f64], model: &Isometry3<f64>, tracked: &Is
         }
     } else {
         // Nearly straight: only a + c = ψ + θ_r − ψ is defined.
-        (m[(1, 0)].atan2(m[(0, 0)]) + psi, if model_b >= 0.0 { b_abs } else { -b_abs })
+        (
+            m[(1, 0)].atan2(m[(0, 0)]) + psi,
+            if model_b >= 0.0 { b_abs } else { -b_abs },
+        )
     };
     if let Some(i) = rotation_joint.filter(|&i| i < 8) {
         out.values[i] = Some(q[i] + wrap(a - model_a));

@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 
 use cannula_model::Robot;
 use cannula_schema::{
-    JointState, LogMetadata, LogReader, PoseStamped, ReadReport, RosMessage, TfMessage, decode, joint_name, topics,
+    JointState, LogMetadata, LogReader, PoseStamped, ReadReport, RosMessage, TfMessage, decode, decode_joint_positions,
+    joint_name, topics,
 };
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use polars::prelude::{Column, DataFrame, NamedFrom, PolarsError, Series};
@@ -99,13 +100,16 @@ fn iso_from_pose(p: &cannula_schema::Pose) -> Option<Isometry3<f64>> {
     ))
 }
 
-/// Sorts samples by stamp (stable), keeping `rest` in step.
-fn sort_by_stamp<T>(t: &mut Vec<i64>, rest: &mut Vec<T>) {
+/// The (stable) order that sorts `t`.
+fn stamp_order(t: &[i64]) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..t.len()).collect();
     idx.sort_by_key(|&i| t[i]);
-    let mut taken: Vec<Option<T>> = rest.drain(..).map(Some).collect();
-    *rest = idx.iter().filter_map(|&i| taken[i].take()).collect();
-    *t = idx.iter().map(|&i| t[i]).collect();
+    idx
+}
+
+/// Reorders `v` by `order`.
+fn permute<T: Clone>(order: &[usize], v: &mut Vec<T>) {
+    *v = order.iter().map(|&i| v[i].clone()).collect();
 }
 
 /// Reads a log into samples.
@@ -129,12 +133,21 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
         }
         .to_owned()
     });
-    let tip_topic = options.tip_topic.clone().unwrap_or_else(|| topics::TIP_IN_REFERENCE.to_owned());
+    let tip_topic = options
+        .tip_topic
+        .clone()
+        .unwrap_or_else(|| topics::TIP_IN_REFERENCE.to_owned());
     // The names to look for in the JointState messages, per joint of the arm.
     let wanted: Vec<String> = arm
         .joints
         .iter()
-        .map(|j| options.joint_names.get(&j.name).cloned().unwrap_or_else(|| joint_name(arm_index, &j.name)))
+        .map(|j| {
+            options
+                .joint_names
+                .get(&j.name)
+                .cloned()
+                .unwrap_or_else(|| joint_name(arm_index, &j.name))
+        })
         .collect();
     for key in options.joint_names.keys() {
         if arm.joint_index(key).is_none() {
@@ -171,13 +184,16 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
     };
     let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
     let mut names_in_log: Option<Vec<String>> = None;
+    let mut names_digest: Option<u64> = None;
     let mut name_index: Vec<Option<usize>> = Vec::new();
     let mut all_index: Vec<Vec<Option<usize>>> = Vec::new();
     let mut decode_errors: BTreeMap<String, (u64, String)> = BTreeMap::new();
     let mut first_log_ns: Option<i64> = None;
     let report = reader.for_each_message(|m| {
         first_log_ns.get_or_insert(m.log_time_ns);
-        seen_topics.entry(m.topic.to_owned()).or_insert_with(|| m.schema_name.to_owned());
+        seen_topics
+            .entry(m.topic.to_owned())
+            .or_insert_with(|| m.schema_name.to_owned());
         let mut fail = |e: String| {
             let entry = decode_errors.entry(m.topic.to_owned()).or_insert((0, e));
             entry.0 += 1;
@@ -186,36 +202,46 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
             if m.schema_name != JointState::TYPE_NAME {
                 return;
             }
-            match decode::<JointState>(m.data) {
-                Ok(js) => {
-                    if names_in_log.as_ref() != Some(&js.name) {
-                        name_index = wanted.iter().map(|w| js.name.iter().position(|n| n == w)).collect();
-                        all_index = all_names
+            let js = match decode_joint_positions(m.data) {
+                Ok(js) => js,
+                Err(e) => return fail(e.to_string()),
+            };
+            if names_digest != Some(js.names_digest) {
+                // The names changed (or this is the first message): read them.
+                let full = match decode::<JointState>(m.data) {
+                    Ok(full) => full,
+                    Err(e) => return fail(e.to_string()),
+                };
+                name_index = wanted.iter().map(|w| full.name.iter().position(|n| n == w)).collect();
+                all_index = all_names
+                    .iter()
+                    .map(|arm_names| {
+                        arm_names
                             .iter()
-                            .map(|arm_names| arm_names.iter().map(|w| js.name.iter().position(|n| n == w)).collect())
-                            .collect();
-                        names_in_log = Some(js.name.clone());
-                    }
-                    if name_index.iter().any(|i| i.is_none()) {
-                        return;
-                    }
-                    let get = |i: usize| js.position.get(i).copied().filter(|v| v.is_finite());
-                    let q: Option<Vec<f64>> = name_index.iter().map(|i| i.and_then(get)).collect();
-                    let Some(q) = q else {
-                        fail("a joint position is missing or not finite".to_owned());
-                        return;
-                    };
-                    data.joint_t_ns.push(stamp_or(m.log_time_ns, js.header.stamp.as_nanos()));
-                    data.joint_log_t_ns.push(m.log_time_ns);
-                    data.joint_q.push(q);
-                    let all: Vec<Vec<f64>> = all_index
-                        .iter()
-                        .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
-                        .collect();
-                    data.all_arms_q.push(all);
-                }
-                Err(e) => fail(e.to_string()),
+                            .map(|w| full.name.iter().position(|n| n == w))
+                            .collect()
+                    })
+                    .collect();
+                names_digest = Some(js.names_digest);
+                names_in_log = Some(full.name);
             }
+            if name_index.iter().any(|i| i.is_none()) {
+                return;
+            }
+            let get = |i: usize| js.position.get(i).copied().filter(|v| v.is_finite());
+            let q: Option<Vec<f64>> = name_index.iter().map(|i| i.and_then(get)).collect();
+            let Some(q) = q else {
+                fail("a joint position is missing or not finite".to_owned());
+                return;
+            };
+            data.joint_t_ns.push(stamp_or(m.log_time_ns, js.stamp.as_nanos()));
+            data.joint_log_t_ns.push(m.log_time_ns);
+            data.joint_q.push(q);
+            let all: Vec<Vec<f64>> = all_index
+                .iter()
+                .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
+                .collect();
+            data.all_arms_q.push(all);
         } else if m.topic == tip_topic {
             if m.schema_name != PoseStamped::TYPE_NAME {
                 return;
@@ -237,7 +263,11 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
                     for t in tf.transforms {
                         let tr = &t.transform;
                         let pose = cannula_schema::Pose {
-                            position: cannula_schema::Point { x: tr.translation.x, y: tr.translation.y, z: tr.translation.z },
+                            position: cannula_schema::Point {
+                                x: tr.translation.x,
+                                y: tr.translation.y,
+                                z: tr.translation.z,
+                            },
                             orientation: tr.rotation,
                         };
                         let Some(iso) = iso_from_pose(&pose) else { continue };
@@ -270,7 +300,12 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
             });
         }
         Some(s) if s != JointState::TYPE_NAME => {
-            return Err(AnalyzeError::WrongType { path: path.to_owned(), topic: joints_topic, found: s, expected: JointState::TYPE_NAME });
+            return Err(AnalyzeError::WrongType {
+                path: path.to_owned(),
+                topic: joints_topic,
+                found: s,
+                expected: JointState::TYPE_NAME,
+            });
         }
         Some(_) => {}
     }
@@ -284,14 +319,22 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
             });
         }
         Some(s) if s != PoseStamped::TYPE_NAME => {
-            return Err(AnalyzeError::WrongType { path: path.to_owned(), topic: tip_topic, found: s, expected: PoseStamped::TYPE_NAME });
+            return Err(AnalyzeError::WrongType {
+                path: path.to_owned(),
+                topic: tip_topic,
+                found: s,
+                expected: PoseStamped::TYPE_NAME,
+            });
         }
         Some(_) => {}
     }
     if data.joint_q.is_empty() {
         let have = names_in_log.unwrap_or_default();
-        let missing: Vec<&str> =
-            wanted.iter().filter(|w| !have.contains(w)).map(|s| s.as_str()).collect();
+        let missing: Vec<&str> = wanted
+            .iter()
+            .filter(|w| !have.contains(w))
+            .map(|s| s.as_str())
+            .collect();
         return Err(AnalyzeError::JointNames {
             path: path.to_owned(),
             topic: joints_topic,
@@ -300,34 +343,35 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
         });
     }
     if data.tip_t_ns.is_empty() {
-        return Err(AnalyzeError::NoSamples { path: path.to_owned(), topic: tip_topic });
+        return Err(AnalyzeError::NoSamples {
+            path: path.to_owned(),
+            topic: tip_topic,
+        });
     }
     for (topic, (n, first)) in &decode_errors {
         data.skipped_messages += n;
-        data.warnings.push(format!("{n} messages on {topic} could not be decoded and were skipped (first: {first})"));
+        data.warnings.push(format!(
+            "{n} messages on {topic} could not be decoded and were skipped (first: {first})"
+        ));
     }
     if !data.joint_t_ns.is_sorted() {
-        let mut t = std::mem::take(&mut data.joint_t_ns);
-        let mut rows: Vec<(i64, (Vec<f64>, Vec<Vec<f64>>))> = data
-            .joint_log_t_ns
-            .drain(..)
-            .zip(data.joint_q.drain(..).zip(data.all_arms_q.drain(..)))
-            .collect();
-        sort_by_stamp(&mut t, &mut rows);
-        data.joint_t_ns = t;
-        let (log_t, rest): (Vec<i64>, Vec<_>) = rows.into_iter().unzip();
-        data.joint_log_t_ns = log_t;
-        (data.joint_q, data.all_arms_q) = rest.into_iter().unzip();
-        data.warnings.push(format!("joint stamps on {joints_topic} go backwards; analyzed in stamp order"));
+        let order = stamp_order(&data.joint_t_ns);
+        permute(&order, &mut data.joint_t_ns);
+        permute(&order, &mut data.joint_log_t_ns);
+        permute(&order, &mut data.joint_q);
+        permute(&order, &mut data.all_arms_q);
+        data.warnings.push(format!(
+            "joint stamps on {joints_topic} go backwards; analyzed in stamp order"
+        ));
     }
     if !data.tip_t_ns.is_sorted() {
-        let mut t = std::mem::take(&mut data.tip_t_ns);
-        let mut tips: Vec<(i64, Isometry3<f64>)> =
-            data.tip_log_t_ns.drain(..).zip(data.reference_from_tip.drain(..)).collect();
-        sort_by_stamp(&mut t, &mut tips);
-        data.tip_t_ns = t;
-        (data.tip_log_t_ns, data.reference_from_tip) = tips.into_iter().unzip();
-        data.warnings.push(format!("tip stamps on {tip_topic} go backwards; analyzed in stamp order"));
+        let order = stamp_order(&data.tip_t_ns);
+        permute(&order, &mut data.tip_t_ns);
+        permute(&order, &mut data.tip_log_t_ns);
+        permute(&order, &mut data.reference_from_tip);
+        data.warnings.push(format!(
+            "tip stamps on {tip_topic} go backwards; analyzed in stamp order"
+        ));
     }
     Ok(data)
 }
@@ -339,7 +383,10 @@ impl LogData {
         let arm = &self.robot.arms[self.arm - 1];
         let mut columns = vec![Column::new(
             "t_s".into(),
-            self.joint_t_ns.iter().map(|t| (t - self.start_ns) as f64 * 1e-9).collect::<Vec<f64>>(),
+            self.joint_t_ns
+                .iter()
+                .map(|t| (t - self.start_ns) as f64 * 1e-9)
+                .collect::<Vec<f64>>(),
         )];
         for (k, j) in arm.joints.iter().enumerate() {
             let values: Vec<f64> = self.joint_q.iter().map(|q| q[k]).collect();
@@ -354,7 +401,11 @@ impl LogData {
         let col = |name: &str, f: &dyn Fn(&Isometry3<f64>) -> f64| -> Column {
             Series::new(name.into(), self.reference_from_tip.iter().map(f).collect::<Vec<f64>>()).into()
         };
-        let t: Vec<f64> = self.tip_t_ns.iter().map(|t| (t - self.start_ns) as f64 * 1e-9).collect();
+        let t: Vec<f64> = self
+            .tip_t_ns
+            .iter()
+            .map(|t| (t - self.start_ns) as f64 * 1e-9)
+            .collect();
         DataFrame::new(
             t.len(),
             vec![

@@ -26,11 +26,28 @@ pub enum AnalyzeError {
     #[error("{path}: the log has no messages")]
     Empty { path: PathBuf },
     #[error("{path}: no {what} topic `{topic}` (the log has: {available}); name it with --{}-topic", if *what == "joint" { "joints" } else { "tip" })]
-    MissingTopic { path: PathBuf, topic: String, what: &'static str, available: String },
+    MissingTopic {
+        path: PathBuf,
+        topic: String,
+        what: &'static str,
+        available: String,
+    },
     #[error("{path}: topic `{topic}` has type {found}, expected {expected}")]
-    WrongType { path: PathBuf, topic: String, found: String, expected: &'static str },
-    #[error("{path}: joint names on {topic} do not match the robot: missing {missing}; the log has [{found}]; map them with --joint-name JOINT=NAME")]
-    JointNames { path: PathBuf, topic: String, missing: String, found: String },
+    WrongType {
+        path: PathBuf,
+        topic: String,
+        found: String,
+        expected: &'static str,
+    },
+    #[error(
+        "{path}: joint names on {topic} do not match the robot: missing {missing}; the log has [{found}]; map them with --joint-name JOINT=NAME"
+    )]
+    JointNames {
+        path: PathBuf,
+        topic: String,
+        missing: String,
+        found: String,
+    },
     #[error("{path}: no valid samples on {topic}")]
     NoSamples { path: PathBuf, topic: String },
     #[error("{path}: no tracked sample lies within the joint stream's time span")]

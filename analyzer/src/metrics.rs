@@ -2,7 +2,6 @@
 //! joint-space errors of the static models (mm, deg), for the whole log and
 //! for each protocol segment.
 
-
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
@@ -55,7 +54,12 @@ impl Stats {
         if n == 0 {
             return Stats::default();
         }
-        Stats { rmse: (sq / n as f64).sqrt(), mae: abs / n as f64, max, samples: n }
+        Stats {
+            rmse: (sq / n as f64).sqrt(),
+            mae: abs / n as f64,
+            max,
+            samples: n,
+        }
     }
 }
 
@@ -78,7 +82,9 @@ pub struct LogAnalysis {
 pub fn analyze(data: &LogData, align: Align) -> Result<LogAnalysis, AnalyzeError> {
     let association = associate(data);
     if association.t_ns.is_empty() {
-        return Err(AnalyzeError::NoOverlap { path: data.path.clone() });
+        return Err(AnalyzeError::NoOverlap {
+            path: data.path.clone(),
+        });
     }
     let base_from_reference = register(data, &association, align)?;
     let arm = &data.robot.arms[data.arm - 1];
@@ -91,7 +97,9 @@ pub fn analyze(data: &LogData, align: Align) -> Result<LogAnalysis, AnalyzeError
         tip_error_m.push(t.translation.vector - model.translation.vector);
         let rec = recover_joints(arm, &association.q[k], model, &t);
         joint_error.push(
-            (0..arm.joints.len()).map(|j| rec.values.get(j).copied().flatten().map(|v| v - association.q[k][j])).collect(),
+            (0..arm.joints.len())
+                .map(|j| rec.values.get(j).copied().flatten().map(|v| v - association.q[k][j]))
+                .collect(),
         );
         tracked.push(t);
     }
@@ -110,7 +118,9 @@ pub fn analyze(data: &LogData, align: Align) -> Result<LogAnalysis, AnalyzeError
 
 /// The display name of a log in tables: its file name.
 pub fn log_label(data: &LogData) -> String {
-    data.path.file_name().map_or_else(|| data.path.display().to_string(), |n| n.to_string_lossy().into_owned())
+    data.path
+        .file_name()
+        .map_or_else(|| data.path.display().to_string(), |n| n.to_string_lossy().into_owned())
 }
 
 fn rows(data: &LogData, a: &LogAnalysis) -> Vec<ErrorRow> {
@@ -120,7 +130,12 @@ fn rows(data: &LogData, a: &LogAnalysis) -> Vec<ErrorRow> {
     if let Some(m) = &data.metadata {
         segments.extend(m.segments.iter().map(|s| (s.name.clone(), s.start_s, s.end_s)));
     }
-    let t_rel: Vec<f64> = a.association.t_ns.iter().map(|t| (t - data.start_ns) as f64 * 1e-9).collect();
+    let t_rel: Vec<f64> = a
+        .association
+        .t_ns
+        .iter()
+        .map(|t| (t - data.start_ns) as f64 * 1e-9)
+        .collect();
     let base = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| ErrorRow {
         log: log_label(data),
         protocol: protocol.clone(),
@@ -138,7 +153,9 @@ fn rows(data: &LogData, a: &LogAnalysis) -> Vec<ErrorRow> {
     };
     let mut out = Vec::new();
     for (name, start, end) in &segments {
-        let inside: Vec<usize> = (0..t_rel.len()).filter(|&k| t_rel[k] >= *start && t_rel[k] < *end).collect();
+        let inside: Vec<usize> = (0..t_rel.len())
+            .filter(|&k| t_rel[k] >= *start && t_rel[k] < *end)
+            .collect();
         if inside.is_empty() {
             continue;
         }
@@ -146,7 +163,13 @@ fn rows(data: &LogData, a: &LogAnalysis) -> Vec<ErrorRow> {
             let s = Stats::of(inside.iter().map(|&k| a.tip_error_m[k][axis_index] * 1e3));
             out.push(base(name, "tip", axis, "mm", s));
         }
-        out.push(base(name, "tip", "norm", "mm", Stats::of(inside.iter().map(|&k| a.tip_error_m[k].norm() * 1e3))));
+        out.push(base(
+            name,
+            "tip",
+            "norm",
+            "mm",
+            Stats::of(inside.iter().map(|&k| a.tip_error_m[k].norm() * 1e3)),
+        ));
         for (j, joint) in arm.joints.iter().enumerate() {
             let values: Vec<f64> = inside.iter().filter_map(|&k| a.joint_error[k][j]).collect();
             if values.is_empty() {

@@ -36,11 +36,16 @@ fn mm(p: &Vector3<f64>) -> [f32; 3] {
 }
 
 fn err(path: &Path) -> impl Fn(String) -> RrdError + '_ {
-    move |reason| RrdError { path: path.display().to_string(), reason }
+    move |reason| RrdError {
+        path: path.display().to_string(),
+        reason,
+    }
 }
 
 fn open(path: &Path, app: &'static str) -> Result<RecordingStream, RrdError> {
-    RecordingStreamBuilder::new(app).save(path).map_err(|e| err(path)(e.to_string()))
+    RecordingStreamBuilder::new(app)
+        .save(path)
+        .map_err(|e| err(path)(e.to_string()))
 }
 
 fn frame_arrows(iso: &Isometry3<f64>, length_mm: f32) -> rerun::Arrows3D {
@@ -51,15 +56,57 @@ fn frame_arrows(iso: &Isometry3<f64>, length_mm: f32) -> rerun::Arrows3D {
     });
     rerun::Arrows3D::from_vectors(axes)
         .with_origins([o, o, o])
-        .with_colors([rerun::Color::from_rgb(230, 60, 60), rerun::Color::from_rgb(60, 200, 60), rerun::Color::from_rgb(60, 90, 230)])
+        .with_colors([
+            rerun::Color::from_rgb(230, 60, 60),
+            rerun::Color::from_rgb(60, 200, 60),
+            rerun::Color::from_rgb(60, 90, 230),
+        ])
+}
+
+/// Rows per chunk of list-valued components (line strips, arrows): `rerun rrd
+/// verify` (rerun 0.36) takes time quadratic in the rows of such a chunk, so
+/// they go out in short chunks.
+const LIST_ROWS_PER_CHUNK: usize = 64;
+/// Rows per chunk of scalars and points, which have no such cost.
+const ROWS_PER_CHUNK: usize = 4096;
+
+type Columns = Vec<rerun::SerializedComponentColumn>;
+
+/// Sends rows to `entity` in chunks of `rows_per_chunk`, with both timelines;
+/// `make(range)` builds the columns of those rows.
+fn send_rows(
+    rec: &RecordingStream,
+    entity: &str,
+    rows_per_chunk: usize,
+    log_t: &[i64],
+    device_t: &[i64],
+    make: impl Fn(std::ops::Range<usize>) -> Result<Columns, rerun::SerializationError>,
+    path: &Path,
+) -> Result<(), RrdError> {
+    let e = err(path);
+    let n = log_t.len().min(device_t.len());
+    for start in (0..n).step_by(rows_per_chunk) {
+        let range = start..(start + rows_per_chunk).min(n);
+        let times = [
+            TimeColumn::new_timestamp_nanos_since_epoch("log_time", log_t[range.clone()].iter().copied()),
+            TimeColumn::new_timestamp_nanos_since_epoch("device_time", device_t[range.clone()].iter().copied()),
+        ];
+        let columns = make(range).map_err(|x| e(x.to_string()))?;
+        rec.send_columns(entity, times, columns).map_err(|x| e(x.to_string()))?;
+    }
+    Ok(())
 }
 
 fn blueprint() -> rerun::blueprint::Blueprint {
-    use rerun::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial3DView, TextDocumentView, TimeSeriesView, Vertical};
+    use rerun::blueprint::{
+        Blueprint, ContainerLike, Horizontal, Spatial3DView, TextDocumentView, TimeSeriesView, Vertical,
+    };
     let plots: Vec<ContainerLike> = vec![
         TimeSeriesView::new("tip (mm)").with_origin("plots/tip").into(),
         TimeSeriesView::new("error (mm)").with_origin("plots/error").into(),
-        TimeSeriesView::new("joints (mm, deg)").with_origin("plots/joints").into(),
+        TimeSeriesView::new("joints (mm, deg)")
+            .with_origin("plots/joints")
+            .into(),
         TextDocumentView::new("error table").with_origin("errors/table").into(),
     ];
     Blueprint::new(Horizontal::new([
@@ -71,7 +118,13 @@ fn blueprint() -> rerun::blueprint::Blueprint {
 
 fn send_blueprint(rec: &RecordingStream, path: &Path) -> Result<(), RrdError> {
     blueprint()
-        .send(rec, rerun::blueprint::BlueprintActivation { make_active: true, make_default: true })
+        .send(
+            rec,
+            rerun::blueprint::BlueprintActivation {
+                make_active: true,
+                make_default: true,
+            },
+        )
         .map_err(|e| err(path)(e.to_string()))
 }
 
@@ -79,7 +132,6 @@ fn send_blueprint(rec: &RecordingStream, path: &Path) -> Result<(), RrdError> {
 pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str, path: &Path) -> Result<(), RrdError> {
     let e = err(path);
     let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-    let ser = |x: rerun::SerializationError| e(x.to_string());
     let rec = open(path, "cannula")?;
     send_blueprint(&rec, path)?;
     let robot = &data.robot;
@@ -91,86 +143,216 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
             .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 170, 90)]),
     ))?;
     re(rec.log_static("world/reference", &frame_arrows(&analysis.base_from_reference, 10.0)))?;
-    re(rec.log_static("errors/table", &rerun::TextDocument::new(table_markdown).with_media_type(rerun::MediaType::markdown())))?;
+    re(rec.log_static(
+        "errors/table",
+        &rerun::TextDocument::new(table_markdown).with_media_type(rerun::MediaType::markdown()),
+    ))?;
+    let axis_colors = [
+        rerun::Color::from_rgb(230, 60, 60),
+        rerun::Color::from_rgb(60, 200, 60),
+        rerun::Color::from_rgb(60, 90, 230),
+    ];
+    let scalars = |values: Vec<f64>| {
+        move |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+            Ok(rerun::Scalars::new(values[r].iter().copied())
+                .columns_of_unit_batches()?
+                .collect())
+        }
+    };
 
     // Joint-rate entities: every arm's backbone and every joint's value.
-    let jt: Vec<i64> = data.joint_t_ns.clone();
-    let joint_cols = || {
-        [
-            TimeColumn::new_timestamp_nanos_since_epoch("log_time", data.joint_log_t_ns.iter().copied()),
-            TimeColumn::new_timestamp_nanos_since_epoch("device_time", jt.iter().copied()),
-        ]
-    };
+    let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
     for arm in &robot.arms {
         let a = arm.index - 1;
         let kin = arm.kinematics();
         let strips: Vec<Vec<[f32; 3]>> = data
             .all_arms_q
             .iter()
-            .map(|all| kin.backbone(&all[a], SAMPLES_PER_BEND).iter().map(|p| mm(&p.coords)).collect())
+            .map(|all| {
+                kin.backbone(&all[a], SAMPLES_PER_BEND)
+                    .iter()
+                    .map(|p| mm(&p.coords))
+                    .collect()
+            })
             .collect();
-        let color = [rerun::Color::from_rgb(240, 180, 60), rerun::Color::from_rgb(90, 170, 240), rerun::Color::from_rgb(150, 220, 120)][a % 3];
-        re(rec.log_static(format!("world/arm{}/backbone", arm.index), &rerun::LineStrips3D::update_fields().with_radii([0.965f32]).with_colors([color])))?;
-        let cols = rerun::LineStrips3D::update_fields().with_strips(strips).columns_of_unit_batches().map_err(ser)?;
-        re(rec.send_columns(format!("world/arm{}/backbone", arm.index), joint_cols(), cols))?;
+        let color = ARM_COLORS[a % ARM_COLORS.len()];
+        let entity = format!("world/arm{}/backbone", arm.index);
+        re(rec.log_static(
+            entity.as_str(),
+            &rerun::LineStrips3D::update_fields()
+                .with_radii([0.965f32])
+                .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
+        ))?;
+        send_rows(
+            &rec,
+            &entity,
+            LIST_ROWS_PER_CHUNK,
+            jl,
+            jd,
+            |r| {
+                Ok(rerun::LineStrips3D::update_fields()
+                    .with_strips(strips[r].to_vec())
+                    .columns_of_unit_batches()?
+                    .collect())
+            },
+            path,
+        )?;
         for (k, joint) in arm.joints.iter().enumerate() {
-            let values: Vec<f64> = data.all_arms_q.iter().map(|all| joint.kind.to_display(all[a][k])).collect();
-            let cols = rerun::Scalars::new(values).columns_of_unit_batches().map_err(ser)?;
-            re(rec.send_columns(format!("plots/joints/arm{}/{}", arm.index, joint.name), joint_cols(), cols))?;
+            let values: Vec<f64> = data
+                .all_arms_q
+                .iter()
+                .map(|all| joint.kind.to_display(all[a][k]))
+                .collect();
+            let entity = format!(
+                "plots/joints/arm{}/{}_{}",
+                arm.index,
+                joint.name,
+                joint.kind.display_unit()
+            );
+            send_rows(&rec, &entity, ROWS_PER_CHUNK, jl, jd, scalars(values), path)?;
         }
     }
 
     // Tracker-rate entities.
     let assoc = &analysis.association;
-    let tip_cols = || {
-        [
-            TimeColumn::new_timestamp_nanos_since_epoch("log_time", assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i])),
-            TimeColumn::new_timestamp_nanos_since_epoch("device_time", assoc.t_ns.iter().copied()),
-        ]
-    };
-    let tracked: Vec<[f32; 3]> = analysis.base_from_tip_tracked.iter().map(|g| mm(&g.translation.vector)).collect();
-    let model: Vec<[f32; 3]> = assoc.base_from_tip_model.iter().map(|g| mm(&g.translation.vector)).collect();
-    re(rec.log_static("world/tip/tracked_path", &rerun::LineStrips3D::new([tracked.clone()]).with_radii([0.05f32]).with_colors([rerun::Color::from_rgb(255, 80, 80)])))?;
-    re(rec.log_static("world/tip/model_path", &rerun::LineStrips3D::new([model.clone()]).with_radii([0.05f32]).with_colors([rerun::Color::from_rgb(80, 220, 255)])))?;
-    re(rec.log_static("world/tip/tracked", &rerun::Points3D::update_fields().with_radii([0.25f32]).with_colors([rerun::Color::from_rgb(255, 80, 80)])))?;
-    re(rec.log_static("world/tip/model", &rerun::Points3D::update_fields().with_radii([0.25f32]).with_colors([rerun::Color::from_rgb(80, 220, 255)])))?;
-    re(rec.send_columns("world/tip/tracked", tip_cols(), rerun::Points3D::update_fields().with_positions(tracked.clone()).columns_of_unit_batches().map_err(ser)?))?;
-    re(rec.send_columns("world/tip/model", tip_cols(), rerun::Points3D::update_fields().with_positions(model.clone()).columns_of_unit_batches().map_err(ser)?))?;
-    let segments: Vec<Vec<[f32; 3]>> = model.iter().zip(&tracked).map(|(m, t)| vec![*m, *t]).collect();
-    re(rec.log_static("world/tip/error", &rerun::LineStrips3D::update_fields().with_radii([0.08f32]).with_colors([rerun::Color::from_rgb(255, 255, 255)])))?;
-    re(rec.send_columns("world/tip/error", tip_cols(), rerun::LineStrips3D::update_fields().with_strips(segments).columns_of_unit_batches().map_err(ser)?))?;
-    // The modelled tip frame of the analyzed arm, as three arrows per sample.
-    let axes: Vec<[f32; 3]> = assoc
+    let tl: Vec<i64> = assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i]).collect();
+    let td = &assoc.t_ns;
+    let tracked: Vec<[f32; 3]> = analysis
+        .base_from_tip_tracked
+        .iter()
+        .map(|g| mm(&g.translation.vector))
+        .collect();
+    let model: Vec<[f32; 3]> = assoc
         .base_from_tip_model
         .iter()
-        .flat_map(|g| [Vector3::x(), Vector3::y(), Vector3::z()].map(|a| {
-            let v = g.rotation * a * 3.0;
-            [v.x as f32, v.y as f32, v.z as f32]
-        }))
+        .map(|g| mm(&g.translation.vector))
         .collect();
-    let origins: Vec<[f32; 3]> = model.iter().flat_map(|m| [*m, *m, *m]).collect();
+    let red = rerun::Color::from_rgb(255, 80, 80);
+    let cyan = rerun::Color::from_rgb(80, 220, 255);
+    re(rec.log_static(
+        "world/tip/tracked_path",
+        &rerun::LineStrips3D::new([tracked.clone()])
+            .with_radii([0.05f32])
+            .with_colors([red]),
+    ))?;
+    re(rec.log_static(
+        "world/tip/model_path",
+        &rerun::LineStrips3D::new([model.clone()])
+            .with_radii([0.05f32])
+            .with_colors([cyan]),
+    ))?;
+    for (name, points, color) in [("tracked", &tracked, red), ("model", &model, cyan)] {
+        let entity = format!("world/tip/{name}");
+        re(rec.log_static(
+            entity.as_str(),
+            &rerun::Points3D::update_fields()
+                .with_radii([0.25f32])
+                .with_colors([color]),
+        ))?;
+        send_rows(
+            &rec,
+            &entity,
+            ROWS_PER_CHUNK,
+            &tl,
+            td,
+            |r| {
+                Ok(rerun::Points3D::update_fields()
+                    .with_positions(points[r].to_vec())
+                    .columns_of_unit_batches()?
+                    .collect())
+            },
+            path,
+        )?;
+    }
+    re(rec.log_static(
+        "world/tip/error",
+        &rerun::LineStrips3D::update_fields()
+            .with_radii([0.08f32])
+            .with_colors([rerun::Color::from_rgb(255, 255, 255)]),
+    ))?;
+    send_rows(
+        &rec,
+        "world/tip/error",
+        LIST_ROWS_PER_CHUNK,
+        &tl,
+        td,
+        |r| {
+            let segments: Vec<[[f32; 3]; 2]> = r.map(|k| [model[k], tracked[k]]).collect();
+            Ok(rerun::LineStrips3D::update_fields()
+                .with_strips(segments)
+                .columns_of_unit_batches()?
+                .collect())
+        },
+        path,
+    )?;
+    // The modelled tip frame of the analyzed arm: three arrows per sample.
     let frame_entity = format!("world/arm{}/tip_frame", data.arm);
-    re(rec.log_static(frame_entity.as_str(), &rerun::Arrows3D::update_fields().with_colors([rerun::Color::from_rgb(230, 60, 60), rerun::Color::from_rgb(60, 200, 60), rerun::Color::from_rgb(60, 90, 230)])))?;
-    let cols = rerun::Arrows3D::update_fields()
-        .with_vectors(axes)
-        .with_origins(origins)
-        .columns(std::iter::repeat_n(3, model.len()))
-        .map_err(ser)?;
-    re(rec.send_columns(frame_entity.as_str(), tip_cols(), cols))?;
+    re(rec.log_static(
+        frame_entity.as_str(),
+        &rerun::Arrows3D::update_fields().with_colors(axis_colors),
+    ))?;
+    send_rows(
+        &rec,
+        &frame_entity,
+        LIST_ROWS_PER_CHUNK,
+        &tl,
+        td,
+        |r| {
+            let n = r.len();
+            let mut vectors = Vec::with_capacity(3 * n);
+            let mut origins = Vec::with_capacity(3 * n);
+            for k in r {
+                let g = &assoc.base_from_tip_model[k];
+                for a in [Vector3::x(), Vector3::y(), Vector3::z()] {
+                    let v = g.rotation * a * 3.0;
+                    vectors.push([v.x as f32, v.y as f32, v.z as f32]);
+                    origins.push(model[k]);
+                }
+            }
+            Ok(rerun::Arrows3D::update_fields()
+                .with_vectors(vectors)
+                .with_origins(origins)
+                .columns(std::iter::repeat_n(3, n))?
+                .collect())
+        },
+        path,
+    )?;
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-        let send = |entity: String, values: Vec<f64>| -> Result<(), RrdError> {
-            let cols = rerun::Scalars::new(values).columns_of_unit_batches().map_err(ser)?;
-            re(rec.send_columns(entity, tip_cols(), cols))
-        };
-        send(format!("plots/tip/{axis}/tracked"), tracked.iter().map(|p| p[i] as f64).collect())?;
-        send(format!("plots/tip/{axis}/model"), model.iter().map(|p| p[i] as f64).collect())?;
-        send(format!("plots/error/{axis}"), analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect())?;
+        send_rows(
+            &rec,
+            &format!("plots/tip/{axis}/tracked"),
+            ROWS_PER_CHUNK,
+            &tl,
+            td,
+            scalars(tracked.iter().map(|p| p[i] as f64).collect()),
+            path,
+        )?;
+        send_rows(
+            &rec,
+            &format!("plots/tip/{axis}/model"),
+            ROWS_PER_CHUNK,
+            &tl,
+            td,
+            scalars(model.iter().map(|p| p[i] as f64).collect()),
+            path,
+        )?;
+        send_rows(
+            &rec,
+            &format!("plots/error/{axis}"),
+            ROWS_PER_CHUNK,
+            &tl,
+            td,
+            scalars(analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect()),
+            path,
+        )?;
     }
     let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
-    re(rec.send_columns("plots/error/norm", tip_cols(), rerun::Scalars::new(norms).columns_of_unit_batches().map_err(ser)?))?;
+    send_rows(&rec, "plots/error/norm", ROWS_PER_CHUNK, &tl, td, scalars(norms), path)?;
     rec.flush_blocking().map_err(|x| e(x.to_string()))?;
     Ok(())
 }
+
+const ARM_COLORS: [[u8; 3]; 3] = [[240, 180, 60], [90, 170, 240], [150, 220, 120]];
 
 /// Writes the reachable workspace of every arm as a point cloud (the paper's Fig. 5).
 pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path) -> Result<usize, RrdError> {
@@ -178,7 +360,11 @@ pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path)
     let rec = open(path, "cannula-workspace")?;
     let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
     re(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
-    let colors = [rerun::Color::from_rgb(240, 180, 60), rerun::Color::from_rgb(90, 170, 240), rerun::Color::from_rgb(150, 220, 120)];
+    let colors = [
+        rerun::Color::from_rgb(240, 180, 60),
+        rerun::Color::from_rgb(90, 170, 240),
+        rerun::Color::from_rgb(150, 220, 120),
+    ];
     let mut total = 0;
     for arm in &robot.arms {
         let mut points: Vec<[f32; 3]> = Vec::new();
@@ -186,9 +372,13 @@ pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path)
         total += points.len();
         re(rec.log_static(
             format!("world/arm{}/workspace", arm.index),
-            &rerun::Points3D::new(points).with_radii([0.15f32]).with_colors([colors[(arm.index - 1) % 3]]),
+            &rerun::Points3D::new(points)
+                .with_radii([0.15f32])
+                .with_colors([colors[(arm.index - 1) % 3]]),
         ))?;
-        let home = arm.kinematics().backbone(&vec![0.0; arm.joints.len()], SAMPLES_PER_BEND);
+        let home = arm
+            .kinematics()
+            .backbone(&vec![0.0; arm.joints.len()], SAMPLES_PER_BEND);
         re(rec.log_static(
             format!("world/arm{}/home", arm.index),
             &rerun::LineStrips3D::new([home.iter().map(|p| mm(&p.coords)).collect::<Vec<_>>()]).with_radii([0.965f32]),

@@ -64,11 +64,16 @@ pub fn write(rows: &[ErrorRow], format: Format, out: &mut dyn Write) -> anyhow_l
 
 /// The person-readable table; registration and joint source in the header.
 fn write_text(rows: &[ErrorRow], markdown: bool, out: &mut dyn Write) -> std::io::Result<()> {
-    let mut settings: Vec<String> = rows.iter().map(|r| format!("align {}, joints {}", r.align, r.joints)).collect();
+    let mut settings: Vec<String> = rows
+        .iter()
+        .map(|r| format!("align {}, joints {}", r.align, r.joints))
+        .collect();
     settings.dedup();
     settings.sort();
     settings.dedup();
-    let head = ["log", "protocol", "segment", "arm", "kind", "axis", "unit", "RMSE", "MAE", "max", "samples"];
+    let head = [
+        "log", "protocol", "segment", "arm", "kind", "axis", "unit", "RMSE", "MAE", "max", "samples",
+    ];
     let cells: Vec<[String; 11]> = rows
         .iter()
         .map(|r| {
@@ -98,20 +103,47 @@ fn write_text(rows: &[ErrorRow], markdown: bool, out: &mut dyn Write) -> std::io
         let parts: Vec<String> = row
             .iter()
             .enumerate()
-            .map(|(i, c)| if numeric(i) { format!("{c:>w$}", w = width[i]) } else { format!("{c:<w$}", w = width[i]) })
+            .map(|(i, c)| {
+                if numeric(i) {
+                    format!("{c:>w$}", w = width[i])
+                } else {
+                    format!("{c:<w$}", w = width[i])
+                }
+            })
             .collect();
-        if markdown { writeln!(out, "| {} |", parts.join(" | ")) } else { writeln!(out, "{}", parts.join("  ").trim_end()) }
+        if markdown {
+            writeln!(out, "| {} |", parts.join(" | "))
+        } else {
+            writeln!(out, "{}", parts.join("  ").trim_end())
+        }
     };
     if markdown {
-        writeln!(out, "Tip errors in mm, joint errors in mm (insertion) or deg; {}.", settings.join("; "))?;
+        writeln!(
+            out,
+            "Tip errors in mm, joint errors in mm (insertion) or deg; {}.",
+            settings.join("; ")
+        )?;
         writeln!(out)?;
     } else {
-        writeln!(out, "errors: tip in mm, joints in mm (insertion) or deg; {}", settings.join("; "))?;
+        writeln!(
+            out,
+            "errors: tip in mm, joints in mm (insertion) or deg; {}",
+            settings.join("; ")
+        )?;
     }
     line(out, &head.map(str::to_owned))?;
     if markdown {
-        let rule: Vec<String> =
-            width.iter().enumerate().map(|(i, w)| if numeric(i) { format!("{}:", "-".repeat(w - 1)) } else { "-".repeat(*w) }).collect();
+        let rule: Vec<String> = width
+            .iter()
+            .enumerate()
+            .map(|(i, w)| {
+                if numeric(i) {
+                    format!("{}:", "-".repeat(w - 1))
+                } else {
+                    "-".repeat(*w)
+                }
+            })
+            .collect();
         writeln!(out, "| {} |", rule.join(" | "))?;
     }
     for row in &cells {

@@ -62,6 +62,17 @@ pub fn chord_minus_length(length: f64, theta: f64) -> f64 {
     }
 }
 
+/// Offsets (along the tilt direction, along the start tangent) of the end of
+/// a constant-curvature arc of length `length` bent by `theta`.
+fn arc_offsets(length: f64, theta: f64) -> (f64, f64) {
+    if theta.abs() < 1e-9 {
+        return (length * theta / 2.0, length);
+    }
+    let r = length / theta;
+    // 1 − cos θ = 2 sin²(θ/2) keeps its digits for small θ.
+    (2.0 * r * (theta / 2.0).sin().powi(2), r * theta.sin())
+}
+
 /// Precomputed revolute twist for a fast exponential.
 #[derive(Debug, Clone, Copy)]
 struct Revolute {
@@ -87,6 +98,9 @@ impl Revolute {
     }
 }
 
+// The steps sit in one Vec walked on every FK call: keeping them inline (no Box)
+// is worth the size difference.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 enum Step {
     Insertion { joint: usize, direction: Vector3<f64> },
@@ -230,44 +244,41 @@ impl ArmKinematics {
         let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
         let home_point = |z: f64| Point3::new(self.base_m.x, self.base_m.y, z);
         let mut g = Isometry3::identity();
-        let mut points = vec![];
+        let mut points = Vec::with_capacity(4 + self.steps.len() * (samples_per_bend + 1));
         let mut started = false;
-        let mut push_start = |g: &Isometry3<f64>, points: &mut Vec<Point3<f64>>, z: f64| {
-            if !started {
+        for step in &self.steps {
+            let start_z = match step {
+                Step::Bend(b) => Some(b.start_z_m),
+                Step::Straight { end_z_m } => Some(*end_z_m),
+                _ => None,
+            };
+            if let (Some(z), false) = (start_z, started) {
                 points.push(g * home_point(0.0));
                 points.push(g * home_point(z));
                 started = true;
             }
-        };
-        for step in &self.steps {
             match step {
                 Step::Insertion { joint, direction } => {
-                    g *= Twist::prismatic(*direction).exp(get(*joint));
+                    g.translation.vector += g.rotation * (direction * get(*joint));
                 }
-                Step::Rotation { joint, twist, .. } => g *= twist.exp(get(*joint)),
+                Step::Rotation { joint, fast, .. } => g *= fast.exp(get(*joint)),
                 Step::Bend(b) => {
-                    push_start(&g, &mut points, b.start_z_m);
                     let theta = get(b.joint);
+                    // At home the arc lies in the plane of z and the tilt
+                    // direction d = ω × z; the joints before it move it by g.
+                    let tilt = b.axis.cross(&Vector3::z());
+                    let start = home_point(b.start_z_m);
                     let n = samples_per_bend.max(1);
                     for k in 1..=n {
                         let s = k as f64 / n as f64;
-                        let (len, th) = (b.length_m * s, theta * s);
-                        let end = Twist::revolute(b.axis, self.base_m + Vector3::z() * (b.start_z_m + len));
-                        let partial = g
-                            * b.twists[0].exp(th / 2.0)
-                            * b.twists[1].exp(chord_minus_length(len, th))
-                            * end.exp(th / 2.0);
-                        points.push(partial * home_point(b.start_z_m + len));
+                        let (u, w) = arc_offsets(b.length_m * s, theta * s);
+                        points.push(g * (start + tilt * u + Vector3::z() * w));
                     }
-                    g = g
-                        * b.twists[0].exp(theta / 2.0)
-                        * b.twists[1].exp(chord_minus_length(b.length_m, theta))
-                        * b.twists[2].exp(theta / 2.0);
+                    let mut m = b.first.exp(theta / 2.0);
+                    m.translation.vector += m.rotation * (b.chord_direction * chord_minus_length(b.length_m, theta));
+                    g = g * m * b.second.exp(theta / 2.0);
                 }
-                Step::Straight { end_z_m } => {
-                    push_start(&g, &mut points, *end_z_m);
-                    points.push(g * home_point(*end_z_m));
-                }
+                Step::Straight { end_z_m } => points.push(g * home_point(*end_z_m)),
             }
         }
         points.dedup_by(|a, b| (*a - *b).norm() < 1e-15);

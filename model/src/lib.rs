@@ -19,6 +19,6 @@ pub use actuation::{ActuationChain, ActuationError, NotchGeometry, Play, Transmi
 pub use kinematics::{ArmKinematics, Twist, chord_minus_length};
 pub use robot::{
     Arm, BendSection, DEFAULT_ROBOT_TOML, Joint, JointKind, ModelError, Robot, RobotFileError, Segment, SegmentKind,
-    Tool,
+    Tool, toml_error_key,
 };
 pub use workspace::{ArmExtents, WorkspaceExtents, WorkspaceSampling, for_each_sample, workspace_extents};

@@ -322,7 +322,11 @@ impl Robot {
         let ctx = Ctx { text, source_name };
         let raw: RawRobot = toml::from_str(text).map_err(|e| {
             let span = e.span().unwrap_or(0..0);
-            ctx.error_at(span, &key_of_toml_error(text, e.message()), e.message())
+            ctx.error_at(
+                span.clone(),
+                &toml_error_key(text, span.start, e.message()),
+                e.message(),
+            )
         })?;
         build(&ctx, raw)
     }
@@ -472,8 +476,9 @@ fn line_column(text: &str, offset: usize) -> (usize, usize) {
     (line, offset - line_start + 1)
 }
 
-/// Pulls the key out of a toml/serde message such as "unknown field `foo`, ...".
-fn key_of_toml_error(_text: &str, message: &str) -> String {
+/// The key a TOML parse error is about: named in the message ("unknown field
+/// `foo`"), else the key on the line where the error is, else `file`.
+pub fn toml_error_key(text: &str, span_start: usize, message: &str) -> String {
     for marker in [
         "unknown field `",
         "missing field `",
@@ -486,7 +491,16 @@ fn key_of_toml_error(_text: &str, message: &str) -> String {
             return key.to_owned();
         }
     }
-    "file".to_owned()
+    let offset = span_start.min(text.len());
+    let line_start = text.as_bytes()[..offset]
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .map_or(0, |p| p + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    match line.split_once('=') {
+        Some((key, _)) if !key.trim().is_empty() && !key.contains(['{', '[']) => key.trim().to_owned(),
+        _ => "file".to_owned(),
+    }
 }
 
 fn build(ctx: &Ctx<'_>, raw: RawRobot) -> Result<Robot, RobotFileError> {

@@ -75,7 +75,12 @@ fn pose_of(iso: &Isometry3<f64>) -> Pose {
     let q = iso.rotation;
     Pose {
         position: cannula_schema::Point { x: t.x, y: t.y, z: t.z },
-        orientation: cannula_schema::Quaternion { x: q.i, y: q.j, z: q.k, w: q.w },
+        orientation: cannula_schema::Quaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        },
     }
 }
 
@@ -127,23 +132,36 @@ fn record_into(
     writer.attach_robot(&robot.source_toml, start)?;
     let tf = TfMessage {
         transforms: vec![TransformStamped {
-            header: Header { stamp: time(start), frame_id: "base".to_owned() },
+            header: Header {
+                stamp: time(start),
+                frame_id: "base".to_owned(),
+            },
             child_frame_id: "reference".to_owned(),
             transform: {
                 let p = pose_of(&options.twin.base_from_reference);
                 cannula_schema::Transform {
-                    translation: cannula_schema::Vector3 { x: p.position.x, y: p.position.y, z: p.position.z },
+                    translation: cannula_schema::Vector3 {
+                        x: p.position.x,
+                        y: p.position.y,
+                        z: p.position.z,
+                    },
                     rotation: p.orientation,
                 }
             },
         }],
     };
     writer.write(topics::TF_STATIC, start, start, &tf)?;
-    let mut summary = RecordSummary { protocol_s: protocol.duration_s, ..Default::default() };
+    let mut summary = RecordSummary {
+        protocol_s: protocol.duration_s,
+        ..Default::default()
+    };
     *summary.messages.entry(topics::TF_STATIC.to_owned()).or_default() += 1;
 
-    let names: Vec<String> =
-        robot.arms.iter().flat_map(|a| a.joints.iter().map(move |j| joint_name(a.index, &j.name))).collect();
+    let names: Vec<String> = robot
+        .arms
+        .iter()
+        .flat_map(|a| a.joints.iter().map(move |j| joint_name(a.index, &j.name)))
+        .collect();
     let wall_start = Instant::now();
     let mut last_progress = -1.0;
     let mut failure: Option<RecordError> = None;
@@ -177,8 +195,16 @@ fn record_into(
         let stamp = start + t_ns;
         let outcome: Result<(), WriteError> = (|| {
             match event {
-                TwinEvent::Joints { commanded, measured, counts, .. } => {
-                    let header = Header { stamp: time(stamp), frame_id: String::new() };
+                TwinEvent::Joints {
+                    commanded,
+                    measured,
+                    counts,
+                    ..
+                } => {
+                    let header = Header {
+                        stamp: time(stamp),
+                        frame_id: String::new(),
+                    };
                     let js = |position: Vec<f64>| JointState {
                         header: header.clone(),
                         name: names.clone(),
@@ -188,12 +214,27 @@ fn record_into(
                     };
                     writer.write(topics::JOINTS_COMMANDED, stamp, stamp, &js(commanded))?;
                     count(topics::JOINTS_COMMANDED, &mut summary);
-                    writer.write(topics::ENCODERS, stamp, stamp, &EncoderCounts { header: header.clone(), name: names.clone(), counts })?;
+                    writer.write(
+                        topics::ENCODERS,
+                        stamp,
+                        stamp,
+                        &EncoderCounts {
+                            header: header.clone(),
+                            name: names.clone(),
+                            counts,
+                        },
+                    )?;
                     count(topics::ENCODERS, &mut summary);
                     writer.write(topics::JOINTS_MEASURED, stamp, stamp, &js(measured))?;
                     count(topics::JOINTS_MEASURED, &mut summary);
                 }
-                TwinEvent::Tracker { latency_ns, frame_number, reference, tip, .. } => {
+                TwinEvent::Tracker {
+                    latency_ns,
+                    frame_number,
+                    reference,
+                    tip,
+                    ..
+                } => {
                     let received = stamp + latency_ns;
                     let sensor = |name: &str, handle: u8, r: &twin::SensorReading| SensorPose {
                         name: name.to_owned(),
@@ -204,7 +245,10 @@ fn record_into(
                         port_status: r.port_status,
                     };
                     let frame = TrackerFrame {
-                        header: Header { stamp: time(stamp), frame_id: "tracker".to_owned() },
+                        header: Header {
+                            stamp: time(stamp),
+                            frame_id: "tracker".to_owned(),
+                        },
                         frame_number,
                         sensors: vec![sensor("reference", 0x0A, &reference), sensor("tip", 0x0B, &tip)],
                     };
@@ -215,7 +259,10 @@ fn record_into(
                         // reference_from_tip = (tracker_from_reference)⁻¹ · tracker_from_tip
                         let reference_from_tip = reference.tracker_from_sensor.inverse() * tip.tracker_from_sensor;
                         let msg = PoseStamped {
-                            header: Header { stamp: time(stamp), frame_id: "reference".to_owned() },
+                            header: Header {
+                                stamp: time(stamp),
+                                frame_id: "reference".to_owned(),
+                            },
                             pose: pose_of(&reference_from_tip),
                         };
                         writer.write(topics::TIP_IN_REFERENCE, received, stamp, &msg)?;

@@ -36,15 +36,29 @@ pub struct Protocol {
 #[non_exhaustive]
 pub enum ProtocolError {
     #[error("{source_name}:{line}:{column}: {key}: {message}")]
-    File { source_name: String, line: usize, column: usize, key: String, message: String },
+    File {
+        source_name: String,
+        line: usize,
+        column: usize,
+        key: String,
+        message: String,
+    },
     #[error("cannot read protocol file {path}: {reason}")]
     Io { path: String, reason: String },
     #[error("unknown protocol `{name}` (built in: {available}; or give a .toml file)")]
     Unknown { name: String, available: String },
     #[error("protocol {protocol}: arm {arm} has no joint `{joint}` (it has: {available})")]
-    NoSuchJoint { protocol: String, arm: usize, joint: String, available: String },
+    NoSuchJoint {
+        protocol: String,
+        arm: usize,
+        joint: String,
+        available: String,
+    },
     #[error("protocol {protocol}: {source}")]
-    Limits { protocol: String, source: cannula_model::ModelError },
+    Limits {
+        protocol: String,
+        source: cannula_model::ModelError,
+    },
 }
 
 impl Protocol {
@@ -57,7 +71,10 @@ impl Protocol {
     /// Checks that the arm exists, has every joint named, and every waypoint
     /// is within the joint's limits.
     pub fn check(&self, robot: &Robot) -> Result<(), ProtocolError> {
-        let arm = robot.arm(self.arm).map_err(|source| ProtocolError::Limits { protocol: self.name.clone(), source })?;
+        let arm = robot.arm(self.arm).map_err(|source| ProtocolError::Limits {
+            protocol: self.name.clone(),
+            source,
+        })?;
         for (joint, points) in &self.waypoints {
             let Some(i) = arm.joint_index(joint) else {
                 return Err(ProtocolError::NoSuchJoint {
@@ -77,7 +94,10 @@ impl Protocol {
                         q[k] = q[k].clamp(j.min, j.max);
                     }
                 }
-                arm.check_limits(&q).map_err(|source| ProtocolError::Limits { protocol: self.name.clone(), source })?;
+                arm.check_limits(&q).map_err(|source| ProtocolError::Limits {
+                    protocol: self.name.clone(),
+                    source,
+                })?;
             }
         }
         Ok(())
@@ -114,7 +134,12 @@ struct Builder {
 
 impl Builder {
     fn new(joints: &[&str]) -> Builder {
-        let mut b = Builder { t: 0.0, current: BTreeMap::new(), waypoints: BTreeMap::new(), segments: Vec::new() };
+        let mut b = Builder {
+            t: 0.0,
+            current: BTreeMap::new(),
+            waypoints: BTreeMap::new(),
+            segments: Vec::new(),
+        };
         for j in joints {
             b.current.insert((*j).to_owned(), 0.0);
             b.waypoints.insert((*j).to_owned(), vec![(0.0, 0.0)]);
@@ -129,7 +154,10 @@ impl Builder {
         let start = self.t;
         for (joint, target) in moves {
             let from = self.current.get(*joint).copied().unwrap_or(0.0);
-            let w = self.waypoints.entry((*joint).to_owned()).or_insert_with(|| vec![(0.0, 0.0)]);
+            let w = self
+                .waypoints
+                .entry((*joint).to_owned())
+                .or_insert_with(|| vec![(0.0, 0.0)]);
             if w.last().is_some_and(|&(t, _)| t < start) {
                 w.push((start, from));
             }
@@ -137,7 +165,11 @@ impl Builder {
             self.current.insert((*joint).to_owned(), *target);
         }
         self.t += duration;
-        self.segments.push(Segment { name: name.to_owned(), start_s: start, end_s: self.t });
+        self.segments.push(Segment {
+            name: name.to_owned(),
+            start_s: start,
+            end_s: self.t,
+        });
     }
 
     fn segment(&mut self, name: &str, duration: f64, moves: &[(&str, f64)]) {
@@ -145,7 +177,12 @@ impl Builder {
     }
 
     fn finish(mut self, name: &str, description: &str) -> Protocol {
-        let homes: Vec<(String, f64)> = self.current.iter().filter(|(_, v)| **v != 0.0).map(|(k, _)| (k.clone(), 0.0)).collect();
+        let homes: Vec<(String, f64)> = self
+            .current
+            .iter()
+            .filter(|(_, v)| **v != 0.0)
+            .map(|(k, _)| (k.clone(), 0.0))
+            .collect();
         if !homes.is_empty() {
             let moves: Vec<(&str, f64)> = homes.iter().map(|(k, v)| (k.as_str(), *v)).collect();
             self.segment("home", 10.0, &moves);
@@ -191,14 +228,62 @@ pub fn builtin() -> Vec<Protocol> {
     let deg = f64::to_radians;
     let mm = |v: f64| v * 1e-3;
     let mut out = vec![
-        sweep("proximal-sweep", "static model: proximal 0→30°→0, four cycles", "proximal", deg(30.0), 4, 20.0),
-        sweep("distal-sweep", "static model: distal 0→60°→0, four cycles", "distal", deg(60.0), 4, 20.0),
-        sweep("rotation-sweep", "static model: rotation 0→360°→0, three cycles", "rotation", deg(360.0), 3, 40.0),
-        sweep("insertion-sweep", "static model: insertion 0→40 mm→0, three cycles", "insertion", mm(40.0), 3, 20.0),
-        steps("fk-proximal", "FK steps: proximal at 5, 15, 25°", "proximal", &[(deg(5.0), "5deg"), (deg(15.0), "15deg"), (deg(25.0), "25deg")]),
-        steps("fk-distal", "FK steps: distal at 5, 15, 25°", "distal", &[(deg(5.0), "5deg"), (deg(15.0), "15deg"), (deg(25.0), "25deg")]),
-        steps("fk-rotation", "FK steps: rotation at 5, 15, 25°", "rotation", &[(deg(5.0), "5deg"), (deg(15.0), "15deg"), (deg(25.0), "25deg")]),
-        steps("fk-insertion", "FK steps: insertion at 5, 15, 25 mm", "insertion", &[(mm(5.0), "5mm"), (mm(15.0), "15mm"), (mm(25.0), "25mm")]),
+        sweep(
+            "proximal-sweep",
+            "static model: proximal 0→30°→0, four cycles",
+            "proximal",
+            deg(30.0),
+            4,
+            20.0,
+        ),
+        sweep(
+            "distal-sweep",
+            "static model: distal 0→60°→0, four cycles",
+            "distal",
+            deg(60.0),
+            4,
+            20.0,
+        ),
+        sweep(
+            "rotation-sweep",
+            "static model: rotation 0→360°→0, three cycles",
+            "rotation",
+            deg(360.0),
+            3,
+            40.0,
+        ),
+        sweep(
+            "insertion-sweep",
+            "static model: insertion 0→40 mm→0, three cycles",
+            "insertion",
+            mm(40.0),
+            3,
+            20.0,
+        ),
+        steps(
+            "fk-proximal",
+            "FK steps: proximal at 5, 15, 25°",
+            "proximal",
+            &[(deg(5.0), "5deg"), (deg(15.0), "15deg"), (deg(25.0), "25deg")],
+        ),
+        steps(
+            "fk-distal",
+            "FK steps: distal at 5, 15, 25°",
+            "distal",
+            &[(deg(5.0), "5deg"), (deg(15.0), "15deg"), (deg(25.0), "25deg")],
+        ),
+        steps(
+            "fk-rotation",
+            "FK steps: rotation at 5, 15, 25°",
+            "rotation",
+            &[(deg(5.0), "5deg"), (deg(15.0), "15deg"), (deg(25.0), "25deg")],
+        ),
+        steps(
+            "fk-insertion",
+            "FK steps: insertion at 5, 15, 25 mm",
+            "insertion",
+            &[(mm(5.0), "5mm"), (mm(15.0), "15mm"), (mm(25.0), "25mm")],
+        ),
     ];
     // The paper's combined run: 10 mm insertion, 8° proximal, 50° distal, 90°
     // rotation, applied in turn, 620 s in all.
@@ -211,13 +296,32 @@ pub fn builtin() -> Vec<Protocol> {
         "return",
         120.0,
         60.0,
-        &[("insertion", 0.0), ("proximal", 0.0), ("distal", 0.0), ("rotation", 0.0)],
+        &[
+            ("insertion", 0.0),
+            ("proximal", 0.0),
+            ("distal", 0.0),
+            ("rotation", 0.0),
+        ],
     );
-    out.push(b.finish("combined", "the paper's 620 s combined run: 10 mm, 8°, 50°, 90° applied in turn"));
+    out.push(b.finish(
+        "combined",
+        "the paper's 620 s combined run: 10 mm, 8°, 50°, 90° applied in turn",
+    ));
     // A workspace sweep: full rotations at a few insertion and bend settings.
     let mut b = Builder::new(&JOINTS);
-    for (i, (ins, prox, dist)) in [(20.0, 0.0, 60.0), (20.0, 30.0, -75.0), (40.0, 15.0, 30.0)].iter().enumerate() {
-        b.segment(&format!("pose-{}", i + 1), 20.0, &[("insertion", mm(*ins)), ("proximal", deg(*prox)), ("distal", deg(*dist))]);
+    for (i, (ins, prox, dist)) in [(20.0, 0.0, 60.0), (20.0, 30.0, -75.0), (40.0, 15.0, 30.0)]
+        .iter()
+        .enumerate()
+    {
+        b.segment(
+            &format!("pose-{}", i + 1),
+            20.0,
+            &[
+                ("insertion", mm(*ins)),
+                ("proximal", deg(*prox)),
+                ("distal", deg(*dist)),
+            ],
+        );
         b.segment(&format!("spin-{}", i + 1), 60.0, &[("rotation", deg(360.0))]);
         b.segment(&format!("unspin-{}", i + 1), 20.0, &[("rotation", 0.0)]);
     }
@@ -233,8 +337,10 @@ pub fn resolve(name_or_path: &str) -> Result<Protocol, ProtocolError> {
     }
     let path = Path::new(name_or_path);
     if name_or_path.ends_with(".toml") || path.exists() {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ProtocolError::Io { path: name_or_path.to_owned(), reason: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ProtocolError::Io {
+            path: name_or_path.to_owned(),
+            reason: e.to_string(),
+        })?;
         return from_toml_str(&text, name_or_path);
     }
     Err(ProtocolError::Unknown {
@@ -250,10 +356,13 @@ struct RawProtocol {
     description: Option<String>,
     arm: Option<Spanned<i64>>,
     /// `<joint>_<unit>` → `[[t_s, value], ...]`, unit `mm` or `deg` (or SI `m`, `rad`).
-    joints: Spanned<BTreeMap<Spanned<String>, Spanned<Vec<Spanned<Vec<f64>>>>>>,
+    joints: Spanned<BTreeMap<Spanned<String>, Spanned<RawWaypoints>>>,
     #[serde(default)]
     segment: Vec<Spanned<RawSegment>>,
 }
+
+/// `[[t_s, value], ...]`, each waypoint with its span.
+type RawWaypoints = Vec<Spanned<Vec<f64>>>;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -281,15 +390,18 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         let before = &text.as_bytes()[..offset];
         let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
         let column = offset - before.iter().rposition(|&b| b == b'\n').map_or(0, |p| p + 1) + 1;
-        ProtocolError::File { source_name: source_name.to_owned(), line, column, key: key.to_owned(), message }
+        ProtocolError::File {
+            source_name: source_name.to_owned(),
+            line,
+            column,
+            key: key.to_owned(),
+            message,
+        }
     };
     let raw: RawProtocol = toml::from_str(text).map_err(|e| {
-        let message = e.message().to_owned();
-        let key = ["unknown field `", "missing field `"]
-            .iter()
-            .find_map(|m| message.split(m).nth(1).and_then(|r| r.split('`').next()).map(str::to_owned))
-            .unwrap_or_else(|| "file".to_owned());
-        err(e.span().unwrap_or(0..0), &key, message)
+        let span = e.span().unwrap_or(0..0);
+        let key = cannula_model::toml_error_key(text, span.start, e.message());
+        err(span, &key, e.message().to_owned())
     })?;
     let arm = match &raw.arm {
         Some(a) if *a.get_ref() >= 1 => *a.get_ref() as usize,
@@ -313,7 +425,11 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         } else if let Some(j) = k.strip_suffix("_m") {
             (j, |v| v)
         } else {
-            return Err(err(key.span(), &key_name, "must end in its unit: _mm, _deg, _m or _rad".to_owned()));
+            return Err(err(
+                key.span(),
+                &key_name,
+                "must end in its unit: _mm, _deg, _m or _rad".to_owned(),
+            ));
         };
         let mut list: Vec<(f64, f64)> = Vec::with_capacity(points.get_ref().len());
         if points.get_ref().is_empty() {
@@ -321,15 +437,27 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         }
         for p in points.get_ref() {
             let &[t, v] = p.get_ref().as_slice() else {
-                return Err(err(p.span(), &key_name, format!("each waypoint is [t_s, value], got {} numbers", p.get_ref().len())));
+                return Err(err(
+                    p.span(),
+                    &key_name,
+                    format!("each waypoint is [t_s, value], got {} numbers", p.get_ref().len()),
+                ));
             };
             if !(t.is_finite() && v.is_finite()) || t < 0.0 {
-                return Err(err(p.span(), &key_name, format!("waypoint [{t}, {v}]: time must be ≥ 0 and both finite")));
+                return Err(err(
+                    p.span(),
+                    &key_name,
+                    format!("waypoint [{t}, {v}]: time must be ≥ 0 and both finite"),
+                ));
             }
             if let Some(&(prev, _)) = list.last()
                 && t <= prev
             {
-                return Err(err(p.span(), &key_name, format!("waypoint times must increase: {t} s comes after {prev} s")));
+                return Err(err(
+                    p.span(),
+                    &key_name,
+                    format!("waypoint times must increase: {t} s comes after {prev} s"),
+                ));
             }
             list.push((t, scale(v)));
         }
@@ -343,20 +471,51 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         let s = s.get_ref();
         let (a, b) = (*s.start_s.get_ref(), *s.end_s.get_ref());
         if !(a.is_finite() && b.is_finite()) || a < 0.0 || b <= a {
-            return Err(err(s.start_s.span(), "segment.start_s", format!("segment `{}` must have 0 ≤ start_s < end_s, got {a} .. {b}", s.name.get_ref())));
+            return Err(err(
+                s.start_s.span(),
+                "segment.start_s",
+                format!(
+                    "segment `{}` must have 0 ≤ start_s < end_s, got {a} .. {b}",
+                    s.name.get_ref()
+                ),
+            ));
         }
         if b > duration + 1e-9 {
-            return Err(err(s.end_s.span(), "segment.end_s", format!("segment `{}` ends at {b} s, after the last waypoint at {duration} s", s.name.get_ref())));
+            return Err(err(
+                s.end_s.span(),
+                "segment.end_s",
+                format!(
+                    "segment `{}` ends at {b} s, after the last waypoint at {duration} s",
+                    s.name.get_ref()
+                ),
+            ));
         }
-        segments.push(Segment { name: s.name.get_ref().clone(), start_s: a, end_s: b });
+        segments.push(Segment {
+            name: s.name.get_ref().clone(),
+            start_s: a,
+            end_s: b,
+        });
     }
     if duration <= 0.0 {
-        return Err(err(raw.joints.span(), "joints", "the protocol has no duration (all waypoints at t = 0)".to_owned()));
+        return Err(err(
+            raw.joints.span(),
+            "joints",
+            "the protocol has no duration (all waypoints at t = 0)".to_owned(),
+        ));
     }
     let name = raw.name.unwrap_or_else(|| {
-        Path::new(source_name).file_stem().map_or_else(|| source_name.to_owned(), |s| s.to_string_lossy().into_owned())
+        Path::new(source_name)
+            .file_stem()
+            .map_or_else(|| source_name.to_owned(), |s| s.to_string_lossy().into_owned())
     });
-    Ok(Protocol { name, description: raw.description.unwrap_or_default(), arm, waypoints, segments, duration_s: duration })
+    Ok(Protocol {
+        name,
+        description: raw.description.unwrap_or_default(),
+        arm,
+        waypoints,
+        segments,
+        duration_s: duration,
+    })
 }
 
 #[cfg(test)]
@@ -376,7 +535,18 @@ mod tests {
         assert!((p.value("distal", 400.0) - 50f64.to_radians()).abs() < 1e-12);
         assert!((p.value("rotation", 480.0) - 90f64.to_radians()).abs() < 1e-12);
         let names: Vec<&str> = p.segments.iter().map(|s| s.name.as_str()).collect();
-        assert_eq!(names, ["rest", "insertion", "proximal", "distal", "rotation", "return", "rest-end"]);
+        assert_eq!(
+            names,
+            [
+                "rest",
+                "insertion",
+                "proximal",
+                "distal",
+                "rotation",
+                "return",
+                "rest-end"
+            ]
+        );
     }
 
     #[test]
@@ -384,7 +554,11 @@ mod tests {
         let robot = Robot::three_arm_tool();
         for p in builtin() {
             p.check(&robot).unwrap_or_else(|e| panic!("{}: {e}", p.name));
-            assert!(p.segments.first().is_some_and(|s| s.name == "rest" && s.end_s >= 5.0), "{}", p.name);
+            assert!(
+                p.segments.first().is_some_and(|s| s.name == "rest" && s.end_s >= 5.0),
+                "{}",
+                p.name
+            );
             assert!(p.segments.windows(2).all(|w| w[0].end_s == w[1].start_s), "{}", p.name);
         }
     }
@@ -399,11 +573,22 @@ mod tests {
         assert!(bad("[joints]\nproximal = [[0, 0]]\n").contains("bad.toml:2:1: joints.proximal: must end in its unit"));
         assert!(bad("[joints]\nproximal_deg = [[0, 0], [0, 1]]\n").contains("must increase"));
         assert!(bad("[joints]\nproximal_deg = [[0, 0, 3]]\n").contains("[t_s, value]"));
-        assert!(bad("colour = 1\n[joints]\nproximal_deg = [[0, 0], [1, 1]]\n").contains("bad.toml:1:1: colour: unknown field"));
-        assert!(bad("[joints]\nproximal_deg = [[0, 0], [1, 1]]\n[[segment]]\nname = \"x\"\nstart_s = 0\nend_s = 5\n").contains("after the last waypoint"));
+        assert!(
+            bad("colour = 1\n[joints]\nproximal_deg = [[0, 0], [1, 1]]\n")
+                .contains("bad.toml:1:1: colour: unknown field")
+        );
+        assert!(
+            bad("[joints]\nproximal_deg = [[0, 0], [1, 1]]\n[[segment]]\nname = \"x\"\nstart_s = 0\nend_s = 5\n")
+                .contains("after the last waypoint")
+        );
         let robot = Robot::three_arm_tool();
         let p = from_toml_str("[joints]\nproximal_deg = [[0, 0], [1, 45]]\n", "x.toml").unwrap();
-        assert!(p.check(&robot).unwrap_err().to_string().contains("proximal = 45° is outside its limits 0° .. 30°"));
+        assert!(
+            p.check(&robot)
+                .unwrap_err()
+                .to_string()
+                .contains("proximal = 45° is outside its limits 0° .. 30°")
+        );
         let p = from_toml_str("[joints]\nelbow_deg = [[0, 0], [1, 4]]\n", "x.toml").unwrap();
         assert!(p.check(&robot).unwrap_err().to_string().contains("no joint `elbow`"));
     }

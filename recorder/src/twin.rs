@@ -53,6 +53,9 @@ pub struct TwinConfig {
     pub bend_length_scale: f64,
     /// Offset of the tip length, m.
     pub tip_length_offset_m: f64,
+    /// Where the tip sensor's coil sits in the tip frame, m: glued beside the
+    /// tube, a little behind the tip. The nominal model does not know it.
+    pub tip_sensor_offset_m: Vector3<f64>,
     /// Tracker white jitter per axis (1σ), m.
     pub jitter_m: f64,
     /// Tracker orientation jitter per axis (1σ), rad.
@@ -79,21 +82,22 @@ impl Default for TwinConfig {
             tracker_rate_hz: 40,
             motor_free_speed_rpm: 31_000.0,
             controller_gain_per_s: 25.0,
-            insertion_gain_error: 0.02,
+            insertion_gain_error: 0.05,
             insertion_backlash_m: 0.1e-3,
-            bend_backlash_m: 0.05e-3,
-            bend_lever_error: 0.04,
-            bend_compliance: 0.05,
-            rotation_slack_m: 1.2e-3,
+            bend_backlash_m: 0.08e-3,
+            bend_lever_error: 0.06,
+            bend_compliance: 0.10,
+            rotation_slack_m: 1.5e-3,
             sleeve_radius_error: 0.02,
-            l_s_offset_m: 0.4e-3,
+            l_s_offset_m: 0.6e-3,
             w0_offset_m: 0.1e-3,
-            phi0_offset_rad: 1.5f64.to_radians(),
-            bend_length_scale: 1.03,
+            phi0_offset_rad: 3f64.to_radians(),
+            bend_length_scale: 1.05,
             tip_length_offset_m: 0.3e-3,
+            tip_sensor_offset_m: Vector3::new(1.3e-3, 0.4e-3, -1.5e-3),
             jitter_m: 0.02e-3,
             orientation_jitter_rad: 0.05f64.to_radians(),
-            distortion_m: 0.3e-3,
+            distortion_m: 0.5e-3,
             orientation_distortion_rad: 0.3f64.to_radians(),
             missing_fraction: 0.02,
             latency_s: 0.003,
@@ -124,9 +128,20 @@ pub struct SensorReading {
 #[derive(Debug, Clone, PartialEq)]
 pub enum TwinEvent {
     /// Joint-rate sample of all arms' joints, in robot order (arm 1 joints, arm 2 …).
-    Joints { t_ns: i64, commanded: Vec<f64>, measured: Vec<f64>, counts: Vec<i64> },
+    Joints {
+        t_ns: i64,
+        commanded: Vec<f64>,
+        measured: Vec<f64>,
+        counts: Vec<i64>,
+    },
     /// One tracker frame. `t_ns` is device time; it reaches the recorder `latency_ns` later.
-    Tracker { t_ns: i64, latency_ns: i64, frame_number: u32, reference: SensorReading, tip: SensorReading },
+    Tracker {
+        t_ns: i64,
+        latency_ns: i64,
+        frame_number: u32,
+        reference: SensorReading,
+        tip: SensorReading,
+    },
 }
 
 struct Motor {
@@ -192,9 +207,16 @@ impl Field {
     fn new(rng: &mut ChaCha8Rng) -> Field {
         let wavelength = 0.25;
         let waves = std::array::from_fn(|_| {
-            let d = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let d = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
             let d = if d.norm() < 1e-3 { Vector3::x() } else { d.normalize() };
-            (d * std::f64::consts::TAU / wavelength, rng.random_range(0.0..std::f64::consts::TAU))
+            (
+                d * std::f64::consts::TAU / wavelength,
+                rng.random_range(0.0..std::f64::consts::TAU),
+            )
         });
         Field { waves }
     }
@@ -209,7 +231,11 @@ impl Field {
 }
 
 fn gaussian3(rng: &mut ChaCha8Rng) -> Vector3<f64> {
-    Vector3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal))
+    Vector3::new(
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+    )
 }
 
 /// Runs the twin over `protocol` and hands every event to `sink`, which
@@ -239,7 +265,11 @@ pub fn run(
                 plant_play: Play::new(actual_chain(&joint.actuation, joint.kind, config).backlash_m),
                 angle_rad: 0.0,
                 max_speed_rad_s: speed_rad_s,
-                compliance: if joint.kind == JointKind::Bend { config.bend_compliance } else { 0.0 },
+                compliance: if joint.kind == JointKind::Bend {
+                    config.bend_compliance
+                } else {
+                    0.0
+                },
             });
         }
     }
@@ -275,18 +305,25 @@ pub fn run(
             }
         }
         for (m, target) in motors.iter_mut().zip(&target_rad) {
-            let v = (config.controller_gain_per_s * (target - m.angle_rad)).clamp(-m.max_speed_rad_s, m.max_speed_rad_s);
+            let v =
+                (config.controller_gain_per_s * (target - m.angle_rad)).clamp(-m.max_speed_rad_s, m.max_speed_rad_s);
             m.angle_rad += v * dt;
         }
         if step % joint_every == 0 {
             let mut counts = Vec::with_capacity(motors.len());
             let mut measured = Vec::with_capacity(motors.len());
             for m in &mut motors {
-                let c = (m.angle_rad * m.nominal.counts_per_motor_rev * m.nominal.gear_ratio / std::f64::consts::TAU).floor() as i64;
+                let c = (m.angle_rad * m.nominal.counts_per_motor_rev * m.nominal.gear_ratio / std::f64::consts::TAU)
+                    .floor() as i64;
                 counts.push(c);
                 measured.push(m.nominal.joint_from_counts(c, &mut m.measure_play));
             }
-            if !sink(TwinEvent::Joints { t_ns, commanded: commanded.clone(), measured, counts }) {
+            if !sink(TwinEvent::Joints {
+                t_ns,
+                commanded: commanded.clone(),
+                measured,
+                counts,
+            }) {
                 return Ok(());
             }
         }
@@ -304,7 +341,11 @@ pub fn run(
             let arm = &actual.arms[arm_index - 1];
             let n = arm.joints.len().min(q_true.len());
             let base_from_tip = arm.kinematics().tip_pose(&q_true[..n]);
-            let tracker_from_tip_true = config.tracker_from_base * base_from_tip;
+            let tip_from_sensor = Isometry3::from_parts(
+                Translation3::from(config.tip_sensor_offset_m),
+                UnitQuaternion::identity(),
+            );
+            let tracker_from_tip_true = config.tracker_from_base * base_from_tip * tip_from_sensor;
             let mut measure = |truth: &Isometry3<f64>, wave: usize| -> SensorReading {
                 let p = truth.translation.vector;
                 let center = Vector3::new(0.0, 0.0, -0.30);
@@ -312,16 +353,24 @@ pub fn run(
                 let r = (p - center).component_div(&half);
                 let edge = r.abs().max();
                 if edge > 1.0 {
-                    return SensorReading { status: 3, tracker_from_sensor: Isometry3::identity(), rms_error_m: 0.0, port_status: 0x31 | 0x40 };
+                    return SensorReading {
+                        status: 3,
+                        tracker_from_sensor: Isometry3::identity(),
+                        rms_error_m: 0.0,
+                        port_status: 0x31 | 0x40,
+                    };
                 }
                 let p_missing = config.missing_fraction * (1.0 + 4.0 * edge * edge);
                 if rng.random::<f64>() < p_missing {
-                    return SensorReading { status: 2, tracker_from_sensor: Isometry3::identity(), rms_error_m: 0.0, port_status: 0x31 };
+                    return SensorReading {
+                        status: 2,
+                        tracker_from_sensor: Isometry3::identity(),
+                        rms_error_m: 0.0,
+                        port_status: 0x31,
+                    };
                 }
-                let dp = field.at(&p, wave) * config.distortion_m
-                    + gaussian3(&mut rng) * sigma_p;
-                let dr = field.at(&p, wave + 3) * config.orientation_distortion_rad
-                    + gaussian3(&mut rng) * sigma_r;
+                let dp = field.at(&p, wave) * config.distortion_m + gaussian3(&mut rng) * sigma_p;
+                let dr = field.at(&p, wave + 3) * config.orientation_distortion_rad + gaussian3(&mut rng) * sigma_r;
                 let measured = Isometry3::from_parts(
                     Translation3::from(p + dp),
                     UnitQuaternion::from_scaled_axis(dr) * truth.rotation,
@@ -336,7 +385,13 @@ pub fn run(
             let reference = measure(&tracker_from_reference_true, 0);
             let tip = measure(&tracker_from_tip_true, 1);
             let lat = latency_ns + (rng.random::<f64>() * 2e6) as i64;
-            if !sink(TwinEvent::Tracker { t_ns, latency_ns: lat, frame_number: frame, reference, tip }) {
+            if !sink(TwinEvent::Tracker {
+                t_ns,
+                latency_ns: lat,
+                frame_number: frame,
+                reference,
+                tip,
+            }) {
                 return Ok(());
             }
         }

@@ -230,6 +230,100 @@ pub fn decode<T: RosMessage>(data: &[u8]) -> Result<T, CdrError> {
     Ok(value)
 }
 
+/// The parts of a `sensor_msgs/msg/JointState` that analysis needs, decoded
+/// without allocating for the names: a digest of the names (to notice when
+/// they change), the stamp and the positions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointPositions {
+    pub stamp: Time,
+    /// FNV-1a digest of the names, in order.
+    pub names_digest: u64,
+    pub position: Vec<f64>,
+}
+
+/// Decodes the stamp, names digest and positions of a JointState message.
+pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions, CdrError> {
+    #[derive(Deserialize)]
+    struct Lite {
+        header: LiteHeader,
+        name: NamesDigest,
+        position: Vec<f64>,
+    }
+    #[derive(Deserialize)]
+    struct LiteHeader {
+        stamp: Time,
+        #[allow(dead_code)]
+        frame_id: StrDigest,
+    }
+    if data.len() < 4 {
+        return Err(CdrError::TooShort { len: data.len() });
+    }
+    let body = &data[4..];
+    let (lite, _) = match (data[0], data[1]) {
+        (0x00, 0x01) => cdr_encoding::from_bytes::<Lite, byteorder::LittleEndian>(body)?,
+        (0x00, 0x00) => cdr_encoding::from_bytes::<Lite, byteorder::BigEndian>(body)?,
+        (kind, options) => return Err(CdrError::Encapsulation { kind, options }),
+    };
+    Ok(JointPositions {
+        stamp: lite.header.stamp,
+        names_digest: lite.name.0,
+        position: lite.position,
+    })
+}
+
+const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
+
+fn fnv(mut h: u64, bytes: &[u8]) -> u64 {
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(FNV_PRIME);
+    }
+    h
+}
+
+/// A string read only to hash it.
+struct StrDigest(u64);
+
+impl<'de> Deserialize<'de> for StrDigest {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = StrDigest;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a string")
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<StrDigest, E> {
+                Ok(StrDigest(fnv(FNV_OFFSET, s.as_bytes())))
+            }
+        }
+        d.deserialize_str(V)
+    }
+}
+
+/// A sequence of strings read only to hash it.
+struct NamesDigest(u64);
+
+impl<'de> Deserialize<'de> for NamesDigest {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = NamesDigest;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a sequence of strings")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<NamesDigest, A::Error> {
+                let mut h = FNV_OFFSET;
+                while let Some(StrDigest(s)) = seq.next_element()? {
+                    h = fnv(h ^ s, &[0xff]);
+                }
+                Ok(NamesDigest(h))
+            }
+        }
+        d.deserialize_seq(V)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -266,6 +360,28 @@ mod tests {
         assert_eq!(bytes, want);
         let back: JointState = decode(&bytes).unwrap();
         assert_eq!(back, m);
+    }
+
+    #[test]
+    fn joint_positions_match_the_full_decode_and_names_change_the_digest() {
+        let mut m = JointState {
+            header: Header {
+                stamp: Time { sec: 3, nanosec: 4 },
+                frame_id: "base".into(),
+            },
+            name: vec!["a".into(), "bc".into()],
+            position: vec![1.0, -2.5],
+            ..Default::default()
+        };
+        let lite = decode_joint_positions(&encode(&m).unwrap()).unwrap();
+        assert_eq!(lite.stamp, m.header.stamp);
+        assert_eq!(lite.position, m.position);
+        let before = lite.names_digest;
+        m.name = vec!["ab".into(), "c".into()];
+        assert_ne!(
+            decode_joint_positions(&encode(&m).unwrap()).unwrap().names_digest,
+            before
+        );
     }
 
     #[test]

@@ -36,6 +36,121 @@ pub enum ReadError {
     Corrupt { path: PathBuf, reason: String },
 }
 
+const OP_HEADER: u8 = 0x01;
+const OP_FOOTER: u8 = 0x02;
+const OP_CHUNK: u8 = 0x06;
+const OP_MESSAGE_INDEX: u8 = 0x07;
+const OP_DATA_END: u8 = 0x0F;
+
+/// One top-level record, not yet parsed: its opcode and body (borrowed).
+struct RawRecord<'a> {
+    op: u8,
+    body: &'a [u8],
+}
+
+/// Walks the top-level records of an MCAP file without copying it. Each
+/// record's length is checked against what is left of the file before use.
+/// Yields `Err` once, at the first record that runs past the end.
+struct TopLevel<'a> {
+    data: &'a [u8],
+    pos: usize,
+    done: bool,
+}
+
+impl<'a> TopLevel<'a> {
+    fn new(data: &'a [u8]) -> TopLevel<'a> {
+        TopLevel {
+            data,
+            pos: MAGIC.len(),
+            done: false,
+        }
+    }
+}
+
+impl<'a> Iterator for TopLevel<'a> {
+    type Item = Result<RawRecord<'a>, String>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        let rest = &self.data[self.pos.min(self.data.len())..];
+        if rest.is_empty() || rest == MAGIC {
+            self.done = true;
+            return None;
+        }
+        if rest.len() < 9 {
+            self.done = true;
+            return Some(Err(format!(
+                "the file ends inside a record header at byte {}",
+                self.pos
+            )));
+        }
+        let op = rest[0];
+        let mut len_bytes = [0u8; 8];
+        len_bytes.copy_from_slice(&rest[1..9]);
+        let len = u64::from_le_bytes(len_bytes);
+        if len > (rest.len() - 9) as u64 {
+            self.done = true;
+            return Some(Err(format!(
+                "a record at byte {} claims {len} bytes but only {} remain",
+                self.pos,
+                rest.len() - 9
+            )));
+        }
+        let body = &rest[9..9 + len as usize];
+        self.pos += 9 + len as usize;
+        if op == OP_FOOTER || op == OP_DATA_END {
+            self.done = true;
+        }
+        Some(Ok(RawRecord { op, body }))
+    }
+}
+
+/// Chunks decompressed at once (in parallel), which bounds the memory a read takes.
+const CHUNK_BATCH: usize = 16;
+
+/// The records of a chunk, decompressed and checked against the chunk's CRC.
+/// Memory grows with the data actually decompressed, never with the size the
+/// chunk claims.
+fn chunk_records<'a>(
+    header: &mcap::records::ChunkHeader,
+    data: &'a [u8],
+) -> Result<std::borrow::Cow<'a, [u8]>, String> {
+    use std::io::Read;
+    let claimed = header.uncompressed_size;
+    let out: std::borrow::Cow<'a, [u8]> = match header.compression.as_str() {
+        "" => std::borrow::Cow::Borrowed(data),
+        "zstd" => {
+            let decoder = zstd::stream::read::Decoder::with_buffer(data).map_err(|e| e.to_string())?;
+            let mut buf = Vec::with_capacity((claimed as usize).min(data.len().saturating_mul(32)).min(64 << 20));
+            decoder
+                .take(claimed)
+                .read_to_end(&mut buf)
+                .map_err(|e| format!("zstd: {e}"))?;
+            std::borrow::Cow::Owned(buf)
+        }
+        other => {
+            return Err(format!(
+                "chunks compressed with `{other}` are not supported (only zstd or none)"
+            ));
+        }
+    };
+    if out.len() as u64 != claimed {
+        return Err(format!("it holds {} bytes, its header says {claimed}", out.len()));
+    }
+    if header.uncompressed_crc != 0 {
+        let crc = crc32fast::hash(&out);
+        if crc != header.uncompressed_crc {
+            return Err(format!("CRC {crc:08x} does not match {:08x}", header.uncompressed_crc));
+        }
+    } else if let Some(Err(e)) = mcap::read::LinearReader::sans_magic(&out).find(|r| r.is_err()) {
+        // Without a CRC, check the records parse before handing any on.
+        return Err(e.to_string());
+    }
+    Ok(out)
+}
+
 /// A message as it is in the log.
 #[derive(Debug, Clone, Copy)]
 pub struct RawMessage<'a> {
@@ -174,21 +289,23 @@ impl LogReader {
         let mut library = String::new();
         let mut metadata = None;
         let mut robot = None;
-        let reader = mcap::read::LinearReader::new_with_options(&self.data, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| ReadError::Corrupt {
-                path: self.path.clone(),
-                reason: e.to_string(),
-            })?;
-        for (i, record) in reader.enumerate() {
-            let record = match record {
+        let corrupt = |reason: String| ReadError::Corrupt {
+            path: self.path.clone(),
+            reason,
+        };
+        for (i, record) in TopLevel::new(&self.data).enumerate() {
+            let raw = match record {
                 Ok(r) => r,
-                Err(e) if i == 0 => {
-                    return Err(ReadError::Corrupt {
-                        path: self.path.clone(),
-                        reason: e.to_string(),
-                    });
-                }
+                Err(reason) if i == 0 => return Err(corrupt(reason)),
                 Err(_) => break, // truncated: what came before stands
+            };
+            if raw.op == OP_CHUNK || raw.op == OP_MESSAGE_INDEX {
+                continue;
+            }
+            let record = match mcap::read::parse_record(raw.op, raw.body) {
+                Ok(r) => r,
+                Err(e) if i == 0 => return Err(corrupt(e.to_string())),
+                Err(_) => continue,
             };
             match record {
                 Record::Header(h) => {
@@ -205,8 +322,18 @@ impl LogReader {
                 Record::Attachment { header, data, .. } if header.name == ROBOT_ATTACHMENT && robot.is_none() => {
                     robot = Some(String::from_utf8_lossy(&data).into_owned());
                 }
-                Record::DataEnd(_) => break,
                 _ => {}
+            }
+        }
+        if profile.is_empty() && library.is_empty() && metadata.is_none() {
+            // A file that starts with the magic but no header record.
+            if let Some(Ok(first)) = TopLevel::new(&self.data).next()
+                && first.op != OP_HEADER
+            {
+                return Err(corrupt(format!(
+                    "the first record is opcode 0x{:02x}, not a header",
+                    first.op
+                )));
             }
         }
         Ok((profile, library, metadata, robot))
@@ -246,101 +373,143 @@ impl LogReader {
         }
         let mut schemas: HashMap<u16, String> = HashMap::new();
         let mut channels: HashMap<u16, ChannelEntry> = HashMap::new();
-        let reader = mcap::read::LinearReader::new_with_options(&self.data, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| ReadError::Corrupt {
-                path: self.path.clone(),
-                reason: e.to_string(),
-            })?;
-        let mut handle = |record: Record<'_>,
-                          report: &mut ReadReport,
-                          schemas: &mut HashMap<u16, String>,
-                          channels: &mut HashMap<u16, ChannelEntry>| {
-            match record {
-                Record::Schema { header, .. } => {
-                    schemas.insert(header.id, header.name);
-                }
-                Record::Channel(c) => {
-                    let schema_name = schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                    channels.insert(
-                        c.id,
-                        ChannelEntry {
-                            topic: c.topic,
-                            schema_name,
-                            encoding: c.message_encoding,
-                        },
-                    );
-                }
-                Record::Message { header, data } => match channels.get(&header.channel_id) {
-                    Some(ch) => {
-                        let log_time_ns = header.log_time.min(i64::MAX as u64) as i64;
-                        f(RawMessage {
-                            topic: &ch.topic,
-                            schema_name: &ch.schema_name,
-                            encoding: &ch.encoding,
-                            log_time_ns,
-                            publish_time_ns: header.publish_time.min(i64::MAX as u64) as i64,
-                            data: &data,
-                        });
-                        report.messages += 1;
-                        report.last_log_time_ns =
-                            Some(report.last_log_time_ns.map_or(log_time_ns, |t| t.max(log_time_ns)));
-                    }
-                    None => report.orphan_messages += 1,
-                },
-                _ => {}
+        let mut handle = |record: Record<'_>, report: &mut ReadReport| match record {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
             }
+            Record::Channel(c) => {
+                let schema_name = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                channels.insert(
+                    c.id,
+                    ChannelEntry {
+                        topic: c.topic,
+                        schema_name,
+                        encoding: c.message_encoding,
+                    },
+                );
+            }
+            Record::Message { header, data } => match channels.get(&header.channel_id) {
+                Some(ch) => {
+                    let log_time_ns = header.log_time.min(i64::MAX as u64) as i64;
+                    f(RawMessage {
+                        topic: &ch.topic,
+                        schema_name: &ch.schema_name,
+                        encoding: &ch.encoding,
+                        log_time_ns,
+                        publish_time_ns: header.publish_time.min(i64::MAX as u64) as i64,
+                        data: &data,
+                    });
+                    report.messages += 1;
+                    report.last_log_time_ns = Some(report.last_log_time_ns.map_or(log_time_ns, |t| t.max(log_time_ns)));
+                }
+                None => report.orphan_messages += 1,
+            },
+            _ => {}
         };
-        for record in reader {
-            let record = match record {
+        // Chunks are gathered in batches and decompressed in parallel, then
+        // their records are handed on in file order.
+        let mut batch: Vec<(mcap::records::ChunkHeader, &[u8])> = Vec::with_capacity(CHUNK_BATCH);
+        let flush = |batch: &mut Vec<(mcap::records::ChunkHeader, &[u8])>,
+                     report: &mut ReadReport,
+                     handle: &mut dyn FnMut(Record<'_>, &mut ReadReport)|
+         -> bool {
+            use rayon::prelude::*;
+            let decoded: Vec<Result<std::borrow::Cow<'_, [u8]>, String>> = batch
+                .par_iter()
+                .map(|(header, data)| chunk_records(header, data))
+                .collect();
+            batch.clear();
+            for records in decoded {
+                let records = match records {
+                    Ok(r) => r,
+                    Err(reason) => {
+                        report.problem = Some(format!("a chunk is damaged: {reason}; reading stopped there"));
+                        report.complete = false;
+                        return false;
+                    }
+                };
+                for r in mcap::read::LinearReader::sans_magic(&records) {
+                    match r {
+                        Ok(r) => handle(r, report),
+                        Err(e) => {
+                            // Only reachable for chunks written without a CRC.
+                            report.problem = Some(format!("a chunk is damaged: {e}; reading stopped there"));
+                            report.complete = false;
+                            return false;
+                        }
+                    }
+                }
+                report.chunks += 1;
+            }
+            true
+        };
+        let mut ended = false;
+        for record in TopLevel::new(&self.data) {
+            let raw = match record {
                 Ok(r) => r,
-                Err(e) => {
-                    report.problem = Some(format!("the log is cut off or damaged: {e}"));
+                Err(reason) => {
+                    if flush(&mut batch, &mut report, &mut handle) {
+                        report.problem = Some(format!("the log is cut off or damaged: {reason}"));
+                    }
                     report.complete = false;
+                    ended = true;
                     break;
                 }
             };
-            match record {
-                Record::Chunk { header, data } => {
-                    if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
-                        report.problem = Some(format!(
-                            "a chunk claims {} bytes uncompressed, more than the {} MiB cap; reading stopped there",
-                            header.uncompressed_size,
-                            MAX_CHUNK_UNCOMPRESSED >> 20
-                        ));
-                        report.complete = false;
-                        break;
-                    }
-                    // Decode the chunk whole before handing any of it on, so a
-                    // damaged chunk is dropped whole rather than half-read.
-                    let mut inner = Vec::new();
-                    let mut bad = None;
-                    match mcap::read::ChunkReader::new(header, &data) {
-                        Ok(chunk) => {
-                            for r in chunk {
-                                match r {
-                                    Ok(r) => inner.push(r),
-                                    Err(e) => {
-                                        bad = Some(e.to_string());
-                                        break;
-                                    }
-                                }
-                            }
-                        }
-                        Err(e) => bad = Some(e.to_string()),
-                    }
-                    if let Some(reason) = bad {
-                        report.problem = Some(format!("a chunk is damaged: {reason}; reading stopped there"));
-                        report.complete = false;
-                        break;
-                    }
-                    for r in inner {
-                        handle(r, &mut report, &mut schemas, &mut channels);
-                    }
-                    report.chunks += 1;
+            match raw.op {
+                OP_MESSAGE_INDEX => {}
+                OP_DATA_END | OP_FOOTER => {
+                    ended = true;
+                    break;
                 }
-                Record::DataEnd(_) => break,
-                other => handle(other, &mut report, &mut schemas, &mut channels),
+                op => match mcap::read::parse_record(op, raw.body) {
+                    Ok(Record::Chunk { header, data }) => {
+                        if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
+                            if flush(&mut batch, &mut report, &mut handle) {
+                                report.problem = Some(format!(
+                                    "a chunk claims {} bytes uncompressed, more than the {} MiB cap; reading stopped there",
+                                    header.uncompressed_size,
+                                    MAX_CHUNK_UNCOMPRESSED >> 20
+                                ));
+                            }
+                            report.complete = false;
+                            ended = true;
+                            break;
+                        }
+                        let std::borrow::Cow::Borrowed(data) = data else {
+                            unreachable!("records parsed from a slice borrow it")
+                        };
+                        batch.push((header, data));
+                        if batch.len() == CHUNK_BATCH && !flush(&mut batch, &mut report, &mut handle) {
+                            ended = true;
+                            break;
+                        }
+                    }
+                    Ok(other) => {
+                        // Records between chunks must come after the chunks before them.
+                        if !flush(&mut batch, &mut report, &mut handle) {
+                            ended = true;
+                            break;
+                        }
+                        handle(other, &mut report)
+                    }
+                    Err(e) => {
+                        if flush(&mut batch, &mut report, &mut handle) {
+                            report.problem = Some(format!("the log is cut off or damaged: {e}"));
+                        }
+                        report.complete = false;
+                        ended = true;
+                        break;
+                    }
+                },
             }
+        }
+        if !ended || report.problem.is_none() {
+            flush(&mut batch, &mut report, &mut handle);
+        }
+        if !ended && report.problem.is_none() {
+            report.complete = false;
+            report.problem = Some("the log ends without its data-end record (cut off)".to_owned());
         }
         Ok(report)
     }

@@ -63,8 +63,9 @@ impl AnalysisArgs {
     pub fn read_options(&self) -> anyhow::Result<ReadOptions> {
         let mut joint_names = BTreeMap::new();
         for spec in &self.joint_names {
-            let (joint, name) =
-                spec.split_once('=').with_context(|| format!("--joint-name {spec}: expected JOINT=NAME"))?;
+            let (joint, name) = spec
+                .split_once('=')
+                .with_context(|| format!("--joint-name {spec}: expected JOINT=NAME"))?;
             joint_names.insert(joint.trim().to_owned(), name.trim().to_owned());
         }
         let robot = match &self.robot {

@@ -43,17 +43,29 @@ fn record(robot: &Robot, name: &str, dir: &Path, seed: u64) -> anyhow::Result<Pa
 }
 
 fn find<'a>(rows: &'a [ErrorRow], kind: &str, axis: &str) -> Option<&'a ErrorRow> {
-    rows.iter().find(|r| r.segment == "all" && r.kind == kind && r.axis == axis)
+    rows.iter()
+        .find(|r| r.segment == "all" && r.kind == kind && r.axis == axis)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let robot = Robot::three_arm_tool();
-    let commanded = ReadOptions { joints: JointSource::Commanded, ..Default::default() };
-    let measured = ReadOptions { joints: JointSource::Measured, ..Default::default() };
+    let commanded = ReadOptions {
+        joints: JointSource::Commanded,
+        ..Default::default()
+    };
+    let measured = ReadOptions {
+        joints: JointSource::Measured,
+        ..Default::default()
+    };
     let mut table1: Vec<(String, Option<ErrorRow>)> = Vec::new();
     let mut notes = Vec::new();
-    for (label, name) in [("Proximal", "fk-proximal"), ("Distal", "fk-distal"), ("Rotational", "fk-rotation"), ("Prismatic", "fk-insertion")] {
+    for (label, name) in [
+        ("Proximal", "fk-proximal"),
+        ("Distal", "fk-distal"),
+        ("Rotational", "fk-rotation"),
+        ("Prismatic", "fk-insertion"),
+    ] {
         let log = record(&robot, name, &args.out, args.seed)?;
         let (rows, n) = replay(&log, &log.with_extension("rrd"), &commanded, Align::Home)?;
         notes.extend(n);
@@ -63,7 +75,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (rows, n) = replay(&log, &log.with_extension("rrd"), &commanded, Align::Home)?;
     notes.extend(n);
     for axis in ["x", "y", "z"] {
-        table1.push((format!("Combined {}", axis.to_uppercase()), find(&rows, "tip", axis).cloned()));
+        table1.push((
+            format!("Combined {}", axis.to_uppercase()),
+            find(&rows, "tip", axis).cloned(),
+        ));
     }
     let mut joint_table: Vec<(String, String, Option<ErrorRow>)> = Vec::new();
     for (label, name, joint) in [
@@ -76,20 +91,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let (rows, n) = replay(&log, &log.with_extension("rrd"), &measured, Align::Home)?;
         notes.extend(n);
         let row = find(&rows, "joint", joint).cloned();
-        let unit = row.as_ref().map_or("", |r| if r.unit == "mm" { "mm" } else { "deg" }).to_owned();
+        let unit = row
+            .as_ref()
+            .map_or("", |r| if r.unit == "mm" { "mm" } else { "deg" })
+            .to_owned();
         joint_table.push((label.to_owned(), unit, row));
     }
     let cell = |r: &Option<ErrorRow>, f: fn(&ErrorRow) -> f64| r.as_ref().map_or("–".to_owned(), |r| fixed(f(r), 2));
     println!("Kinematic model (tip, mm)          Joint static models");
     println!("align home, commanded joints       align home, measured joints");
     println!();
-    println!("{:<12} {:>6} {:>6}           {:<11} {:>6} {:>6}  unit", "Experiment", "RMSE", "MAE", "Joint", "RMSE", "MAE");
+    println!(
+        "{:<12} {:>6} {:>6}           {:<11} {:>6} {:>6}  unit",
+        "Experiment", "RMSE", "MAE", "Joint", "RMSE", "MAE"
+    );
     for (i, (label, row)) in table1.iter().enumerate() {
         let right = joint_table
             .get(i)
             .map(|(l, unit, r)| format!("{:<11} {:>6} {:>6}  {unit}", l, cell(r, |r| r.rmse), cell(r, |r| r.mae)))
             .unwrap_or_default();
-        println!("{:<12} {:>6} {:>6}           {right}", label, cell(row, |r| r.rmse), cell(row, |r| r.mae));
+        println!(
+            "{:<12} {:>6} {:>6}           {right}",
+            label,
+            cell(row, |r| r.rmse),
+            cell(row, |r| r.mae)
+        );
     }
     println!();
     println!("Single-joint rows are the Euclidean tip error of the FK step runs; Combined rows per axis.");

@@ -45,7 +45,11 @@ pub struct Args {
 }
 
 /// The rows of every log, and what went wrong where (path, reason).
-pub fn rows_for(paths: &[PathBuf], analysis: &AnalysisArgs, progress: bool) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
+pub fn rows_for(
+    paths: &[PathBuf],
+    analysis: &AnalysisArgs,
+    progress: bool,
+) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
     let options = analysis.read_options()?;
     let align = analysis.align();
     let bar = (progress && paths.len() > 1 && std::io::stderr().is_terminal()).then(|| {
@@ -65,12 +69,19 @@ pub fn rows_for(paths: &[PathBuf], analysis: &AnalysisArgs, progress: bool) -> a
                 Ok((data, a))
             }) {
                 Ok((data, a)) => {
-                    let mut notes: Vec<String> = data.warnings.iter().map(|w| format!("{}: {w}", path.display())).collect();
+                    let mut notes: Vec<String> = data
+                        .warnings
+                        .iter()
+                        .map(|w| format!("{}: {w}", path.display()))
+                        .collect();
                     if !data.report.complete {
                         notes.push(format!(
                             "{}: {}; analyzed the {} complete chunks ({} messages){}",
                             path.display(),
-                            data.report.problem.clone().unwrap_or_else(|| "the log has no summary (cut off)".into()),
+                            data.report
+                                .problem
+                                .clone()
+                                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
                             data.report.chunks,
                             data.report.messages,
                             data.report
@@ -139,7 +150,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     table::write(&rows, format, &mut out).context("writing the table")?;
     out.flush()?;
     if !problems.is_empty() {
-        return Err(DataSkipped(format!("{} problem(s) above; the table holds what could be read", problems.len())).into());
+        return Err(DataSkipped(format!(
+            "{} problem(s) above; the table holds what could be read",
+            problems.len()
+        ))
+        .into());
     }
     Ok(())
 }

@@ -6,11 +6,20 @@ use cannula_recorder::protocol;
 pub struct Args {}
 
 pub fn run(_args: Args) -> anyhow::Result<()> {
-    println!("{:<16} {:>9}  {:<4}  description / segments", "protocol", "duration", "arm");
+    println!(
+        "{:<16} {:>9}  {:<4}  description / segments",
+        "protocol", "duration", "arm"
+    );
     for p in protocol::builtin() {
-        println!("{:<16} {:>7.0} s  {:<4}  {}", p.name, p.duration_s, p.arm, p.description);
-        let segments: Vec<String> =
-            p.segments.iter().map(|s| format!("{} {:.0}–{:.0} s", s.name, s.start_s, s.end_s)).collect();
+        println!(
+            "{:<16} {:>7.0} s  {:<4}  {}",
+            p.name, p.duration_s, p.arm, p.description
+        );
+        let segments: Vec<String> = p
+            .segments
+            .iter()
+            .map(|s| format!("{} {:.0}–{:.0} s", s.name, s.start_s, s.end_s))
+            .collect();
         println!("{:<16} {:>9}  {:<4}  {}", "", "", "", segments.join(", "));
     }
     println!();

@@ -85,7 +85,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.out.display()
         );
     } else if std::io::stderr().is_terminal() {
-        eprintln!("recorded {:.1} s, {total} messages, to {}", summary.recorded_s, args.out.display());
+        eprintln!(
+            "recorded {:.1} s, {total} messages, to {}",
+            summary.recorded_s,
+            args.out.display()
+        );
     }
     Ok(())
 }
@@ -99,17 +103,25 @@ fn now_ns() -> i64 {
 /// Unix seconds (`1767225600` or `1767225600.5`) or `YYYY-MM-DDTHH:MM:SS[.f]Z`.
 fn parse_start_time(s: &str) -> anyhow::Result<i64> {
     if let Ok(secs) = s.parse::<f64>() {
-        anyhow::ensure!(secs.is_finite() && (0.0..9.2e9).contains(&secs), "must be between 1970 and 2261");
+        anyhow::ensure!(
+            secs.is_finite() && (0.0..9.2e9).contains(&secs),
+            "must be between 1970 and 2261"
+        );
         return Ok((secs * 1e9).round() as i64);
     }
-    let rest = s.strip_suffix('Z').context("expected Unix seconds or UTC time ending in Z")?;
+    let rest = s
+        .strip_suffix('Z')
+        .context("expected Unix seconds or UTC time ending in Z")?;
     let (date, clock) = rest.split_once('T').context("expected YYYY-MM-DDTHH:MM:SSZ")?;
     let d: Vec<&str> = date.split('-').collect();
     let c: Vec<&str> = clock.split(':').collect();
     anyhow::ensure!(d.len() == 3 && c.len() == 3, "expected YYYY-MM-DDTHH:MM:SSZ");
     let (y, m, day): (i64, i64, i64) = (d[0].parse()?, d[1].parse()?, d[2].parse()?);
     let (hh, mm, ss): (i64, i64, f64) = (c[0].parse()?, c[1].parse()?, c[2].parse()?);
-    anyhow::ensure!((1..=12).contains(&m) && (1..=31).contains(&day) && hh < 24 && mm < 60 && (0.0..61.0).contains(&ss), "out of range");
+    anyhow::ensure!(
+        (1..=12).contains(&m) && (1..=31).contains(&day) && hh < 24 && mm < 60 && (0.0..61.0).contains(&ss),
+        "out of range"
+    );
     // Days from the civil date (Howard Hinnant's algorithm).
     let y2 = if m <= 2 { y - 1 } else { y };
     let era = y2.div_euclid(400);
@@ -127,8 +139,14 @@ mod tests {
     fn start_times_parse() {
         assert_eq!(super::parse_start_time("0").unwrap(), 0);
         // 2026-01-01T00:00:00Z is 1767225600 s after the epoch.
-        assert_eq!(super::parse_start_time("2026-01-01T00:00:00Z").unwrap(), 1_767_225_600_000_000_000);
-        assert_eq!(super::parse_start_time("2000-03-01T12:30:15.5Z").unwrap(), 951_913_815_500_000_000);
+        assert_eq!(
+            super::parse_start_time("2026-01-01T00:00:00Z").unwrap(),
+            1_767_225_600_000_000_000
+        );
+        assert_eq!(
+            super::parse_start_time("2000-03-01T12:30:15.5Z").unwrap(),
+            951_913_815_500_000_000
+        );
         assert!(super::parse_start_time("yesterday").is_err());
     }
 }

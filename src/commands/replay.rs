@@ -36,19 +36,34 @@ pub fn replay(
         notes.push(format!(
             "{}: {}; replayed the {} complete chunks",
             log.display(),
-            data.report.problem.clone().unwrap_or_else(|| "the log has no summary (cut off)".into()),
+            data.report
+                .problem
+                .clone()
+                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
             data.report.chunks
         ));
     }
     if a.association.dropped > 0 {
-        eprintln!("note: {} tracked samples outside the joint stream's time span were dropped", a.association.dropped);
+        eprintln!(
+            "note: {} tracked samples outside the joint stream's time span were dropped",
+            a.association.dropped
+        );
     }
     Ok((a.rows, notes))
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (_, notes) = replay(&args.log, &args.rrd, &args.analysis.read_options()?, args.analysis.align())?;
-    eprintln!("wrote {} (open it with: rerun {})", args.rrd.display(), args.rrd.display());
+    let (_, notes) = replay(
+        &args.log,
+        &args.rrd,
+        &args.analysis.read_options()?,
+        args.analysis.align(),
+    )?;
+    eprintln!(
+        "wrote {} (open it with: rerun {})",
+        args.rrd.display(),
+        args.rrd.display()
+    );
     if !notes.is_empty() {
         return Err(DataSkipped(notes.join("; ")).into());
     }

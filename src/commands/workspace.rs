@@ -15,6 +15,9 @@ pub struct Args {
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
+    /// Also write each arm's reachable workspace as a Rerun point cloud (the paper's Fig. 5).
+    #[arg(long)]
+    rrd: Option<PathBuf>,
 }
 
 fn mm(v: [f64; 3]) -> [f64; 3] {
@@ -24,6 +27,20 @@ fn mm(v: [f64; 3]) -> [f64; 3] {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let robot = load_robot(args.robot.as_deref())?;
     let w = workspace_extents(&robot, &WorkspaceSampling::default());
+    if let Some(path) = &args.rrd {
+        // A finer grid than the extents need, for a dense cloud.
+        let cloud = WorkspaceSampling {
+            insertion_steps: 9,
+            rotation_steps: 73,
+            bend_steps: 13,
+        };
+        let n = cannula_analyzer::rrd::write_workspace(&robot, &cloud, path)?;
+        eprintln!(
+            "wrote {n} workspace points to {} (open it with: rerun {})",
+            path.display(),
+            path.display()
+        );
+    }
     if args.json {
         let arms: Vec<_> = w
             .arms

@@ -1,0 +1,267 @@
+//! Interoperability with tools that are not ours: mcap-ros2-support, `rerun mcap
+//! convert`, `rerun rrd verify` and the Rerun SDK, evo, pyarrow; and logs written
+//! by another tool, whose tables are checked against an independent computation.
+
+use std::process::Command;
+
+use crate::util::*;
+
+#[test]
+fn mcap_ros2_support_reads_every_topic() {
+    let log = shared_log("combined");
+    let v: serde_json::Value = serde_json::from_str(&run_py("read_log.py", &[log.to_str().unwrap()])).unwrap();
+    let counts = &v["counts"];
+    assert_eq!(counts["/cannula/joints/commanded"], 62_001);
+    assert_eq!(counts["/cannula/motors/encoders"], 62_001);
+    assert_eq!(counts["/tracker/frames"], 24_801);
+    let first = &v["first"];
+    let names = first["/cannula/joints/commanded"]["name"].as_array().unwrap();
+    assert_eq!(names.len(), 12);
+    assert_eq!(names[0], "arm1/insertion");
+    assert_eq!(names[11], "arm3/distal");
+    assert_eq!(first["/cannula/joints/commanded"]["stamp_sec"], 1_767_225_600);
+    assert_eq!(
+        first["/cannula/motors/encoders"]["counts"].as_array().unwrap().len(),
+        12
+    );
+    let sensors = first["/tracker/frames"]["sensors"].as_array().unwrap();
+    assert_eq!(sensors.len(), 2);
+    assert_eq!(sensors[0]["name"], "reference");
+    assert_eq!(sensors[1]["name"], "tip");
+    // The tip sits about 0.3 m in front of the field generator.
+    let z = sensors[1]["z"].as_f64().unwrap();
+    assert!(sensors[1]["status"] != 1 || (-0.4..-0.2).contains(&z), "{z}");
+    assert_eq!(first["/tracker/tip_in_reference"]["frame_id"], "reference");
+    assert_eq!(first["/tf_static"]["parent"], "base");
+}
+
+#[test]
+fn rerun_mcap_convert_turns_topics_into_scalars_and_poses() {
+    let log = shared_log("fk-proximal");
+    let d = tempdir();
+    let out = d.path().join("conv.rrd");
+    let o = Command::new(venv_tool("rerun"))
+        .args(["mcap", "convert"])
+        .arg(&log)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_str(&run_py("rrd_entities.py", &[out.to_str().unwrap()])).unwrap();
+    let e = &v["entities"];
+    let has = |entity: &str, component: &str| {
+        e[entity]
+            .as_array()
+            .is_some_and(|c| c.iter().any(|x| x.as_str() == Some(component)))
+    };
+    assert!(has("/cannula/joints/commanded/position", "Scalars:scalars"), "{e}");
+    assert!(has("/cannula/joints/measured/position", "Scalars:scalars"), "{e}");
+    assert!(has("/tracker/tip_in_reference", "InstancePoses3D:translations"), "{e}");
+}
+
+#[test]
+fn evo_reads_the_tip_trajectory() {
+    let log = shared_log("fk-insertion");
+    let d = tempdir();
+    let o = Command::new(venv_tool("evo_traj"))
+        .args(["bag2"])
+        .arg(&log)
+        .args(["/tracker/tip_in_reference", "--save_as_tum"])
+        .current_dir(d.path())
+        .env("MPLBACKEND", "Agg")
+        .env("HOME", d.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let tum = std::fs::read_to_string(d.path().join("tracker_tip_in_reference.tum")).unwrap();
+    let info = stdout(&cannula(d.path(), &["info", log.to_str().unwrap()]));
+    let expected: usize = info
+        .lines()
+        .find(|l| l.trim_start().starts_with("/tracker/tip_in_reference"))
+        .and_then(|l| l.split_whitespace().nth(2))
+        .and_then(|n| n.parse().ok())
+        .unwrap();
+    assert_eq!(tum.lines().count(), expected);
+    // TUM: t x y z qx qy qz qw; the first stamp is the log's start.
+    let first: Vec<f64> = tum
+        .lines()
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .map(|x| x.parse().unwrap())
+        .collect();
+    assert!((first[0] - 1_767_225_600.0).abs() < 1.0);
+}
+
+#[test]
+fn every_rrd_we_write_verifies_and_holds_the_entities() {
+    let d = tempdir();
+    let o = cannula(
+        d.path(),
+        &["replay", shared_log("combined").to_str().unwrap(), "--rrd", "c.rrd"],
+    );
+    assert_code(&o, 0);
+    let o = cannula(d.path(), &["workspace", "--rrd", "w.rrd"]);
+    assert_code(&o, 0);
+    for f in ["c.rrd", "w.rrd"] {
+        let o = Command::new(venv_tool("rerun"))
+            .args(["rrd", "verify"])
+            .arg(d.path().join(f))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{f}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&run_py("rrd_entities.py", &[d.path().join("c.rrd").to_str().unwrap()])).unwrap();
+    let e = v["entities"].as_object().unwrap();
+    for entity in [
+        "/world/major_cannula",
+        "/world/reference",
+        "/world/arm1/backbone",
+        "/world/arm2/backbone",
+        "/world/arm3/backbone",
+        "/world/arm1/tip_frame",
+        "/world/tip/tracked",
+        "/world/tip/model",
+        "/world/tip/tracked_path",
+        "/world/tip/error",
+        "/plots/tip/x/tracked",
+        "/plots/tip/z/model",
+        "/plots/error/norm",
+        "/plots/joints/arm1/distal_deg",
+        "/plots/joints/arm3/insertion_mm",
+        "/errors/table",
+    ] {
+        assert!(
+            e.contains_key(entity),
+            "{entity} missing; have {:?}",
+            e.keys().collect::<Vec<_>>()
+        );
+    }
+    assert!(e["/world/arm1/backbone"].to_string().contains("LineStrips3D:strips"));
+    assert!(e["/errors/table"].to_string().contains("TextDocument:text"));
+    let timelines: Vec<&str> = v["timelines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t.as_str())
+        .collect();
+    assert!(
+        timelines.contains(&"log_time") && timelines.contains(&"device_time"),
+        "{timelines:?}"
+    );
+    assert_eq!(v["blueprints"], 1);
+    let w: serde_json::Value =
+        serde_json::from_str(&run_py("rrd_entities.py", &[d.path().join("w.rrd").to_str().unwrap()])).unwrap();
+    assert!(w["entities"].as_object().unwrap().contains_key("/world/arm3/workspace"));
+}
+
+#[test]
+fn foreign_log_matches_an_independent_computation() {
+    let d = tempdir();
+    let log = d.path().join("foreign.mcap");
+    let expected = d.path().join("expected.json");
+    run_py("foreign_log.py", &[log.to_str().unwrap(), expected.to_str().unwrap()]);
+    let want: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&expected).unwrap()).unwrap();
+    let base = [
+        "errors",
+        log.to_str().unwrap(),
+        "--joints-topic",
+        "/robot/joint_states",
+        "--tip-topic",
+        "/em/tip",
+        "--arm",
+        "2",
+        "--align",
+        "rigid",
+        "--format",
+        "json",
+    ];
+    // Without the name mapping, the joints do not match the robot: a clear error.
+    let o = cannula(d.path(), &base);
+    assert_code(&o, 1);
+    assert!(
+        stderr(&o).contains("joint names on /robot/joint_states do not match the robot: missing arm2/insertion"),
+        "{}",
+        stderr(&o)
+    );
+    let mut args = base.to_vec();
+    let maps = [
+        "insertion=arm2_insertion_joint",
+        "rotation=arm2_rotation_joint",
+        "proximal=arm2_proximal_joint",
+        "distal=arm2_distal_joint",
+    ];
+    for m in &maps {
+        args.extend(["--joint-name", m]);
+    }
+    let o = cannula(d.path(), &args);
+    assert_code(&o, 0);
+    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    for axis in ["x", "y", "z", "norm"] {
+        let row = rows
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["kind"] == "tip" && r["axis"] == axis && r["segment"] == "all")
+            .unwrap();
+        assert_eq!(row["samples"], want[axis]["samples"], "{axis}");
+        for stat in ["rmse", "mae", "max"] {
+            let (got, exp) = (row[stat].as_f64().unwrap(), want[axis][stat].as_f64().unwrap());
+            assert!(
+                (got - exp).abs() < 1e-3,
+                "{axis} {stat}: ours {got} mm, independent {exp} mm"
+            );
+        }
+    }
+    // The lag and gain error make errors of a millimetre or so: the check is not trivial.
+    assert!(want["norm"]["rmse"].as_f64().unwrap() > 0.3);
+    // A log with no tip topic.
+    let notip = d.path().join("notip.mcap");
+    run_py(
+        "foreign_log.py",
+        &[notip.to_str().unwrap(), expected.to_str().unwrap(), "--no-tip"],
+    );
+    let mut args2 = args.clone();
+    args2[1] = notip.to_str().unwrap();
+    let o = cannula(d.path(), &args2);
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("no tracked tip topic `/em/tip`"), "{}", stderr(&o));
+}
+
+#[test]
+fn parquet_output_reads_in_pyarrow() {
+    let d = tempdir();
+    let log = shared_log("fk-distal");
+    let o = cannula(
+        d.path(),
+        &[
+            "errors",
+            log.to_str().unwrap(),
+            "--format",
+            "parquet",
+            "--out",
+            "t.parquet",
+        ],
+    );
+    assert_code(&o, 0);
+    let csv = stdout(&cannula(
+        d.path(),
+        &["errors", log.to_str().unwrap(), "--format", "csv"],
+    ));
+    let script = "import sys, pyarrow.parquet as pq; t = pq.read_table(sys.argv[1]); print(t.num_rows, ','.join(t.column_names))";
+    let o = Command::new(python())
+        .args(["-c", script])
+        .arg(d.path().join("t.parquet"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let (n, cols) = out.trim().split_once(' ').unwrap();
+    assert_eq!(n.parse::<usize>().unwrap(), csv.lines().count() - 1);
+    assert_eq!(
+        cols,
+        "log,protocol,segment,arm,joints,align,kind,axis,unit,rmse,mae,max,samples"
+    );
+}

@@ -1,0 +1,10 @@
+//! End-to-end tests: they run the `cannula` binary as a person or a script would.
+
+// Test helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod analyze;
+mod interop;
+mod model;
+mod record;
+mod util;

@@ -1,0 +1,124 @@
+//! `fk` and `workspace` as scripts use them.
+
+use crate::util::*;
+
+#[test]
+fn fk_json_matches_design_reference() {
+    let d = tempdir();
+    let o = cannula(
+        d.path(),
+        &[
+            "fk",
+            "--arm",
+            "1",
+            "--insertion-mm",
+            "10",
+            "--rotation-deg",
+            "90",
+            "--proximal-deg",
+            "8",
+            "--distal-deg",
+            "50",
+            "--json",
+        ],
+    );
+    assert_code(&o, 0);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["arm"], 1);
+    let p: Vec<f64> = v["position_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    for (got, want) in p.iter().zip([2.4067, 4.1686, 362.3071]) {
+        assert!((got - want).abs() < 1e-4, "{got} vs {want}");
+    }
+    // Third column of the rotation is the tip z axis.
+    let r = &v["rotation"];
+    for (i, want) in [0.3346, 0.5795, 0.7431].iter().enumerate() {
+        assert!((r[i][2].as_f64().unwrap() - want).abs() < 1e-4);
+    }
+}
+
+#[test]
+fn fk_refuses_out_of_range_and_unknown() {
+    let d = tempdir();
+    let o = cannula(d.path(), &["fk", "--arm", "1", "--proximal-deg", "45"]);
+    assert_code(&o, 1);
+    assert!(
+        stderr(&o).contains("arm 1 proximal = 45° is outside its limits 0° .. 30°"),
+        "{}",
+        stderr(&o)
+    );
+    let o = cannula(
+        d.path(),
+        &["fk", "--arm", "1", "--proximal-deg", "45", "--clamp", "--json"],
+    );
+    assert_code(&o, 0);
+    let o = cannula(d.path(), &["fk", "--arm", "4"]);
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("arm 4 does not exist"), "{}", stderr(&o));
+    let o = cannula(d.path(), &["fk", "--arm", "1", "--joint", "elbow=3"]);
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("no joint named `elbow`"));
+    let o = cannula(d.path(), &["fk"]);
+    assert_code(&o, 2);
+}
+
+#[test]
+fn bad_robot_file_names_key_and_line() {
+    let d = tempdir();
+    let text = std::fs::read_to_string(repo().join("fixtures/robots/three-arm-tool.toml")).unwrap();
+    let bad = d.path().join("bad.toml");
+    std::fs::write(&bad, text.replacen("arm_count = 3", "arm_count = 2", 1)).unwrap();
+    let o = cannula(d.path(), &["fk", "--arm", "1", "--robot", bad.to_str().unwrap()]);
+    assert_code(&o, 1);
+    let line = text[..text.find("arm_count").unwrap()].matches('\n').count() + 1;
+    assert!(
+        stderr(&o).contains(&format!("bad.toml:{line}:")) && stderr(&o).contains("tool.arm_count"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn other_labs_tool_loads_without_code_changes() {
+    let d = tempdir();
+    let robot = repo().join("fixtures/robots/two-dof-notched-tool.toml");
+    let o = cannula(
+        d.path(),
+        &[
+            "fk",
+            "--arm",
+            "1",
+            "--robot",
+            robot.to_str().unwrap(),
+            "--joint",
+            "bend=90",
+            "--insertion-mm",
+            "0",
+            "--json",
+        ],
+    );
+    assert_code(&o, 0);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    // Quarter circle of 12 mm plus a 5 mm tip, on the tool axis: x = r + 5, z = 120 + r.
+    let r = 12.0 / std::f64::consts::FRAC_PI_2;
+    assert!((v["position_mm"][0].as_f64().unwrap() - (r + 5.0)).abs() < 1e-9);
+    assert!((v["position_mm"][2].as_f64().unwrap() - (120.0 + r)).abs() < 1e-9);
+    let o = cannula(d.path(), &["workspace", "--robot", robot.to_str().unwrap(), "--json"]);
+    assert_code(&o, 0);
+}
+
+#[test]
+fn workspace_json_extents() {
+    let d = tempdir();
+    let o = cannula(d.path(), &["workspace", "--json"]);
+    assert_code(&o, 0);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    for (i, want) in [34.88, 35.41, 54.02].iter().enumerate() {
+        assert!((v["extents_mm"][i].as_f64().unwrap() - want).abs() < 0.05);
+    }
+    assert_eq!(v["arms"].as_array().unwrap().len(), 3);
+}

@@ -1,0 +1,134 @@
+//! A temp-dir helper, a way to run `cannula`, and the Python venv for the
+//! interoperability checks.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+pub fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_cannula")
+}
+
+/// Runs `cannula` with `args` in `dir`.
+pub fn cannula(dir: &Path, args: &[&str]) -> Output {
+    Command::new(bin())
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("cannula runs")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Asserts the exit code, printing both streams otherwise.
+#[track_caller]
+pub fn assert_code(o: &Output, code: i32) {
+    assert_eq!(
+        o.status.code(),
+        Some(code),
+        "stdout:\n{}\nstderr:\n{}",
+        stdout(o),
+        stderr(o)
+    );
+}
+
+pub fn tempdir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temp dir")
+}
+
+/// A log recorded once per test binary and shared (read-only) by many tests.
+pub fn shared_log(protocol: &str) -> PathBuf {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let dir = DIR.get_or_init(tempdir);
+    let _guard = LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let path = dir.path().join(format!("{protocol}.mcap"));
+    if !path.exists() {
+        let o = cannula(
+            dir.path(),
+            &[
+                "record",
+                "--protocol",
+                protocol,
+                "--seed",
+                "3",
+                "--start-time",
+                "1767225600",
+                "--out",
+                path.to_str().unwrap(),
+            ],
+        );
+        assert_code(&o, 0);
+    }
+    path
+}
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The Python of the interoperability venv, made on first use from
+/// `tests/interop/requirements.txt` (at `$CANNULA_VENV`, default
+/// `~/.cache/cannula-venv`). Panics with the reason when it cannot be made:
+/// these checks never pass silently.
+pub fn python() -> PathBuf {
+    static PY: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    PY.get_or_init(|| {
+        let venv = std::env::var_os("CANNULA_VENV").map(PathBuf::from).unwrap_or_else(|| {
+            PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| "/tmp".into())).join(".cache/cannula-venv")
+        });
+        let py = venv.join("bin/python");
+        let requirements = repo().join("tests/interop/requirements.txt");
+        let stamp = venv.join("cannula-requirements.txt");
+        let wanted = std::fs::read_to_string(&requirements).map_err(|e| format!("{}: {e}", requirements.display()))?;
+        let ready = py.exists() && std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted);
+        if !ready {
+            let run = |cmd: &mut Command| -> Result<(), String> {
+                let o = cmd.output().map_err(|e| format!("{cmd:?}: {e}"))?;
+                if o.status.success() {
+                    Ok(())
+                } else {
+                    Err(format!("{cmd:?} failed: {}", String::from_utf8_lossy(&o.stderr)))
+                }
+            };
+            if !py.exists() {
+                run(Command::new("python3").arg("-m").arg("venv").arg(&venv))?;
+            }
+            run(Command::new(&py)
+                .args(["-m", "pip", "install", "-q", "-r"])
+                .arg(&requirements))?;
+            std::fs::write(&stamp, wanted).map_err(|e| e.to_string())?;
+        }
+        Ok(py)
+    })
+    .clone()
+    .unwrap_or_else(|e| panic!("cannot set up the interoperability venv: {e}"))
+}
+
+/// Runs a tool from the venv (`rerun`, `evo_traj`, …).
+pub fn venv_tool(name: &str) -> PathBuf {
+    python().parent().expect("venv bin").join(name)
+}
+
+/// Runs a Python script from tests/interop with the venv, returning stdout; panics on failure.
+pub fn run_py(script: &str, args: &[&str]) -> String {
+    let o = Command::new(python())
+        .arg(repo().join("tests/interop").join(script))
+        .args(args)
+        .env("MPLBACKEND", "Agg")
+        .output()
+        .expect("python runs");
+    assert!(
+        o.status.success(),
+        "{script} failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
