@@ -15,8 +15,11 @@ mkdir -p "$work"
 measure() {
   local best_wall=999999 best_cpu=0 n="$1"; shift
   for _ in $(seq "$n"); do
-    local out
-    out=$( { /usr/bin/time -f "%e %U %S" "$@" > /dev/null 2>/dev/null; } 2>&1 | tail -1)
+    local out tmp
+    tmp=$(mktemp)
+    /usr/bin/time -f "%e %U %S" -o "$tmp" "$@" > /dev/null 2>&1 || true
+    out=$(tail -1 "$tmp")
+    rm -f "$tmp"
     local wall cpu
     wall=$(echo "$out" | awk '{print $1}')
     cpu=$(echo "$out" | awk '{printf "%.2f", $2 + $3}')

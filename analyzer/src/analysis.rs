@@ -284,3 +284,55 @@ pub fn recover_joints(arm: &Arm, q: &[f64], model: &Isometry3<f64>, tracked: &Is
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn transform_points(iso: &Isometry3<f64>, pts: &[Point3<f64>]) -> Vec<Point3<f64>> {
+        pts.iter().map(|p| iso * p).collect()
+    }
+
+    #[test]
+    fn rigid_fit_recovers_a_known_transform() {
+        let truth = Isometry3::new(Vector3::new(0.01, -0.2, 0.33), Vector3::new(0.3, -1.1, 0.7));
+        let pts: Vec<Point3<f64>> = (0..50)
+            .map(|i| {
+                let t = i as f64;
+                Point3::new((t * 0.37).sin() * 0.02, (t * 0.11).cos() * 0.03, t * 1e-3)
+            })
+            .collect();
+        let fit = rigid_fit(&pts, &transform_points(&truth, &pts)).unwrap();
+        assert!((fit.translation.vector - truth.translation.vector).norm() < 1e-12);
+        assert!(fit.rotation.angle_to(&truth.rotation) < 1e-10);
+    }
+
+    #[test]
+    fn rigid_fit_of_coplanar_points_is_a_rotation_not_a_reflection() {
+        // Points in a plane admit a reflection that fits as well; the fit must
+        // still be a proper rotation (det = +1).
+        let truth = Isometry3::new(Vector3::new(0.1, 0.0, 0.0), Vector3::new(0.0, 0.0, 2.0));
+        let pts: Vec<Point3<f64>> = (0..20)
+            .map(|i| Point3::new(i as f64 * 0.01, (i % 3) as f64 * 0.01, 0.0))
+            .collect();
+        let fit = rigid_fit(&pts, &transform_points(&truth, &pts)).unwrap();
+        let r = fit.rotation.to_rotation_matrix();
+        assert!((r.matrix().determinant() - 1.0).abs() < 1e-12);
+        for (a, b) in transform_points(&fit, &pts).iter().zip(transform_points(&truth, &pts)) {
+            assert!((a - b).norm() < 1e-12);
+        }
+        assert!(rigid_fit(&pts[..2], &pts[..2]).is_none());
+    }
+
+    #[test]
+    fn interpolation_is_linear_and_refuses_outside_the_span() {
+        let t = [0, 10, 20];
+        let q = vec![vec![0.0, 1.0], vec![1.0, 1.0], vec![3.0, 0.0]];
+        let mut hint = 0;
+        assert_eq!(interpolate(&t, &q, 5, &mut hint), Some(vec![0.5, 1.0]));
+        assert_eq!(interpolate(&t, &q, 15, &mut hint), Some(vec![2.0, 0.5]));
+        assert_eq!(interpolate(&t, &q, 20, &mut hint), Some(vec![3.0, 0.0]));
+        assert_eq!(interpolate(&t, &q, 21, &mut hint), None);
+        assert_eq!(interpolate(&t, &q, -1, &mut hint), None);
+    }
+}

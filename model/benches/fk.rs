@@ -14,6 +14,9 @@ fn fk(c: &mut Criterion) {
     let Ok(kin) = arm else { return };
     let q = [0.010, 90f64.to_radians(), 8f64.to_radians(), 50f64.to_radians()];
     c.bench_function("fk_tip_pose_one_arm", |b| b.iter(|| kin.tip_pose(black_box(&q))));
+    c.bench_function("fk_tip_pose_poe_one_arm", |b| {
+        b.iter(|| kin.tip_pose_poe(black_box(&q)))
+    });
     let mut group = c.benchmark_group("workspace");
     group.sample_size(10);
     group.bench_function("workspace_extents_three_arms", |b| {

@@ -73,6 +73,14 @@ fn arc_offsets(length: f64, theta: f64) -> (f64, f64) {
     (2.0 * r * (theta / 2.0).sin().powi(2), r * theta.sin())
 }
 
+/// How a joint value enters a factor of the product.
+#[derive(Debug, Clone, Copy)]
+enum Factor {
+    Full,
+    Half,
+    ChordMinusLength(f64),
+}
+
 /// Precomputed revolute twist for a fast exponential.
 #[derive(Debug, Clone, Copy)]
 struct Revolute {
@@ -116,10 +124,34 @@ struct BendStep {
     length_m: f64,
     /// Unit bending axis ω (base frame, at home).
     axis: Vector3<f64>,
-    first: Revolute,
-    chord_direction: Vector3<f64>,
-    second: Revolute,
     twists: [Twist; 3],
+    /// Unit tilt direction d = ω × z at home.
+    tilt: Vector3<f64>,
+    /// The section's start and end on the arm axis at home, m.
+    start_m: Vector3<f64>,
+    end_m: Vector3<f64>,
+}
+
+impl BendStep {
+    /// The product `e^{ξ_a θ/2} e^{ξ_p (c−l)} e^{ξ_b θ/2}` in closed form: a
+    /// rotation by θ about ω that carries the section's end (at home) to the
+    /// end of the arc. One `sin_cos`, against three exponentials.
+    #[inline]
+    fn motion(&self, theta: f64) -> Isometry3<f64> {
+        let (s, c) = (theta / 2.0).sin_cos();
+        let w = self.axis;
+        let rotation = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(c, w.x * s, w.y * s, w.z * s));
+        let l = self.length_m;
+        let (u, along) = if theta.abs() < 1e-4 {
+            let t2 = theta * theta;
+            (l * theta * (0.5 - t2 / 24.0), l * (1.0 - t2 / 6.0))
+        } else {
+            // 1 − cos θ = 2 sin²(θ/2), sin θ = 2 sin(θ/2) cos(θ/2).
+            (l * 2.0 * s * s / theta, l * 2.0 * s * c / theta)
+        };
+        let t = self.start_m + self.tilt * u + Vector3::z() * along - rotation * self.end_m;
+        Isometry3::from_parts(Translation3::from(t), rotation)
+    }
 }
 
 /// The compiled kinematics of one arm: its twists, in chain order, and home pose.
@@ -167,10 +199,10 @@ impl ArmKinematics {
                         start_z_m: z0,
                         length_m: b.length_m,
                         axis,
-                        first: Revolute::new(&first),
-                        chord_direction: z_axis,
-                        second: Revolute::new(&second),
                         twists: [first, chord, second],
+                        tilt: axis.cross(&z_axis),
+                        start_m: base + z_axis * z0,
+                        end_m: base + z_axis * (z0 + b.length_m),
                     }));
                 }
                 SegmentKind::Straight { .. } | SegmentKind::Tip { .. } => steps.push(Step::Straight { end_z_m: end_z }),
@@ -208,6 +240,10 @@ impl ArmKinematics {
     /// Forward kinematics: the tip frame in the base frame for joints `q` (SI, in
     /// the arm's joint order). The caller checks limits and length
     /// ([`crate::Arm::check_limits`]); missing joints read as zero.
+    ///
+    /// Each bending section's three exponentials are evaluated as their closed-form
+    /// product; [`ArmKinematics::tip_pose_poe`] multiplies the eight exponentials one
+    /// by one, and the tests hold the two equal.
     #[inline]
     pub fn tip_pose(&self, q: &[f64]) -> Isometry3<f64> {
         let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
@@ -218,18 +254,47 @@ impl ArmKinematics {
                     g.translation.vector += g.rotation * (direction * get(*joint));
                 }
                 Step::Rotation { joint, fast, .. } => g *= fast.exp(get(*joint)),
-                Step::Bend(b) => {
-                    let theta = get(b.joint);
-                    let half = b.first.exp(theta / 2.0);
-                    let chord = b.chord_direction * chord_minus_length(b.length_m, theta);
-                    let mut m = half;
-                    m.translation.vector += m.rotation * chord;
-                    g = g * m * b.second.exp(theta / 2.0);
-                }
+                Step::Bend(b) => g *= b.motion(get(b.joint)),
                 Step::Straight { .. } => {}
             }
         }
         g * self.home
+    }
+
+    /// The paper's product of exponentials, literally:
+    /// `e^{ξ1 L_t} e^{ξ2 θ_r} e^{ξ3 θ_p/2} e^{ξ4 (c_p−l_p)} e^{ξ5 θ_p/2} … · g0`.
+    pub fn tip_pose_poe(&self, q: &[f64]) -> Isometry3<f64> {
+        let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
+        let mut g = Isometry3::identity();
+        for (joint, twist) in self.twists_with_steps() {
+            let theta = get(joint.0);
+            let value = match joint.1 {
+                Factor::Full => theta,
+                Factor::Half => theta / 2.0,
+                Factor::ChordMinusLength(l) => chord_minus_length(l, theta),
+            };
+            g *= twist.exp(value);
+        }
+        g * self.home
+    }
+
+    fn twists_with_steps(&self) -> Vec<((usize, Factor), Twist)> {
+        let mut out = Vec::new();
+        for step in &self.steps {
+            match step {
+                Step::Insertion { joint, direction } => {
+                    out.push(((*joint, Factor::Full), Twist::prismatic(*direction)))
+                }
+                Step::Rotation { joint, twist, .. } => out.push(((*joint, Factor::Full), *twist)),
+                Step::Bend(b) => {
+                    out.push(((b.joint, Factor::Half), b.twists[0]));
+                    out.push(((b.joint, Factor::ChordMinusLength(b.length_m)), b.twists[1]));
+                    out.push(((b.joint, Factor::Half), b.twists[2]));
+                }
+                Step::Straight { .. } => {}
+            }
+        }
+        out
     }
 
     /// Number of joints this arm takes.
@@ -266,7 +331,7 @@ impl ArmKinematics {
                     let theta = get(b.joint);
                     // At home the arc lies in the plane of z and the tilt
                     // direction d = ω × z; the joints before it move it by g.
-                    let tilt = b.axis.cross(&Vector3::z());
+                    let tilt = b.tilt;
                     let start = home_point(b.start_z_m);
                     let n = samples_per_bend.max(1);
                     for k in 1..=n {
@@ -274,9 +339,7 @@ impl ArmKinematics {
                         let (u, w) = arc_offsets(b.length_m * s, theta * s);
                         points.push(g * (start + tilt * u + Vector3::z() * w));
                     }
-                    let mut m = b.first.exp(theta / 2.0);
-                    m.translation.vector += m.rotation * (b.chord_direction * chord_minus_length(b.length_m, theta));
-                    g = g * m * b.second.exp(theta / 2.0);
+                    g *= b.motion(theta);
                 }
                 Step::Straight { end_z_m } => points.push(g * home_point(*end_z_m)),
             }

@@ -347,3 +347,19 @@ fn backbone_runs_from_base_to_tip_along_the_arcs() {
     let total: f64 = robot.tool.l_s_m + arm.segments.iter().map(|s| s.length_m()).sum::<f64>();
     assert!(length <= total + 1e-12 && length > total - 1e-5, "{length} vs {total}");
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+
+    /// The fast FK (closed-form product per bending section) equals the literal
+    /// product of the eight exponentials.
+    #[test]
+    fn fast_fk_equals_the_literal_product_of_exponentials(arm in 0usize..3, u in proptest::collection::vec(0.0f64..=1.0, 4)) {
+        let robot = Robot::three_arm_tool();
+        let q = random_q(&robot, arm, &u);
+        let k = robot.arms[arm].kinematics();
+        let (a, b) = (k.tip_pose(&q), k.tip_pose_poe(&q));
+        prop_assert!((a.translation.vector - b.translation.vector).norm() < 1e-12);
+        prop_assert!(a.rotation.angle_to(&b.rotation) < 1e-12);
+    }
+}
