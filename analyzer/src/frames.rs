@@ -289,45 +289,24 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
     if data.report.messages == 0 {
         return Err(AnalyzeError::Empty { path: path.to_owned() });
     }
-    let schema_of = |topic: &str| seen_topics.get(topic).cloned();
-    match schema_of(&joints_topic) {
-        None => {
-            return Err(AnalyzeError::MissingTopic {
-                path: path.to_owned(),
-                topic: joints_topic,
-                what: "joint",
-                available: seen_topics.keys().cloned().collect::<Vec<_>>().join(", "),
-            });
-        }
-        Some(s) if s != JointState::TYPE_NAME => {
-            return Err(AnalyzeError::WrongType {
-                path: path.to_owned(),
-                topic: joints_topic,
-                found: s,
-                expected: JointState::TYPE_NAME,
-            });
-        }
-        Some(_) => {}
-    }
-    match schema_of(&tip_topic) {
-        None => {
-            return Err(AnalyzeError::MissingTopic {
-                path: path.to_owned(),
-                topic: tip_topic,
-                what: "tracked tip",
-                available: seen_topics.keys().cloned().collect::<Vec<_>>().join(", "),
-            });
-        }
-        Some(s) if s != PoseStamped::TYPE_NAME => {
-            return Err(AnalyzeError::WrongType {
-                path: path.to_owned(),
-                topic: tip_topic,
-                found: s,
-                expected: PoseStamped::TYPE_NAME,
-            });
-        }
-        Some(_) => {}
-    }
+    // Each topic must be in the log, with the type we decode.
+    let check_topic = |topic: &str, what: &'static str, expected: &'static str| match seen_topics.get(topic) {
+        None => Err(AnalyzeError::MissingTopic {
+            path: path.to_owned(),
+            topic: topic.to_owned(),
+            what,
+            available: seen_topics.keys().cloned().collect::<Vec<_>>().join(", "),
+        }),
+        Some(found) if found != expected => Err(AnalyzeError::WrongType {
+            path: path.to_owned(),
+            topic: topic.to_owned(),
+            found: found.clone(),
+            expected,
+        }),
+        Some(_) => Ok(()),
+    };
+    check_topic(&joints_topic, "joint", JointState::TYPE_NAME)?;
+    check_topic(&tip_topic, "tracked tip", PoseStamped::TYPE_NAME)?;
     if data.joint_q.is_empty() {
         let have = names_in_log.unwrap_or_default();
         let missing: Vec<&str> = wanted
