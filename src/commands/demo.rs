@@ -110,12 +110,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .get(i)
             .map(|(l, unit, r)| format!("{:<11} {:>6} {:>6}  {unit}", l, cell(r, |r| r.rmse), cell(r, |r| r.mae)))
             .unwrap_or_default();
-        println!(
+        let line = format!(
             "{:<12} {:>6} {:>6}           {right}",
             label,
             cell(row, |r| r.rmse),
             cell(row, |r| r.mae)
         );
+        println!("{}", line.trim_end());
     }
     println!();
     println!("Single-joint rows are the Euclidean tip error of the FK step runs; Combined rows per axis.");
