@@ -82,59 +82,37 @@ fn bad_inputs_write_nothing() {
     assert_code(&o, 1);
     assert!(stderr(&o).contains("arm 7 does not exist"), "{}", stderr(&o));
     assert!(!out.exists());
+    // Bad protocol files: each is refused with where and why, and writes nothing.
     let bad = d.path().join("p.toml");
-    std::fs::write(&bad, "[joints]\nproximal_deg = [[0, 0], [5, 60]]\n").unwrap();
-    let o = cannula(
-        d.path(),
-        &[
-            "record",
-            "--protocol",
-            bad.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_code(&o, 1);
-    assert!(
-        stderr(&o).contains("proximal = 60° is outside its limits"),
-        "{}",
-        stderr(&o)
-    );
-    assert!(!out.exists());
-    std::fs::write(&bad, "[joints]\nproximal_deg = [[0, 0], [5, 6]]\nspeed = 3\n").unwrap();
-    let o = cannula(
-        d.path(),
-        &[
-            "record",
-            "--protocol",
-            bad.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_code(&o, 1);
-    assert!(
-        stderr(&o).contains("p.toml:3:9: speed: invalid type: integer `3`, expected a sequence"),
-        "{}",
-        stderr(&o)
-    );
-    std::fs::write(&bad, "[joints]\nproximal = [[0, 0], [5, 6]]\n").unwrap();
-    let o = cannula(
-        d.path(),
-        &[
-            "record",
-            "--protocol",
-            bad.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_code(&o, 1);
-    assert!(
-        stderr(&o).contains("p.toml:2:1: joints.proximal: must end in its unit"),
-        "{}",
-        stderr(&o)
-    );
+    for (text, message) in [
+        (
+            "[joints]\nproximal_deg = [[0, 0], [5, 60]]\n",
+            "proximal = 60° is outside its limits",
+        ),
+        (
+            "[joints]\nproximal_deg = [[0, 0], [5, 6]]\nspeed = 3\n",
+            "p.toml:3:9: speed: invalid type: integer `3`, expected a sequence",
+        ),
+        (
+            "[joints]\nproximal = [[0, 0], [5, 6]]\n",
+            "p.toml:2:1: joints.proximal: must end in its unit",
+        ),
+    ] {
+        std::fs::write(&bad, text).unwrap();
+        let o = cannula(
+            d.path(),
+            &[
+                "record",
+                "--protocol",
+                bad.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert_code(&o, 1);
+        assert!(stderr(&o).contains(message), "{}", stderr(&o));
+        assert!(!out.exists());
+    }
     let o = cannula(
         d.path(),
         &[
