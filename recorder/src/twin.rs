@@ -41,6 +41,12 @@ pub struct TwinConfig {
     pub bend_compliance: f64,
     /// True rotation tendon slack, m (the nominal model says 0.9 mm).
     pub rotation_slack_m: f64,
+    /// Tendon coupling: a bend loses this many radians per radian of the bends
+    /// beyond it, whose tendons run through it.
+    pub bend_coupling: f64,
+    /// Extra rotation dead band per radian of bend in the arm, m of stroke: the
+    /// bent tube's friction winds the rotation tendon up before the tip turns.
+    pub rotation_windup_m_per_rad: f64,
     /// Relative error of the rotation sleeve radius.
     pub sleeve_radius_error: f64,
     /// Offset of l_s, m.
@@ -88,6 +94,8 @@ impl Default for TwinConfig {
             bend_lever_error: 0.06,
             bend_compliance: 0.10,
             rotation_slack_m: 1.5e-3,
+            rotation_windup_m_per_rad: 1.5e-3,
+            bend_coupling: 0.04,
             sleeve_radius_error: 0.02,
             l_s_offset_m: 0.6e-3,
             w0_offset_m: 0.1e-3,
@@ -155,6 +163,7 @@ struct Motor {
     measure_play: Play,
     /// The plant's play state.
     plant_play: Play,
+    kind: JointKind,
     angle_rad: f64,
     max_speed_rad_s: f64,
     compliance: f64,
@@ -263,6 +272,7 @@ pub fn run(
                 command_play: joint.actuation.new_play(),
                 measure_play: joint.actuation.new_play(),
                 plant_play: Play::new(actual_chain(&joint.actuation, joint.kind, config).backlash_m),
+                kind: joint.kind,
                 angle_rad: 0.0,
                 max_speed_rad_s: speed_rad_s,
                 compliance: if joint.kind == JointKind::Bend {
@@ -290,6 +300,16 @@ pub fn run(
     let mut target_rad = vec![0.0; motors.len()];
     let tracker_from_reference_true = config.tracker_from_base * config.base_from_reference;
     let latency_ns = (config.latency_s * 1e9) as i64;
+    let bend_joints: Vec<usize> = robot.arms[arm_index - 1]
+        .joints
+        .iter()
+        .enumerate()
+        .filter(|(k, j)| j.kind == JointKind::Bend && *k < 8)
+        .map(|(k, _)| k)
+        .collect();
+    // Total |bend| per arm at the last step, which widens the rotation's dead band.
+    let mut bend_load = vec![0.0; robot.arms.len()];
+    let mut bend_now = vec![0.0; robot.arms.len()];
 
     for step in 0..=steps {
         let t = step as f64 * dt;
@@ -330,12 +350,25 @@ pub fn run(
         // The plant moves every step (its play is path dependent).
         let mut q_true = [0.0f64; 8];
         for m in &mut motors {
+            if m.kind == JointKind::Rotation {
+                m.plant_play.width_m = m.actual.backlash_m + config.rotation_windup_m_per_rad * bend_load[m.arm - 1];
+            }
             let drive = m.actual.drive_from_motor_angle(m.angle_rad);
             let q = m.actual.joint_from_drive(m.plant_play.update(drive)) * (1.0 - m.compliance);
             if m.arm == arm_index && m.joint < q_true.len() {
                 q_true[m.joint] = q;
             }
+            if m.kind == JointKind::Bend {
+                bend_now[m.arm - 1] += q.abs();
+            }
         }
+        // Bends nearer the base lose bend to the tension of the tendons beyond them.
+        for (k, &j) in bend_joints.iter().enumerate() {
+            let beyond: f64 = bend_joints[k + 1..].iter().map(|&o| q_true[o]).sum();
+            q_true[j] -= config.bend_coupling * beyond;
+        }
+        std::mem::swap(&mut bend_load, &mut bend_now);
+        bend_now.iter_mut().for_each(|b| *b = 0.0);
         if step % tracker_every == 0 {
             let frame = first_frame.wrapping_add((step / tracker_every) as u32);
             let arm = &actual.arms[arm_index - 1];

@@ -7,4 +7,5 @@ mod analyze;
 mod interop;
 mod model;
 mod record;
+mod twin;
 mod util;
