@@ -130,9 +130,18 @@ fn chunk_records<'a>(
                 .map_err(|e| format!("zstd: {e}"))?;
             std::borrow::Cow::Owned(buf)
         }
+        "lz4" => {
+            let decoder = lz4_flex::frame::FrameDecoder::new(data);
+            let mut buf = Vec::with_capacity((claimed as usize).min(data.len().saturating_mul(32)).min(64 << 20));
+            decoder
+                .take(claimed)
+                .read_to_end(&mut buf)
+                .map_err(|e| format!("lz4: {e}"))?;
+            std::borrow::Cow::Owned(buf)
+        }
         other => {
             return Err(format!(
-                "chunks compressed with `{other}` are not supported (only zstd or none)"
+                "chunks compressed with `{other}` are not supported (only zstd, lz4 or none)"
             ));
         }
     };

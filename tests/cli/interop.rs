@@ -215,6 +215,17 @@ fn foreign_log_matches_an_independent_computation() {
             );
         }
     }
+    // The same log with lz4 chunks (as other MCAP writers make them) gives the same table.
+    let lz4 = d.path().join("foreign-lz4.mcap");
+    run_py(
+        "foreign_log.py",
+        &[lz4.to_str().unwrap(), expected.to_str().unwrap(), "--lz4"],
+    );
+    let mut args_lz4 = args.clone();
+    args_lz4[1] = lz4.to_str().unwrap();
+    let o2 = cannula(d.path(), &args_lz4);
+    assert_code(&o2, 0);
+    assert_eq!(stdout(&o2).replace("foreign-lz4.mcap", "foreign.mcap"), stdout(&o));
     // The lag and gain error make errors of a millimetre or so: the check is not trivial.
     assert!(want["norm"]["rmse"].as_f64().unwrap() > 0.3);
     // A log with no tip topic.

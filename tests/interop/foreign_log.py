@@ -7,7 +7,7 @@ joints that lag the commands by LAG_S and have a gain error, plus white noise, s
 from a reference frame placed by a known rigid transform. The expected table is the
 per-axis RMSE / MAE / max after a least-squares rigid fit (numpy SVD).
 
-usage: foreign_log.py OUT.mcap EXPECTED.json [--no-tip]
+usage: foreign_log.py OUT.mcap EXPECTED.json [--no-tip] [--lz4]
 """
 import json
 import sys
@@ -17,6 +17,9 @@ from mcap_ros2.writer import Writer as Ros2Writer
 
 out, expected_path = sys.argv[1], sys.argv[2]
 no_tip = "--no-tip" in sys.argv
+from mcap.writer import CompressionType
+
+compression = CompressionType.LZ4 if "--lz4" in sys.argv else CompressionType.ZSTD
 
 JOINT_STATE = """std_msgs/Header header
 string[] name
@@ -130,7 +133,7 @@ joint_t = np.arange(0, DURATION + 1e-9, 1 / JOINT_HZ)
 joint_q = np.array([commanded(t) for t in joint_t])
 tip_t = np.arange(0.5, DURATION - 0.5, 1 / TIP_HZ) + 0.0031
 with open(out, "wb") as f:
-    w = Ros2Writer(f)
+    w = Ros2Writer(f, compression=compression)
     js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
     ps = w.register_msgdef("geometry_msgs/msg/PoseStamped", POSE_STAMPED)
     events = [(t, "j", q) for t, q in zip(joint_t, joint_q)]
