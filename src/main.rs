@@ -34,6 +34,8 @@ enum Command {
     Errors(commands::errors::Args),
     /// The paper's experiments on the twin, replayed, with a Table I.
     Demo(commands::demo::Args),
+    /// Keep every complete chunk and message of a broken log, with new indexes and summary.
+    Recover(commands::recover::Args),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => commands::replay::run(args),
         Command::Errors(args) => commands::errors::run(args),
         Command::Demo(args) => commands::demo::run(args),
+        Command::Recover(args) => commands::recover::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,11 +6,13 @@
 
 pub mod messages;
 pub mod reader;
+pub mod recover;
 pub mod schemas;
 pub mod writer;
 
 pub use messages::*;
 pub use reader::{LogInfo, LogReader, ReadError, ReadReport, TopicInfo};
+pub use recover::{RecoverError, RecoverReport, recover};
 pub use writer::{LogMetadata, LogWriter, Segment as ProtocolSegment, WriteError};
 
 /// Log format version, `MAJOR.MINOR`. Readers refuse another major version.

@@ -16,7 +16,7 @@ use crate::{FORMAT_MAJOR, METADATA_NAME, ROBOT_ATTACHMENT};
 /// The largest chunk we decompress, bytes. The writer closes chunks at 4 MiB.
 pub const MAX_CHUNK_UNCOMPRESSED: u64 = 512 * 1024 * 1024;
 
-const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+pub(crate) const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 /// Errors that stop reading a log.
 #[derive(Debug, thiserror::Error)]
@@ -36,34 +36,39 @@ pub enum ReadError {
     Corrupt { path: PathBuf, reason: String },
 }
 
-const OP_HEADER: u8 = 0x01;
-const OP_FOOTER: u8 = 0x02;
-const OP_CHUNK: u8 = 0x06;
-const OP_MESSAGE_INDEX: u8 = 0x07;
-const OP_DATA_END: u8 = 0x0F;
+pub(crate) const OP_HEADER: u8 = 0x01;
+pub(crate) const OP_FOOTER: u8 = 0x02;
+pub(crate) const OP_CHUNK: u8 = 0x06;
+pub(crate) const OP_MESSAGE_INDEX: u8 = 0x07;
+pub(crate) const OP_DATA_END: u8 = 0x0F;
 
 /// One top-level record, not yet parsed: its opcode and body (borrowed).
-struct RawRecord<'a> {
-    op: u8,
-    body: &'a [u8],
+pub(crate) struct RawRecord<'a> {
+    pub(crate) op: u8,
+    pub(crate) body: &'a [u8],
 }
 
 /// Walks the top-level records of an MCAP file without copying it. Each
 /// record's length is checked against what is left of the file before use.
 /// Yields `Err` once, at the first record that runs past the end.
-struct TopLevel<'a> {
+pub(crate) struct TopLevel<'a> {
     data: &'a [u8],
     pos: usize,
     done: bool,
 }
 
 impl<'a> TopLevel<'a> {
-    fn new(data: &'a [u8]) -> TopLevel<'a> {
+    pub(crate) fn new(data: &'a [u8]) -> TopLevel<'a> {
         TopLevel {
             data,
             pos: MAGIC.len(),
             done: false,
         }
+    }
+
+    /// The bytes from the record the walk is at (after an error: the cut-off one).
+    pub(crate) fn rest(&self) -> &'a [u8] {
+        &self.data[self.pos.min(self.data.len())..]
     }
 }
 
@@ -113,7 +118,7 @@ const CHUNK_BATCH: usize = 16;
 /// The records of a chunk, decompressed and checked against the chunk's CRC.
 /// Memory grows with the data actually decompressed, never with the size the
 /// chunk claims.
-fn chunk_records<'a>(
+pub(crate) fn chunk_records<'a>(
     header: &mcap::records::ChunkHeader,
     data: &'a [u8],
 ) -> Result<std::borrow::Cow<'a, [u8]>, String> {

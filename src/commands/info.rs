@@ -77,11 +77,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .zip(info.first_log_time_ns)
             .map(|(l, f)| (l - f) as f64 * 1e-9);
         return Err(DataSkipped(format!(
-            "{} is broken: {why}. {} messages in {} complete chunks were read{}; anything after that is lost",
+            "{} is broken: {why}. {} messages in {} complete chunks were read{}; anything after that is lost. \
+             `cannula recover {} --out FIXED.mcap` keeps what is left, with new indexes and summary",
             args.log.display(),
             r.messages,
             r.chunks,
-            until.map(|s| format!(", up to {s:.3} s")).unwrap_or_default()
+            until.map(|s| format!(", up to {s:.3} s")).unwrap_or_default(),
+            args.log.display()
         ))
         .into());
     }

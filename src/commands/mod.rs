@@ -12,6 +12,7 @@ pub mod fk;
 pub mod info;
 pub mod protocols;
 pub mod record;
+pub mod recover;
 pub mod replay;
 pub mod workspace;
 

@@ -7,5 +7,6 @@ mod analyze;
 mod interop;
 mod model;
 mod record;
+mod recover;
 mod twin;
 mod util;

@@ -1,0 +1,304 @@
+//! Recovering a truncated or partly corrupt log: every complete chunk, and
+//! every complete message of a chunk that was cut off, into a new log with
+//! indexes and a summary.
+
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::io::{BufWriter, Read};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use mcap::records::Record;
+
+use crate::library_string;
+use crate::reader::{MAGIC, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE_INDEX, TopLevel, chunk_records};
+
+/// What a recovery kept and what it could not.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RecoverReport {
+    /// Messages kept per topic.
+    pub kept: BTreeMap<String, u64>,
+    /// Messages the input's summary says were there but could not be kept, per
+    /// topic (only when the input still has its summary).
+    pub lost: BTreeMap<String, u64>,
+    /// Log-time span of the kept messages, ns.
+    pub kept_span_ns: Option<(i64, i64)>,
+    /// Log-time spans of chunks that were lost whole or in part, ns.
+    pub lost_spans_ns: Vec<(i64, i64)>,
+    /// Messages recovered from a chunk that was cut off.
+    pub from_partial_chunk: u64,
+    /// What was wrong with the input, in order.
+    pub problems: Vec<String>,
+    /// The input was already complete and undamaged.
+    pub input_was_complete: bool,
+}
+
+/// Errors that stop a recovery.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecoverError {
+    #[error("cannot read {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path} is not an MCAP file (it does not start with the MCAP magic bytes)")]
+    NotMcap { path: PathBuf },
+    #[error("{path} already exists (use --force to overwrite it)")]
+    Exists { path: PathBuf },
+    #[error("writing {path}: {reason}")]
+    Write { path: PathBuf, reason: String },
+}
+
+struct Recovery<W: std::io::Write + std::io::Seek> {
+    writer: mcap::Writer<W>,
+    schemas: HashMap<u16, Arc<mcap::Schema<'static>>>,
+    channels: HashMap<u16, Arc<mcap::Channel<'static>>>,
+    report: RecoverReport,
+}
+
+impl<W: std::io::Write + std::io::Seek> Recovery<W> {
+    fn handle(&mut self, record: Record<'_>, from_partial: bool) -> Result<(), mcap::McapError> {
+        match record {
+            Record::Schema { header, data } => {
+                let schema = mcap::Schema {
+                    id: header.id,
+                    name: header.name,
+                    encoding: header.encoding,
+                    data: Cow::Owned(data.into_owned()),
+                };
+                self.schemas.insert(header.id, Arc::new(schema));
+            }
+            Record::Channel(c) => {
+                let channel = mcap::Channel {
+                    id: c.id,
+                    topic: c.topic,
+                    schema: self.schemas.get(&c.schema_id).cloned(),
+                    message_encoding: c.message_encoding,
+                    metadata: c.metadata,
+                };
+                self.channels.insert(c.id, Arc::new(channel));
+            }
+            Record::Message { header, data } => {
+                let Some(channel) = self.channels.get(&header.channel_id).cloned() else {
+                    self.report.problems.push(format!(
+                        "a message names channel {} that is never defined; skipped",
+                        header.channel_id
+                    ));
+                    return Ok(());
+                };
+                let t = header.log_time.min(i64::MAX as u64) as i64;
+                self.report.kept_span_ns = Some(self.report.kept_span_ns.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+                *self.report.kept.entry(channel.topic.clone()).or_default() += 1;
+                if from_partial {
+                    self.report.from_partial_chunk += 1;
+                }
+                self.writer.write(&mcap::Message {
+                    channel,
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data,
+                })?;
+            }
+            Record::Metadata(m) => self.writer.write_metadata(&m)?,
+            Record::Attachment { header, data, .. } => self.writer.attach(&mcap::Attachment {
+                log_time: header.log_time,
+                create_time: header.create_time,
+                name: header.name,
+                media_type: header.media_type,
+                data,
+            })?,
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// The chunk header of a cut-off chunk record, and its compressed bytes so far.
+fn partial_chunk(rest: &[u8]) -> Option<(u64, u64, String, &[u8])> {
+    let body = rest.get(9..)?;
+    if rest.first() != Some(&OP_CHUNK) {
+        return None;
+    }
+    let u64_at = |o: usize| {
+        body.get(o..o + 8)
+            .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
+    };
+    let start = u64_at(0)?;
+    let end = u64_at(8)?;
+    let len = body
+        .get(28..32)
+        .map(|b| u32::from_le_bytes(b.try_into().unwrap_or([0; 4])))? as usize;
+    let compression = String::from_utf8_lossy(body.get(32..32 + len)?).into_owned();
+    let data = body.get(32 + len + 8..)?;
+    Some((start, end, compression, data))
+}
+
+/// Decompresses as much of a cut-off chunk as there is.
+fn partial_records(compression: &str, data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    let mut read_all = |mut r: Box<dyn Read + '_>| {
+        let mut buf = [0u8; 64 * 1024];
+        loop {
+            match r.read(&mut buf) {
+                Ok(0) | Err(_) => break,
+                Ok(n) => out.extend_from_slice(&buf[..n]),
+            }
+        }
+    };
+    match compression {
+        "" => return data.to_vec(),
+        "zstd" => {
+            if let Ok(d) = zstd::stream::read::Decoder::with_buffer(data) {
+                read_all(Box::new(d));
+            }
+        }
+        "lz4" => read_all(Box::new(lz4_flex::frame::FrameDecoder::new(data))),
+        _ => {}
+    }
+    out
+}
+
+/// Recovers `input` into `output`.
+pub fn recover(input: &Path, output: &Path, overwrite: bool) -> Result<RecoverReport, RecoverError> {
+    let data = std::fs::read(input).map_err(|source| RecoverError::Read {
+        path: input.to_owned(),
+        source,
+    })?;
+    if !data.starts_with(MAGIC) {
+        return Err(RecoverError::NotMcap { path: input.to_owned() });
+    }
+    let mut open = std::fs::OpenOptions::new();
+    open.write(true).read(true);
+    if overwrite {
+        open.create(true).truncate(true);
+    } else {
+        open.create_new(true);
+    }
+    let file = open.open(output).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            RecoverError::Exists {
+                path: output.to_owned(),
+            }
+        } else {
+            RecoverError::Write {
+                path: output.to_owned(),
+                reason: e.to_string(),
+            }
+        }
+    })?;
+    let werr = |e: mcap::McapError| RecoverError::Write {
+        path: output.to_owned(),
+        reason: e.to_string(),
+    };
+    let expected: Option<BTreeMap<u16, u64>> = mcap::Summary::read(&data)
+        .ok()
+        .flatten()
+        .and_then(|s| s.stats.map(|st| st.channel_message_counts));
+    let expected_topics: HashMap<u16, String> = mcap::Summary::read(&data)
+        .ok()
+        .flatten()
+        .map(|s| s.channels.iter().map(|(id, c)| (*id, c.topic.clone())).collect())
+        .unwrap_or_default();
+    let mut profile = "ros2".to_owned();
+    if let Some(Ok(first)) = TopLevel::new(&data).next()
+        && let Ok(Record::Header(h)) = mcap::read::parse_record(first.op, first.body)
+    {
+        profile = h.profile;
+    }
+    let writer = mcap::WriteOptions::new()
+        .profile(profile)
+        .library(format!("{} (recovered)", library_string()))
+        .compression(Some(mcap::Compression::Zstd))
+        .create(BufWriter::new(file))
+        .map_err(werr)?;
+    let mut r = Recovery {
+        writer,
+        schemas: HashMap::new(),
+        channels: HashMap::new(),
+        report: RecoverReport::default(),
+    };
+    let mut walk = TopLevel::new(&data);
+    let mut ended = false;
+    while let Some(raw) = walk.next() {
+        let raw = match raw {
+            Ok(raw) => raw,
+            Err(reason) => {
+                r.report.problems.push(format!("the log is cut off: {reason}"));
+                // Salvage the complete messages of the chunk being written.
+                if let Some((start, end, compression, compressed)) = partial_chunk(walk.rest()) {
+                    // A writer fills in a chunk's times when it closes it: zeros mean unknown.
+                    if start > 0 && end >= start {
+                        r.report.lost_spans_ns.push((start as i64, end as i64));
+                    }
+                    let records = partial_records(&compression, compressed);
+                    for rec in mcap::read::LinearReader::sans_magic(&records) {
+                        match rec {
+                            Ok(rec) => r.handle(rec, true).map_err(werr)?,
+                            Err(_) => break,
+                        }
+                    }
+                }
+                break;
+            }
+        };
+        match raw.op {
+            OP_MESSAGE_INDEX => {}
+            OP_DATA_END | OP_FOOTER => {
+                ended = true;
+                break;
+            }
+            op => match mcap::read::parse_record(op, raw.body) {
+                Ok(Record::Chunk { header, data }) => {
+                    let span = (header.message_start_time as i64, header.message_end_time as i64);
+                    match chunk_records(&header, &data) {
+                        Ok(records) => {
+                            for rec in mcap::read::LinearReader::sans_magic(&records) {
+                                match rec {
+                                    Ok(rec) => r.handle(rec, false).map_err(werr)?,
+                                    Err(e) => {
+                                        r.report
+                                            .problems
+                                            .push(format!("a record inside a chunk is damaged: {e}"));
+                                        r.report.lost_spans_ns.push(span);
+                                        break;
+                                    }
+                                }
+                            }
+                        }
+                        Err(reason) => {
+                            // The record's length was sound, so the walk goes on past it.
+                            r.report
+                                .problems
+                                .push(format!("a chunk is damaged and was dropped: {reason}"));
+                            r.report.lost_spans_ns.push(span);
+                        }
+                    }
+                }
+                Ok(other) => r.handle(other, false).map_err(werr)?,
+                Err(e) => r
+                    .report
+                    .problems
+                    .push(format!("a record is damaged and was skipped: {e}")),
+            },
+        }
+    }
+    if !ended && r.report.problems.is_empty() {
+        r.report
+            .problems
+            .push("the log ends without its data-end record".to_owned());
+    }
+    r.report.input_was_complete = ended && r.report.problems.is_empty() && data.ends_with(MAGIC);
+    if let Some(expected) = expected {
+        for (id, n) in expected {
+            let topic = expected_topics
+                .get(&id)
+                .cloned()
+                .unwrap_or_else(|| format!("channel {id}"));
+            let kept = r.report.kept.get(&topic).copied().unwrap_or(0);
+            if n > kept {
+                *r.report.lost.entry(topic).or_default() += n - kept;
+            }
+        }
+    }
+    r.writer.finish().map_err(werr)?;
+    Ok(r.report)
+}
