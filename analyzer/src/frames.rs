@@ -287,7 +287,13 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
         data.start_ns = first_log_ns.unwrap_or(0);
     }
     if data.report.messages == 0 {
-        return Err(AnalyzeError::Empty { path: path.to_owned() });
+        return Err(match data.report.problem.clone() {
+            Some(reason) => AnalyzeError::Unreadable {
+                path: path.to_owned(),
+                reason,
+            },
+            None => AnalyzeError::Empty { path: path.to_owned() },
+        });
     }
     // Each topic must be in the log, with the type we decode.
     let check_topic = |topic: &str, what: &'static str, expected: &'static str| match seen_topics.get(topic) {

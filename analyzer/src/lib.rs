@@ -25,6 +25,8 @@ pub enum AnalyzeError {
     Robot(cannula_model::ModelError),
     #[error("{path}: the log has no messages")]
     Empty { path: PathBuf },
+    #[error("{path}: no message could be read: {reason}")]
+    Unreadable { path: PathBuf, reason: String },
     #[error("{path}: no {what} topic `{topic}` (the log has: {available}); name it with --{}-topic", if *what == "joint" { "joints" } else { "tip" })]
     MissingTopic {
         path: PathBuf,

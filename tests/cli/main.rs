@@ -5,6 +5,7 @@
 
 mod analyze;
 mod hostile;
+mod hostile_table;
 mod interop;
 mod model;
 mod record;

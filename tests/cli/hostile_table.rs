@@ -1,0 +1,140 @@
+//! Runs every row of `tests/hostile-inputs.md`.
+
+use std::path::{Path, PathBuf};
+
+use crate::util::*;
+
+/// Makes the input a row names, in `dir`.
+fn make(input: &str, dir: &Path) -> PathBuf {
+    let path = |name: &str| dir.join(name);
+    let log = |p: &str| std::fs::read(shared_log(p)).unwrap();
+    let robot = std::fs::read_to_string(repo().join("fixtures/robots/three-arm-tool.toml")).unwrap();
+    let (name, bytes): (&str, Vec<u8>) = match input {
+        "text file named `.mcap`" => ("notes.mcap", b"not a log\n".to_vec()),
+        "empty file" => ("empty.mcap", Vec::new()),
+        "valid MCAP without messages" => {
+            let p = path("none.mcap");
+            cannula_schema::LogWriter::create(&p, false).unwrap().finish().unwrap();
+            return p;
+        }
+        "magic, then a record claiming 2⁶⁰ bytes" => {
+            let mut b = b"\x89MCAP0\r\n".to_vec();
+            b.push(0x01);
+            b.extend((1u64 << 60).to_le_bytes());
+            b.extend([0u8; 32]);
+            ("huge.mcap", b)
+        }
+        "log cut at 60 % (recorder killed)" => {
+            let b = log("combined");
+            ("cut.mcap", b[..b.len() * 6 / 10].to_vec())
+        }
+        "log with 16 flipped bytes in a chunk" => {
+            let mut b = log("fk-distal");
+            let at = b.len() * 4 / 10;
+            b[at..at + 16].iter_mut().for_each(|x| *x ^= 0x5a);
+            ("flipped.mcap", b)
+        }
+        "log whose third chunk claims 1 TiB uncompressed" => {
+            let mut b = log("fk-distal");
+            // Walk the top-level records to the third chunk (opcode 0x06); its body
+            // starts with start time, end time, then the uncompressed size.
+            let (mut pos, mut chunks) = (8, 0);
+            loop {
+                let len = u64::from_le_bytes(b[pos + 1..pos + 9].try_into().unwrap()) as usize;
+                chunks += usize::from(b[pos] == 0x06);
+                if b[pos] == 0x06 && chunks == 3 {
+                    b[pos + 9 + 16..pos + 9 + 24].copy_from_slice(&(1u64 << 40).to_le_bytes());
+                    break;
+                }
+                pos += 9 + len;
+            }
+            ("claims.mcap", b)
+        }
+        "magic and header, then a cut-off record" => {
+            let b = log("fk-distal");
+            // The first record is the header; keep it and 20 bytes of the next.
+            let len = u64::from_le_bytes(b[9..17].try_into().unwrap()) as usize;
+            ("header-only.mcap", b[..8 + 9 + len + 20].to_vec())
+        }
+        "log of format version 2.0" => {
+            let mut buf = std::io::Cursor::new(Vec::new());
+            let mut w = mcap::WriteOptions::new().profile("ros2").create(&mut buf).unwrap();
+            let meta = [("format_version".to_owned(), "2.0".to_owned())].into_iter().collect();
+            w.write_metadata(&mcap::records::Metadata {
+                name: "cannula".into(),
+                metadata: meta,
+            })
+            .unwrap();
+            w.finish().unwrap();
+            drop(w);
+            ("future.mcap", buf.into_inner())
+        }
+        "robot file whose arm count differs from its arms" => (
+            "robot.toml",
+            robot.replacen("arm_count = 3", "arm_count = 2", 1).into_bytes(),
+        ),
+        "robot file with an unknown key" => (
+            "robot.toml",
+            robot
+                .replacen("w0_mm = 2.3", "w0_mm = 2.3\ncolour = \"red\"", 1)
+                .into_bytes(),
+        ),
+        "protocol file with a waypoint over a limit" => {
+            ("p.toml", b"[joints]\ndistal_deg = [[0, 0], [5, 80]]\n".to_vec())
+        }
+        "protocol file whose times go backwards" => {
+            ("p.toml", b"[joints]\ndistal_deg = [[0, 0], [5, 10], [4, 0]]\n".to_vec())
+        }
+        "existing output file" => ("exists.mcap", b"precious".to_vec()),
+        "good log, tip topic that is not there"
+        | "good log, arm that does not exist"
+        | "joint value outside its limit" => {
+            return PathBuf::new();
+        }
+        other => panic!("tests/hostile-inputs.md names an input this test cannot make: {other}"),
+    };
+    let p = path(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn every_row_of_the_hostile_inputs_table() {
+    let table = std::fs::read_to_string(repo().join("tests/hostile-inputs.md")).unwrap();
+    let rows: Vec<Vec<String>> = table
+        .lines()
+        .filter(|l| l.starts_with('|') && !l.starts_with("| input") && !l.starts_with("|---"))
+        .map(|l| l.trim_matches('|').split(" | ").map(|c| c.trim().to_owned()).collect())
+        .collect();
+    assert!(rows.len() >= 15, "the table has {} rows", rows.len());
+    let good = shared_log("fk-distal");
+    for row in &rows {
+        let [input, command, exit, message] = row.as_slice() else {
+            panic!("bad row {row:?}")
+        };
+        let d = tempdir();
+        let f = make(input, d.path());
+        let out = d.path().join("out.mcap");
+        let line = command
+            .trim_matches('`')
+            .replace("{f}", f.to_str().unwrap())
+            .replace("{log}", good.to_str().unwrap())
+            .replace("{out}", out.to_str().unwrap());
+        let args: Vec<&str> = line.split_whitespace().collect();
+        let o = cannula(d.path(), &args);
+        let text = format!("{}{}", stdout(&o), stderr(&o));
+        assert_eq!(
+            o.status.code(),
+            Some(exit.parse().unwrap()),
+            "{input} / {command}: {text}"
+        );
+        assert!(
+            text.contains(message.as_str()),
+            "{input} / {command}: expected `{message}` in:\n{text}"
+        );
+        assert!(!text.contains("panicked"), "{input}: {text}");
+        if input == "existing output file" {
+            assert_eq!(std::fs::read(&f).unwrap(), b"precious");
+        }
+    }
+}
