@@ -276,3 +276,37 @@ fn parquet_output_reads_in_pyarrow() {
         "log,protocol,segment,arm,joints,align,kind,axis,unit,rmse,mae,max,samples"
     );
 }
+
+#[test]
+fn archive_parquet_reads_in_duckdb() {
+    let d = tempdir();
+    let archive = d.path().join("archive");
+    std::fs::create_dir_all(&archive).unwrap();
+    for p in ["fk-distal", "fk-proximal", "fk-rotation"] {
+        std::fs::copy(shared_log(p), archive.join(format!("{p}.mcap"))).unwrap();
+    }
+    let o = cannula(
+        d.path(),
+        &["errors", "archive", "--format", "parquet", "--out", "a.parquet"],
+    );
+    assert_code(&o, 0);
+    let csv = stdout(&cannula(d.path(), &["errors", "archive", "--format", "csv"]));
+    let script = "import sys, duckdb; c = duckdb.connect(); \
+        r = c.execute(f\"select count(*), count(distinct log), sum(samples) from '{sys.argv[1]}'\").fetchone(); \
+        t = c.execute(f\"select typeof(rmse), typeof(samples) from '{sys.argv[1]}' limit 1\").fetchone(); \
+        print(r[0], r[1], r[2], t[0], t[1])";
+    let o = std::process::Command::new(python())
+        .args(["-c", script])
+        .arg(d.path().join("a.parquet"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let f: Vec<&str> = out.split_whitespace().collect();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(f[0].parse::<usize>().unwrap(), rows.len());
+    assert_eq!(f[1], "3");
+    let samples: u64 = rows.iter().map(|r| r[12].parse::<u64>().unwrap()).sum();
+    assert_eq!(f[2].parse::<u64>().unwrap(), samples);
+    assert_eq!((f[3], f[4]), ("DOUBLE", "UBIGINT"));
+}
