@@ -48,6 +48,9 @@ pub struct ReadOptions {
     pub joint_names: BTreeMap<String, String>,
     /// Robot file (default: the log's attachment, else the built-in tool).
     pub robot: Option<Robot>,
+    /// Also keep every arm's joints at every sample ([`LogData::all_arms_q`]),
+    /// for drawing all arms; tables need only the analyzed arm.
+    pub keep_all_arms: bool,
 }
 
 /// A log read into samples, sorted by stamp.
@@ -65,7 +68,8 @@ pub struct LogData {
     pub joint_log_t_ns: Vec<i64>,
     /// Per joint sample, the analyzed arm's joints (SI, robot order).
     pub joint_q: Vec<Vec<f64>>,
-    /// Per joint sample, every arm's joints, when the log names them all (for drawing).
+    /// Per joint sample, every arm's joints (for drawing), when
+    /// [`ReadOptions::keep_all_arms`] asks for them; otherwise empty.
     pub all_arms_q: Vec<Vec<Vec<f64>>>,
     /// Tracked tip stamps, ns.
     pub tip_t_ns: Vec<i64>,
@@ -237,11 +241,13 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
             data.joint_t_ns.push(stamp_or(m.log_time_ns, js.stamp.as_nanos()));
             data.joint_log_t_ns.push(m.log_time_ns);
             data.joint_q.push(q);
-            let all: Vec<Vec<f64>> = all_index
-                .iter()
-                .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
-                .collect();
-            data.all_arms_q.push(all);
+            if options.keep_all_arms {
+                let all: Vec<Vec<f64>> = all_index
+                    .iter()
+                    .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
+                    .collect();
+                data.all_arms_q.push(all);
+            }
         } else if m.topic == tip_topic {
             if m.schema_name != PoseStamped::TYPE_NAME {
                 return;
@@ -344,7 +350,9 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeEr
         permute(&order, &mut data.joint_t_ns);
         permute(&order, &mut data.joint_log_t_ns);
         permute(&order, &mut data.joint_q);
-        permute(&order, &mut data.all_arms_q);
+        if !data.all_arms_q.is_empty() {
+            permute(&order, &mut data.all_arms_q);
+        }
         data.warnings.push(format!(
             "joint stamps on {joints_topic} go backwards; analyzed in stamp order"
         ));

@@ -82,6 +82,7 @@ impl AnalysisArgs {
             arm: self.arm,
             joint_names,
             robot,
+            keep_all_arms: false,
         })
     }
 }

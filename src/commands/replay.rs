@@ -26,7 +26,12 @@ pub fn replay(
     options: &ReadOptions,
     align: Align,
 ) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
-    let data = read_log(log, options)?;
+    // The replay draws every arm, so it keeps every arm's joints.
+    let options = ReadOptions {
+        keep_all_arms: true,
+        ..options.clone()
+    };
+    let data = read_log(log, &options)?;
     let a = analyze(&data, align)?;
     let mut md = Vec::new();
     table::write(&a.rows, Format::Markdown, &mut md).context("formatting the error table")?;
