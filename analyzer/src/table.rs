@@ -43,7 +43,7 @@ pub fn to_dataframe(rows: &[ErrorRow]) -> Result<DataFrame, PolarsError> {
 }
 
 /// Writes `rows` in `format`.
-pub fn write(rows: &[ErrorRow], format: Format, out: &mut dyn Write) -> anyhow_like::Result {
+pub fn write(rows: &[ErrorRow], format: Format, out: &mut dyn Write) -> Result<(), TableError> {
     match format {
         Format::Csv => {
             let mut df = to_dataframe(rows)?;
@@ -68,7 +68,6 @@ fn write_text(rows: &[ErrorRow], markdown: bool, out: &mut dyn Write) -> std::io
         .iter()
         .map(|r| format!("align {}, joints {}", r.align, r.joints))
         .collect();
-    settings.dedup();
     settings.sort();
     settings.dedup();
     let head = [
@@ -152,18 +151,14 @@ fn write_text(rows: &[ErrorRow], markdown: bool, out: &mut dyn Write) -> std::io
     Ok(())
 }
 
-/// Error type of [`write`].
-pub mod anyhow_like {
-    /// Anything writing a table can fail with.
-    #[derive(Debug, thiserror::Error)]
-    pub enum TableError {
-        #[error("{0}")]
-        Io(#[from] std::io::Error),
-        #[error("{0}")]
-        Polars(#[from] polars::prelude::PolarsError),
-        #[error("{0}")]
-        Json(#[from] serde_json::Error),
-    }
-    /// `Result<(), TableError>`.
-    pub type Result = std::result::Result<(), TableError>;
+/// Anything writing a table can fail with.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TableError {
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error("{0}")]
+    Polars(#[from] polars::prelude::PolarsError),
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
 }
