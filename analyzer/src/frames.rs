@@ -119,10 +119,11 @@ fn permute<T: Clone>(order: &[usize], v: &mut Vec<T>) {
 /// Reads a log into samples.
 pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
     let reader = LogReader::open(path)?;
-    let metadata = reader.metadata()?;
+    let header = reader.header()?;
+    let metadata = header.metadata;
     let robot = match &options.robot {
         Some(r) => r.clone(),
-        None => match reader.robot_toml()? {
+        None => match header.robot_toml {
             Some(text) => Robot::from_toml_str(&text, &format!("{} (attached robot.toml)", path.display()))
                 .map_err(|e| AnalyzeError::Robot(e.into()))?,
             None => Robot::three_arm_tool(),

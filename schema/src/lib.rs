@@ -11,7 +11,7 @@ pub mod schemas;
 pub mod writer;
 
 pub use messages::*;
-pub use reader::{LogInfo, LogReader, ReadError, ReadReport, TopicInfo};
+pub use reader::{LogHeader, LogInfo, LogReader, ReadError, ReadReport, TopicInfo};
 pub use recover::{RecoverError, RecoverReport, recover};
 pub use writer::{LogMetadata, LogWriter, Segment as ProtocolSegment, WriteError};
 

@@ -118,36 +118,35 @@ const CHUNK_BATCH: usize = 16;
 /// The records of a chunk, decompressed and checked against the chunk's CRC.
 /// Memory grows with the data actually decompressed, never with the size the
 /// chunk claims.
+/// A reader that decompresses a chunk's records, or `None` for uncompressed ones.
+pub(crate) fn decoder<'a>(compression: &str, data: &'a [u8]) -> Result<Option<Box<dyn std::io::Read + 'a>>, String> {
+    match compression {
+        "" => Ok(None),
+        "zstd" => Ok(Some(Box::new(
+            zstd::stream::read::Decoder::with_buffer(data).map_err(|e| format!("zstd: {e}"))?,
+        ))),
+        "lz4" => Ok(Some(Box::new(lz4_flex::frame::FrameDecoder::new(data)))),
+        other => Err(format!(
+            "chunks compressed with `{other}` are not supported (only zstd, lz4 or none)"
+        )),
+    }
+}
+
 pub(crate) fn chunk_records<'a>(
     header: &mcap::records::ChunkHeader,
     data: &'a [u8],
 ) -> Result<std::borrow::Cow<'a, [u8]>, String> {
     use std::io::Read;
     let claimed = header.uncompressed_size;
-    let out: std::borrow::Cow<'a, [u8]> = match header.compression.as_str() {
-        "" => std::borrow::Cow::Borrowed(data),
-        "zstd" => {
-            let decoder = zstd::stream::read::Decoder::with_buffer(data).map_err(|e| e.to_string())?;
+    let out: std::borrow::Cow<'a, [u8]> = match decoder(&header.compression, data)? {
+        None => std::borrow::Cow::Borrowed(data),
+        Some(decoder) => {
             let mut buf = Vec::with_capacity((claimed as usize).min(data.len().saturating_mul(32)).min(64 << 20));
             decoder
                 .take(claimed)
                 .read_to_end(&mut buf)
-                .map_err(|e| format!("zstd: {e}"))?;
+                .map_err(|e| format!("{}: {e}", header.compression))?;
             std::borrow::Cow::Owned(buf)
-        }
-        "lz4" => {
-            let decoder = lz4_flex::frame::FrameDecoder::new(data);
-            let mut buf = Vec::with_capacity((claimed as usize).min(data.len().saturating_mul(32)).min(64 << 20));
-            decoder
-                .take(claimed)
-                .read_to_end(&mut buf)
-                .map_err(|e| format!("lz4: {e}"))?;
-            std::borrow::Cow::Owned(buf)
-        }
-        other => {
-            return Err(format!(
-                "chunks compressed with `{other}` are not supported (only zstd, lz4 or none)"
-            ));
         }
     };
     if out.len() as u64 != claimed {
@@ -245,6 +244,19 @@ impl LogInfo {
     }
 }
 
+/// What a log says about itself outside its messages.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct LogHeader {
+    /// MCAP profile, e.g. `ros2`.
+    pub profile: String,
+    /// The writing library, e.g. `cannula/0.1.0 mcap-rust/0.26.0`.
+    pub library: String,
+    /// The `cannula` metadata record, if any.
+    pub metadata: Option<LogMetadata>,
+    /// The attached robot file, if any.
+    pub robot_toml: Option<String>,
+}
+
 /// A log opened for reading (held in memory).
 #[derive(Debug)]
 pub struct LogReader {
@@ -298,7 +310,7 @@ impl LogReader {
 
     /// Header, metadata and attachments from a linear pass over the top-level
     /// records (chunks are skipped, not decompressed).
-    fn top_level(&self) -> Result<(String, String, Option<LogMetadata>, Option<String>), ReadError> {
+    fn top_level(&self) -> Result<LogHeader, ReadError> {
         let mut profile = String::new();
         let mut library = String::new();
         let mut metadata = None;
@@ -350,13 +362,19 @@ impl LogReader {
                 )));
             }
         }
-        Ok((profile, library, metadata, robot))
+        Ok(LogHeader {
+            profile,
+            library,
+            metadata,
+            robot_toml: robot,
+        })
     }
 
-    /// The `cannula` metadata, if the log has it. Refuses an unknown major format version.
-    pub fn metadata(&self) -> Result<Option<LogMetadata>, ReadError> {
-        let (_, _, metadata, _) = self.top_level()?;
-        if let Some(m) = &metadata {
+    /// Header, `cannula` metadata and robot file, from one pass over the
+    /// top-level records. Refuses an unknown major format version.
+    pub fn header(&self) -> Result<LogHeader, ReadError> {
+        let header = self.top_level()?;
+        if let Some(m) = &header.metadata {
             let major = m.format_version.split('.').next().and_then(|s| s.parse::<u32>().ok());
             if major != Some(FORMAT_MAJOR) {
                 return Err(ReadError::FormatVersion {
@@ -365,12 +383,12 @@ impl LogReader {
                 });
             }
         }
-        Ok(metadata)
+        Ok(header)
     }
 
-    /// The robot file the log carries, if any.
-    pub fn robot_toml(&self) -> Result<Option<String>, ReadError> {
-        Ok(self.top_level()?.3)
+    /// The `cannula` metadata, if the log has it. Refuses an unknown major format version.
+    pub fn metadata(&self) -> Result<Option<LogMetadata>, ReadError> {
+        Ok(self.header()?.metadata)
     }
 
     /// Calls `f` for every message, in file order. Stops early, without error,
@@ -530,8 +548,12 @@ impl LogReader {
 
     /// Topics, counts, rates and time span, plus header and metadata.
     pub fn info(&self) -> Result<LogInfo, ReadError> {
-        let (profile, library, _, robot_toml) = self.top_level()?;
-        let metadata = self.metadata()?;
+        let LogHeader {
+            profile,
+            library,
+            metadata,
+            robot_toml,
+        } = self.header()?;
         let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
         let report = self.for_each_message(|m| {
             let entry = topics.entry(m.topic.to_owned()).or_insert_with(|| TopicInfo {

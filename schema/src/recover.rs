@@ -11,7 +11,7 @@ use std::sync::Arc;
 use mcap::records::Record;
 
 use crate::library_string;
-use crate::reader::{MAGIC, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE_INDEX, TopLevel, chunk_records};
+use crate::reader::{MAGIC, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE_INDEX, TopLevel, chunk_records, decoder};
 
 /// What a recovery kept and what it could not.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -134,25 +134,16 @@ fn partial_chunk(rest: &[u8]) -> Option<(u64, u64, String, &[u8])> {
 
 /// Decompresses as much of a cut-off chunk as there is.
 fn partial_records(compression: &str, data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    let mut read_all = |mut r: Box<dyn Read + '_>| {
-        let mut buf = [0u8; 64 * 1024];
-        loop {
-            match r.read(&mut buf) {
-                Ok(0) | Err(_) => break,
-                Ok(n) => out.extend_from_slice(&buf[..n]),
-            }
-        }
+    let mut decoder = match decoder(compression, data) {
+        Ok(None) => return data.to_vec(),
+        Ok(Some(decoder)) => decoder,
+        Err(_) => return Vec::new(),
     };
-    match compression {
-        "" => return data.to_vec(),
-        "zstd" => {
-            if let Ok(d) = zstd::stream::read::Decoder::with_buffer(data) {
-                read_all(Box::new(d));
-            }
-        }
-        "lz4" => read_all(Box::new(lz4_flex::frame::FrameDecoder::new(data))),
-        _ => {}
+    let mut out = Vec::new();
+    let mut buf = [0u8; 64 * 1024];
+    // Read until the data runs out or breaks off: what came out before stands.
+    while let Ok(n @ 1..) = decoder.read(&mut buf) {
+        out.extend_from_slice(&buf[..n]);
     }
     out
 }
@@ -189,13 +180,12 @@ pub fn recover(input: &Path, output: &Path, overwrite: bool) -> Result<RecoverRe
         path: output.to_owned(),
         reason: e.to_string(),
     };
-    let expected: Option<BTreeMap<u16, u64>> = mcap::Summary::read(&data)
-        .ok()
-        .flatten()
-        .and_then(|s| s.stats.map(|st| st.channel_message_counts));
-    let expected_topics: HashMap<u16, String> = mcap::Summary::read(&data)
-        .ok()
-        .flatten()
+    let summary = mcap::Summary::read(&data).ok().flatten();
+    let expected: Option<BTreeMap<u16, u64>> = summary
+        .as_ref()
+        .and_then(|s| s.stats.as_ref().map(|st| st.channel_message_counts.clone()));
+    let expected_topics: HashMap<u16, String> = summary
+        .as_ref()
         .map(|s| s.channels.iter().map(|(id, c)| (*id, c.topic.clone())).collect())
         .unwrap_or_default();
     let mut profile = "ros2".to_owned();
