@@ -225,16 +225,10 @@ impl ArmKinematics {
     /// All twists in product order, as (joint index, twist). For the three-arm
     /// tool these are the paper's ξ1..ξ8 (with ξ8 corrected).
     pub fn twists(&self) -> Vec<(usize, Twist)> {
-        let mut out = Vec::new();
-        for step in &self.steps {
-            match step {
-                Step::Insertion { joint, direction } => out.push((*joint, Twist::prismatic(*direction))),
-                Step::Rotation { joint, twist, .. } => out.push((*joint, *twist)),
-                Step::Bend(b) => out.extend(b.twists.iter().map(|t| (b.joint, *t))),
-                Step::Straight { .. } => {}
-            }
-        }
-        out
+        self.twists_with_steps()
+            .into_iter()
+            .map(|((joint, _), twist)| (joint, twist))
+            .collect()
     }
 
     /// Forward kinematics: the tip frame in the base frame for joints `q` (SI, in

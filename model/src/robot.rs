@@ -274,20 +274,6 @@ impl Arm {
             *v = v.clamp(joint.min, joint.max);
         }
     }
-
-    /// Builds a joint vector from `(name, SI value)` pairs; joints not named are zero.
-    pub fn joints_from_named(&self, named: &[(&str, f64)]) -> Result<Vec<f64>, ModelError> {
-        let mut q = vec![0.0; self.joints.len()];
-        for &(name, value) in named {
-            let i = self.joint_index(name).ok_or_else(|| ModelError::NoSuchJoint {
-                arm: self.index,
-                joint: name.to_owned(),
-                available: self.joint_names().join(", "),
-            })?;
-            q[i] = value;
-        }
-        Ok(q)
-    }
 }
 
 /// A validated robot.

@@ -264,14 +264,15 @@ pub fn run(
     for arm in &robot.arms {
         for (k, joint) in arm.joints.iter().enumerate() {
             let speed_rad_s = config.motor_free_speed_rpm / joint.actuation.gear_ratio * std::f64::consts::TAU / 60.0;
+            let actual_chain = actual_chain(&joint.actuation, joint.kind, config);
             motors.push(Motor {
                 arm: arm.index,
                 joint: k,
                 nominal: joint.actuation,
-                actual: actual_chain(&joint.actuation, joint.kind, config),
+                actual: actual_chain,
                 command_play: joint.actuation.new_play(),
                 measure_play: joint.actuation.new_play(),
-                plant_play: Play::new(actual_chain(&joint.actuation, joint.kind, config).backlash_m),
+                plant_play: actual_chain.new_play(),
                 kind: joint.kind,
                 angle_rad: 0.0,
                 max_speed_rad_s: speed_rad_s,

@@ -2,7 +2,8 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
+use cannula_model::ModelError;
 use serde_json::json;
 
 use super::{fixed, load_robot};
@@ -64,11 +65,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut q = vec![0.0; arm.joints.len()];
     for (name, shown) in &named {
         let Some(i) = arm.joint_index(name) else {
-            bail!(
-                "arm {} has no joint named `{name}` (it has: {})",
-                arm.index,
-                arm.joint_names().join(", ")
-            );
+            return Err(ModelError::NoSuchJoint {
+                arm: arm.index,
+                joint: name.clone(),
+                available: arm.joint_names().join(", "),
+            }
+            .into());
         };
         q[i] = arm.joints[i].kind.from_display(*shown);
     }
