@@ -19,7 +19,7 @@ use cannula_schema::{
 use nalgebra::Isometry3;
 
 pub use protocol::{Protocol, ProtocolError};
-pub use twin::{TwinConfig, TwinEvent};
+pub use twin::{JointCodec, Plant, PlantFrame, TwinConfig, TwinEvent};
 
 /// What to record and where.
 #[derive(Debug, Clone)]

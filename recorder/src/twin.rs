@@ -157,16 +157,305 @@ struct Motor {
     joint: usize,
     nominal: ActuationChain,
     actual: ActuationChain,
-    /// Nominal play state of the command inverse (slack compensation).
-    command_play: Play,
-    /// Nominal play state of the measured-joint model.
-    measure_play: Play,
     /// The plant's play state.
     plant_play: Play,
     kind: JointKind,
     angle_rad: f64,
+    target_rad: f64,
     max_speed_rad_s: f64,
     compliance: f64,
+}
+
+/// The host's side of the actuation: joints → setpoint counts (with the
+/// nominal slack compensation) and encoder counts → measured joints (through
+/// the static models). The twin and a real encoder board share it, so both
+/// benches measure joints the same way.
+#[derive(Debug, Clone)]
+pub struct JointCodec {
+    chains: Vec<ActuationChain>,
+    command_play: Vec<Play>,
+    measure_play: Vec<Play>,
+    /// (arm, joint name) of each motor, in robot order.
+    pub joints: Vec<(usize, String)>,
+}
+
+impl JointCodec {
+    pub fn new(robot: &Robot) -> JointCodec {
+        let mut c = JointCodec {
+            chains: Vec::new(),
+            command_play: Vec::new(),
+            measure_play: Vec::new(),
+            joints: Vec::new(),
+        };
+        for arm in &robot.arms {
+            for joint in &arm.joints {
+                c.chains.push(joint.actuation);
+                c.command_play.push(joint.actuation.new_play());
+                c.measure_play.push(joint.actuation.new_play());
+                c.joints.push((arm.index, joint.name.clone()));
+            }
+        }
+        c
+    }
+
+    /// Number of motors.
+    pub fn len(&self) -> usize {
+        self.chains.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.chains.is_empty()
+    }
+
+    /// Setpoint counts of motor `i` for joint value `q` (SI).
+    pub fn counts_from_joint(&mut self, i: usize, q: f64) -> Result<i64, cannula_model::ActuationError> {
+        self.chains[i].counts_from_joint(q, &mut self.command_play[i])
+    }
+
+    /// Measured joint of motor `i` from its encoder counts.
+    pub fn joint_from_counts(&mut self, i: usize, counts: i64) -> f64 {
+        self.chains[i].joint_from_counts(counts, &mut self.measure_play[i])
+    }
+}
+
+/// The simulated hardware: gearmotors under position control, the tendon
+/// plant with its deviations, and the tracker. It runs one step at a time,
+/// so the twin's virtual clock and the emulators' wall clock both drive it.
+pub struct Plant {
+    config: TwinConfig,
+    rng: ChaCha8Rng,
+    field: Field,
+    actual: Robot,
+    motors: Vec<Motor>,
+    arm_index: usize,
+    bend_joints: Vec<usize>,
+    /// Total |bend| per arm at the last step, which widens the rotation's dead band.
+    bend_load: Vec<f64>,
+    bend_now: Vec<f64>,
+    q_true: [f64; 8],
+    first_frame: u32,
+    frames: u64,
+    tracker_from_reference_true: Isometry3<f64>,
+    /// Force the tip sensor missing (fault injection).
+    pub tip_missing: bool,
+}
+
+impl std::fmt::Debug for Plant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Plant")
+            .field("motors", &self.motors.len())
+            .field("arm", &self.arm_index)
+            .finish()
+    }
+}
+
+/// One tracker frame of the plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantFrame {
+    pub frame_number: u32,
+    pub reference: SensorReading,
+    pub tip: SensorReading,
+}
+
+impl Plant {
+    /// The plant of `robot` with the tracked tip on arm `arm_index` (1-based).
+    pub fn new(robot: &Robot, config: &TwinConfig, seed: u64, arm_index: usize) -> Plant {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let field = Field::new(&mut rng);
+        let actual = actual_robot(robot, config);
+        let mut motors: Vec<Motor> = Vec::new();
+        for arm in &robot.arms {
+            for (k, joint) in arm.joints.iter().enumerate() {
+                let speed_rad_s =
+                    config.motor_free_speed_rpm / joint.actuation.gear_ratio * std::f64::consts::TAU / 60.0;
+                let actual_chain = actual_chain(&joint.actuation, joint.kind, config);
+                motors.push(Motor {
+                    arm: arm.index,
+                    joint: k,
+                    nominal: joint.actuation,
+                    actual: actual_chain,
+                    plant_play: actual_chain.new_play(),
+                    kind: joint.kind,
+                    angle_rad: 0.0,
+                    target_rad: 0.0,
+                    max_speed_rad_s: speed_rad_s,
+                    compliance: if joint.kind == JointKind::Bend {
+                        config.bend_compliance
+                    } else {
+                        0.0
+                    },
+                });
+            }
+        }
+        let arm_index = arm_index.clamp(1, robot.arms.len().max(1));
+        let bend_joints: Vec<usize> = robot
+            .arms
+            .get(arm_index - 1)
+            .map(|a| {
+                a.joints
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, j)| j.kind == JointKind::Bend && *k < 8)
+                    .map(|(k, _)| k)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let first_frame: u32 = rng.random_range(1_000..100_000);
+        Plant {
+            config: config.clone(),
+            rng,
+            field,
+            actual,
+            motors,
+            arm_index,
+            bend_joints,
+            bend_load: vec![0.0; robot.arms.len()],
+            bend_now: vec![0.0; robot.arms.len()],
+            q_true: [0.0; 8],
+            first_frame,
+            frames: 0,
+            tracker_from_reference_true: config.tracker_from_base * config.base_from_reference,
+            tip_missing: false,
+        }
+    }
+
+    /// Number of motors.
+    pub fn motors(&self) -> usize {
+        self.motors.len()
+    }
+
+    /// The position setpoint of motor `i`, in encoder counts.
+    pub fn set_target_counts(&mut self, i: usize, counts: i64) {
+        if let Some(m) = self.motors.get_mut(i) {
+            m.target_rad = m.nominal.motor_angle_from_counts(counts);
+        }
+    }
+
+    /// Moves the motors toward their setpoints for `dt_s`, and the plant with them.
+    pub fn step(&mut self, dt_s: f64) {
+        let gain = self.config.controller_gain_per_s;
+        for m in &mut self.motors {
+            let v = (gain * (m.target_rad - m.angle_rad)).clamp(-m.max_speed_rad_s, m.max_speed_rad_s);
+            m.angle_rad += v * dt_s;
+        }
+        // The plant moves every step (its play is path dependent).
+        let mut q_true = [0.0f64; 8];
+        for m in &mut self.motors {
+            if m.kind == JointKind::Rotation {
+                m.plant_play.width_m =
+                    m.actual.backlash_m + self.config.rotation_windup_m_per_rad * self.bend_load[m.arm - 1];
+            }
+            let drive = m.actual.drive_from_motor_angle(m.angle_rad);
+            let q = m.actual.joint_from_drive(m.plant_play.update(drive)) * (1.0 - m.compliance);
+            if m.arm == self.arm_index && m.joint < q_true.len() {
+                q_true[m.joint] = q;
+            }
+            if m.kind == JointKind::Bend {
+                self.bend_now[m.arm - 1] += q.abs();
+            }
+        }
+        // Bends nearer the base lose bend to the tension of the tendons beyond them.
+        for (k, &j) in self.bend_joints.iter().enumerate() {
+            let beyond: f64 = self.bend_joints[k + 1..].iter().map(|&o| q_true[o]).sum();
+            q_true[j] -= self.config.bend_coupling * beyond;
+        }
+        self.q_true = q_true;
+        std::mem::swap(&mut self.bend_load, &mut self.bend_now);
+        self.bend_now.iter_mut().for_each(|b| *b = 0.0);
+    }
+
+    /// The encoder counts of every motor.
+    pub fn counts(&self) -> Vec<i64> {
+        self.motors
+            .iter()
+            .map(|m| {
+                (m.angle_rad * m.nominal.counts_per_motor_rev * m.nominal.gear_ratio / std::f64::consts::TAU).floor()
+                    as i64
+            })
+            .collect()
+    }
+
+    /// Sets every motor to the angle its encoder counts say (the plant then
+    /// follows a real board's motors).
+    pub fn follow_counts(&mut self, counts: &[i64]) {
+        for (m, &c) in self.motors.iter_mut().zip(counts) {
+            m.angle_rad = m.nominal.motor_angle_from_counts(c);
+            m.target_rad = m.angle_rad;
+        }
+    }
+
+    /// Measures the reference and tip sensors now; frame numbers count up from a seeded start.
+    pub fn tracker_frame(&mut self) -> PlantFrame {
+        let frame_number = self.first_frame.wrapping_add(self.frames as u32);
+        self.frames += 1;
+        let config = &self.config;
+        let (sigma_p, sigma_r) = (config.jitter_m, config.orientation_jitter_rad);
+        let arm = &self.actual.arms[self.arm_index - 1];
+        let n = arm.joints.len().min(self.q_true.len());
+        let base_from_tip = arm.kinematics().tip_pose(&self.q_true[..n]);
+        let tip_from_sensor = Isometry3::from_parts(
+            Translation3::from(config.tip_sensor_offset_m),
+            UnitQuaternion::identity(),
+        );
+        let tracker_from_tip_true = config.tracker_from_base * base_from_tip * tip_from_sensor;
+        let (rng, field) = (&mut self.rng, &self.field);
+        let mut measure = |truth: &Isometry3<f64>, wave: usize| -> SensorReading {
+            let p = truth.translation.vector;
+            let center = Vector3::new(0.0, 0.0, -0.30);
+            let half = Vector3::new(0.24, 0.24, 0.25);
+            let r = (p - center).component_div(&half);
+            let edge = r.abs().max();
+            if edge > 1.0 {
+                return SensorReading {
+                    status: 3,
+                    tracker_from_sensor: Isometry3::identity(),
+                    rms_error_m: 0.0,
+                    port_status: 0x31 | 0x40,
+                };
+            }
+            let p_missing = config.missing_fraction * (1.0 + 4.0 * edge * edge);
+            if rng.random::<f64>() < p_missing {
+                return SensorReading {
+                    status: 2,
+                    tracker_from_sensor: Isometry3::identity(),
+                    rms_error_m: 0.0,
+                    port_status: 0x31,
+                };
+            }
+            let dp = field.at(&p, wave) * config.distortion_m + gaussian3(rng) * sigma_p;
+            let dr = field.at(&p, wave + 3) * config.orientation_distortion_rad + gaussian3(rng) * sigma_r;
+            let measured = Isometry3::from_parts(
+                Translation3::from(p + dp),
+                UnitQuaternion::from_scaled_axis(dr) * truth.rotation,
+            );
+            SensorReading {
+                status: 1,
+                tracker_from_sensor: measured,
+                rms_error_m: 0.1e-3 + 0.2e-3 * rng.random::<f64>(),
+                port_status: if edge > 0.9 { 0x31 | 0x80 } else { 0x31 },
+            }
+        };
+        let reference = measure(&self.tracker_from_reference_true, 0);
+        let mut tip = measure(&tracker_from_tip_true, 1);
+        if self.tip_missing {
+            tip = SensorReading {
+                status: 2,
+                tracker_from_sensor: Isometry3::identity(),
+                rms_error_m: 0.0,
+                port_status: 0x31,
+            };
+        }
+        PlantFrame {
+            frame_number,
+            reference,
+            tip,
+        }
+    }
+
+    /// A latency draw for the frame just measured, ns.
+    pub fn latency_ns(&mut self) -> i64 {
+        (self.config.latency_s * 1e9) as i64 + (self.rng.random::<f64>() * 2e6) as i64
+    }
 }
 
 /// The twin's copy of the robot as it really is (perturbed geometry).
@@ -256,61 +545,21 @@ pub fn run(
     seed: u64,
     mut sink: impl FnMut(TwinEvent) -> bool,
 ) -> Result<(), cannula_model::ActuationError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let field = Field::new(&mut rng);
-    let actual = actual_robot(robot, config);
-    let arm_index = protocol.arm;
-    let mut motors: Vec<Motor> = Vec::new();
-    for arm in &robot.arms {
-        for (k, joint) in arm.joints.iter().enumerate() {
-            let speed_rad_s = config.motor_free_speed_rpm / joint.actuation.gear_ratio * std::f64::consts::TAU / 60.0;
-            let actual_chain = actual_chain(&joint.actuation, joint.kind, config);
-            motors.push(Motor {
-                arm: arm.index,
-                joint: k,
-                nominal: joint.actuation,
-                actual: actual_chain,
-                command_play: joint.actuation.new_play(),
-                measure_play: joint.actuation.new_play(),
-                plant_play: actual_chain.new_play(),
-                kind: joint.kind,
-                angle_rad: 0.0,
-                max_speed_rad_s: speed_rad_s,
-                compliance: if joint.kind == JointKind::Bend {
-                    config.bend_compliance
-                } else {
-                    0.0
-                },
-            });
-        }
-    }
+    let mut plant = Plant::new(robot, config, seed, protocol.arm);
+    let mut codec = JointCodec::new(robot);
     // Arm joints as the protocol names them: (motor index, name).
-    let driven: Vec<(usize, String)> = motors
+    let driven: Vec<(usize, String)> = codec
+        .joints
         .iter()
         .enumerate()
-        .filter(|(_, m)| m.arm == arm_index)
-        .map(|(i, m)| (i, robot.arms[m.arm - 1].joints[m.joint].name.clone()))
+        .filter(|(_, (arm, _))| *arm == protocol.arm)
+        .map(|(i, (_, name))| (i, name.clone()))
         .collect();
     let dt = 1.0 / config.sim_rate_hz as f64;
     let joint_every = (config.sim_rate_hz / config.joint_rate_hz.max(1)).max(1) as u64;
     let tracker_every = (config.sim_rate_hz / config.tracker_rate_hz.max(1)).max(1) as u64;
     let steps = (protocol.duration_s * config.sim_rate_hz as f64).round() as u64;
-    let first_frame: u32 = rng.random_range(1_000..100_000);
-    let (sigma_p, sigma_r) = (config.jitter_m, config.orientation_jitter_rad);
-    let mut commanded = vec![0.0; motors.len()];
-    let mut target_rad = vec![0.0; motors.len()];
-    let tracker_from_reference_true = config.tracker_from_base * config.base_from_reference;
-    let latency_ns = (config.latency_s * 1e9) as i64;
-    let bend_joints: Vec<usize> = robot.arms[arm_index - 1]
-        .joints
-        .iter()
-        .enumerate()
-        .filter(|(k, j)| j.kind == JointKind::Bend && *k < 8)
-        .map(|(k, _)| k)
-        .collect();
-    // Total |bend| per arm at the last step, which widens the rotation's dead band.
-    let mut bend_load = vec![0.0; robot.arms.len()];
-    let mut bend_now = vec![0.0; robot.arms.len()];
+    let mut commanded = vec![0.0; codec.len()];
 
     for step in 0..=steps {
         let t = step as f64 * dt;
@@ -320,25 +569,18 @@ pub fn run(
             for (i, name) in &driven {
                 let q = protocol.value(name, t);
                 commanded[*i] = q;
-                let m = &mut motors[*i];
-                let counts = m.nominal.counts_from_joint(q, &mut m.command_play)?;
-                target_rad[*i] = m.nominal.motor_angle_from_counts(counts);
+                let counts = codec.counts_from_joint(*i, q)?;
+                plant.set_target_counts(*i, counts);
             }
         }
-        for (m, target) in motors.iter_mut().zip(&target_rad) {
-            let v =
-                (config.controller_gain_per_s * (target - m.angle_rad)).clamp(-m.max_speed_rad_s, m.max_speed_rad_s);
-            m.angle_rad += v * dt;
-        }
+        plant.step(dt);
         if step % joint_every == 0 {
-            let mut counts = Vec::with_capacity(motors.len());
-            let mut measured = Vec::with_capacity(motors.len());
-            for m in &mut motors {
-                let c = (m.angle_rad * m.nominal.counts_per_motor_rev * m.nominal.gear_ratio / std::f64::consts::TAU)
-                    .floor() as i64;
-                counts.push(c);
-                measured.push(m.nominal.joint_from_counts(c, &mut m.measure_play));
-            }
+            let counts = plant.counts();
+            let measured = counts
+                .iter()
+                .enumerate()
+                .map(|(i, &c)| codec.joint_from_counts(i, c))
+                .collect();
             if !sink(TwinEvent::Joints {
                 t_ns,
                 commanded: commanded.clone(),
@@ -348,83 +590,15 @@ pub fn run(
                 return Ok(());
             }
         }
-        // The plant moves every step (its play is path dependent).
-        let mut q_true = [0.0f64; 8];
-        for m in &mut motors {
-            if m.kind == JointKind::Rotation {
-                m.plant_play.width_m = m.actual.backlash_m + config.rotation_windup_m_per_rad * bend_load[m.arm - 1];
-            }
-            let drive = m.actual.drive_from_motor_angle(m.angle_rad);
-            let q = m.actual.joint_from_drive(m.plant_play.update(drive)) * (1.0 - m.compliance);
-            if m.arm == arm_index && m.joint < q_true.len() {
-                q_true[m.joint] = q;
-            }
-            if m.kind == JointKind::Bend {
-                bend_now[m.arm - 1] += q.abs();
-            }
-        }
-        // Bends nearer the base lose bend to the tension of the tendons beyond them.
-        for (k, &j) in bend_joints.iter().enumerate() {
-            let beyond: f64 = bend_joints[k + 1..].iter().map(|&o| q_true[o]).sum();
-            q_true[j] -= config.bend_coupling * beyond;
-        }
-        std::mem::swap(&mut bend_load, &mut bend_now);
-        bend_now.iter_mut().for_each(|b| *b = 0.0);
         if step % tracker_every == 0 {
-            let frame = first_frame.wrapping_add((step / tracker_every) as u32);
-            let arm = &actual.arms[arm_index - 1];
-            let n = arm.joints.len().min(q_true.len());
-            let base_from_tip = arm.kinematics().tip_pose(&q_true[..n]);
-            let tip_from_sensor = Isometry3::from_parts(
-                Translation3::from(config.tip_sensor_offset_m),
-                UnitQuaternion::identity(),
-            );
-            let tracker_from_tip_true = config.tracker_from_base * base_from_tip * tip_from_sensor;
-            let mut measure = |truth: &Isometry3<f64>, wave: usize| -> SensorReading {
-                let p = truth.translation.vector;
-                let center = Vector3::new(0.0, 0.0, -0.30);
-                let half = Vector3::new(0.24, 0.24, 0.25);
-                let r = (p - center).component_div(&half);
-                let edge = r.abs().max();
-                if edge > 1.0 {
-                    return SensorReading {
-                        status: 3,
-                        tracker_from_sensor: Isometry3::identity(),
-                        rms_error_m: 0.0,
-                        port_status: 0x31 | 0x40,
-                    };
-                }
-                let p_missing = config.missing_fraction * (1.0 + 4.0 * edge * edge);
-                if rng.random::<f64>() < p_missing {
-                    return SensorReading {
-                        status: 2,
-                        tracker_from_sensor: Isometry3::identity(),
-                        rms_error_m: 0.0,
-                        port_status: 0x31,
-                    };
-                }
-                let dp = field.at(&p, wave) * config.distortion_m + gaussian3(&mut rng) * sigma_p;
-                let dr = field.at(&p, wave + 3) * config.orientation_distortion_rad + gaussian3(&mut rng) * sigma_r;
-                let measured = Isometry3::from_parts(
-                    Translation3::from(p + dp),
-                    UnitQuaternion::from_scaled_axis(dr) * truth.rotation,
-                );
-                SensorReading {
-                    status: 1,
-                    tracker_from_sensor: measured,
-                    rms_error_m: 0.1e-3 + 0.2e-3 * rng.random::<f64>(),
-                    port_status: if edge > 0.9 { 0x31 | 0x80 } else { 0x31 },
-                }
-            };
-            let reference = measure(&tracker_from_reference_true, 0);
-            let tip = measure(&tracker_from_tip_true, 1);
-            let lat = latency_ns + (rng.random::<f64>() * 2e6) as i64;
+            let frame = plant.tracker_frame();
+            let latency_ns = plant.latency_ns();
             if !sink(TwinEvent::Tracker {
                 t_ns,
-                latency_ns: lat,
-                frame_number: frame,
-                reference,
-                tip,
+                latency_ns,
+                frame_number: frame.frame_number,
+                reference: frame.reference,
+                tip: frame.tip,
             }) {
                 return Ok(());
             }
