@@ -22,7 +22,7 @@ enum Command {
     Fk(commands::fk::Args),
     /// Reachable workspace of every arm over its joint limits.
     Workspace(commands::workspace::Args),
-    /// Record a protocol on the digital twin into an MCAP log.
+    /// Record a protocol on the digital twin, or a bench (Aurora, encoder board, commands), into an MCAP log.
     Record(commands::record::Args),
     /// List the built-in protocols.
     Protocols(commands::protocols::Args),
@@ -36,6 +36,8 @@ enum Command {
     Demo(commands::demo::Args),
     /// Keep every complete chunk and message of a broken log, with new indexes and summary.
     Recover(commands::recover::Args),
+    /// Emulate the Aurora and the encoder board (byte level, driven by the twin) for tests and demos.
+    Emulate(commands::emulate::Args),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::Errors(args) => commands::errors::run(args),
         Command::Demo(args) => commands::demo::run(args),
         Command::Recover(args) => commands::recover::run(args),
+        Command::Emulate(args) => commands::emulate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

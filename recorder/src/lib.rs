@@ -3,6 +3,8 @@
 //! Everything is stamped on one clock: the virtual clock of the twin, started
 //! at `start_time_ns` (Unix epoch ns), paced to the wall clock on request.
 
+pub mod bench;
+pub mod emulator;
 pub mod protocol;
 pub mod twin;
 
@@ -64,6 +66,8 @@ pub enum RecordError {
     Write(#[from] WriteError),
     #[error("actuation: {0}")]
     Actuation(#[from] cannula_model::ActuationError),
+    #[error("{0}")]
+    Device(String),
 }
 
 fn time(ns: i64) -> Time {

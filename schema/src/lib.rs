@@ -39,6 +39,8 @@ pub mod topics {
     pub const TIP_IN_REFERENCE: &str = "/tracker/tip_in_reference";
     /// `tf2_msgs/msg/TFMessage`: robot base ↔ reference placement, where known.
     pub const TF_STATIC: &str = "/tf_static";
+    /// `cannula_msgs/msg/Event`: device gaps and refused commands (bench recordings).
+    pub const EVENTS: &str = "/cannula/events";
 }
 
 /// Joint-state name of joint `joint` of arm `arm` (1-based): `arm{j}/{joint}`.

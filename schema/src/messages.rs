@@ -131,6 +131,26 @@ pub struct EncoderCounts {
     pub counts: Vec<i64>,
 }
 
+/// `cannula_msgs/msg/Event`: a gap in a device's stream starting or ending, a
+/// refused command. `header.stamp` is when it happened.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    pub header: Header,
+    /// `tracker`, `encoders` or `commands`.
+    pub source: String,
+    /// One of the `event_kind` constants.
+    pub kind: String,
+    pub text: String,
+}
+
+/// Values of [`Event::kind`].
+pub mod event_kind {
+    pub const GAP_START: &str = "gap_start";
+    pub const GAP_END: &str = "gap_end";
+    pub const REFUSED_COMMAND: &str = "refused_command";
+    pub const WARNING: &str = "warning";
+}
+
 /// Status of one sensor in a tracker frame (`cannula_msgs/msg/SensorPose` constants).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SensorStatus {
@@ -189,6 +209,7 @@ ros_message!(PoseStamped, "geometry_msgs/msg/PoseStamped", schemas::pose_stamped
 ros_message!(TfMessage, "tf2_msgs/msg/TFMessage", schemas::tf_message);
 ros_message!(EncoderCounts, "cannula_msgs/msg/EncoderCounts", schemas::encoder_counts);
 ros_message!(TrackerFrame, "cannula_msgs/msg/TrackerFrame", schemas::tracker_frame);
+ros_message!(Event, "cannula_msgs/msg/Event", schemas::event);
 
 /// The 4-byte CDR encapsulation header: little-endian plain CDR.
 pub const CDR_LE_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];

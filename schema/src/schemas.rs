@@ -19,6 +19,7 @@ const TF_MESSAGE: &str = "geometry_msgs/TransformStamped[] transforms\n";
 const TRACKER_FRAME: &str = include_str!("msg/TrackerFrame.msg");
 const SENSOR_POSE: &str = include_str!("msg/SensorPose.msg");
 const ENCODER_COUNTS: &str = include_str!("msg/EncoderCounts.msg");
+const EVENT: &str = include_str!("msg/Event.msg");
 
 fn with_dependencies(main: &str, deps: &[(&str, &str)]) -> String {
     let mut out = main.to_owned();
@@ -84,4 +85,9 @@ pub fn tracker_frame() -> String {
             DEP_QUATERNION,
         ],
     )
+}
+
+/// `cannula_msgs/msg/Event`.
+pub fn event() -> String {
+    with_dependencies(EVENT, &[DEP_HEADER, DEP_TIME])
 }

@@ -2,7 +2,9 @@
 
 use std::path::PathBuf;
 
-use cannula_schema::LogReader;
+use std::collections::BTreeMap;
+
+use cannula_schema::{Event, LogReader, decode, event_kind, topics};
 
 use super::DataSkipped;
 
@@ -66,6 +68,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             t.rate_hz()
         );
     }
+    if info.topics.iter().any(|t| t.topic == topics::EVENTS) {
+        print_events(&reader, info.first_log_time_ns.unwrap_or(0))?;
+    }
     let r = &info.report;
     if !r.complete {
         let why = r
@@ -93,6 +98,59 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             r.orphan_messages
         ))
         .into());
+    }
+    Ok(())
+}
+
+/// Gaps per device (from `gap_start`/`gap_end` events) and refused commands.
+fn print_events(reader: &LogReader, first_ns: i64) -> anyhow::Result<()> {
+    let mut open: BTreeMap<String, i64> = BTreeMap::new();
+    let mut gaps: BTreeMap<String, Vec<(f64, Option<f64>, String)>> = BTreeMap::new();
+    let mut refused = 0u64;
+    let mut warnings = 0u64;
+    let mut last_ns = first_ns;
+    let s = |ns: i64| (ns - first_ns) as f64 * 1e-9;
+    reader.for_each_message(|m| {
+        last_ns = last_ns.max(m.log_time_ns);
+        if m.topic != topics::EVENTS {
+            return;
+        }
+        let Ok(e) = decode::<Event>(m.data) else {
+            return;
+        };
+        let at = e.header.stamp.as_nanos();
+        match e.kind.as_str() {
+            event_kind::GAP_START => {
+                open.insert(e.source.clone(), at);
+                gaps.entry(e.source).or_default().push((s(at), None, e.text));
+            }
+            event_kind::GAP_END => {
+                open.remove(&e.source);
+                if let Some(g) = gaps.get_mut(&e.source).and_then(|v| v.last_mut()) {
+                    g.1 = Some(s(at));
+                }
+            }
+            event_kind::REFUSED_COMMAND => refused += 1,
+            _ => warnings += 1,
+        }
+    })?;
+    println!();
+    if gaps.is_empty() {
+        println!("gaps       none");
+    }
+    for (source, list) in &gaps {
+        let total: f64 = list.iter().map(|(a, b, _)| b.unwrap_or(s(last_ns)) - a).sum();
+        println!("gaps       {source}: {} ({total:.2} s without data)", list.len());
+        for (a, b, why) in list {
+            match b {
+                Some(b) => println!("             {a:.2}–{b:.2} s: {why}"),
+                None => println!("             {a:.2} s to the end: {why}"),
+            }
+        }
+    }
+    println!("refused    {refused} commands");
+    if warnings > 0 {
+        println!("warnings   {warnings} (device messages on {})", topics::EVENTS);
     }
     Ok(())
 }

@@ -7,6 +7,7 @@ use cannula_model::Robot;
 
 pub mod analysis_args;
 pub mod demo;
+pub mod emulate;
 pub mod errors;
 pub mod fk;
 pub mod info;

@@ -1,21 +1,38 @@
-//! `cannula record`: run a protocol on the digital twin into an MCAP log.
+//! `cannula record`: run a protocol on the digital twin, or record a bench
+//! (Aurora, encoder board, command stream; each falling back to the twin)
+//! into an MCAP log.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
+use cannula_recorder::bench::{self, BenchOptions, CommandSource, EncoderSource, TrackerSource};
 use cannula_recorder::{RecordOptions, TwinConfig, protocol};
 
-use super::load_robot;
+use super::{DataSkipped, load_robot};
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// A built-in protocol (see `cannula protocols`) or a protocol .toml file.
+    #[arg(long, required_unless_present = "commands", conflicts_with = "commands")]
+    protocol: Option<String>,
+    /// Commands instead of a protocol: csv:FILE (or FILE.csv) of `t_s,<joint>,...` rows (SI),
+    /// or udp:HOST:PORT for JSON lines like {"arm1/distal": 0.5} (SI).
     #[arg(long)]
-    protocol: String,
+    commands: Option<String>,
+    /// Tracker: twin (default) or aurora:/dev/PORT[?baud=115200&reference=port:1&tip=port:2&mode=bx|tx].
+    #[arg(long, default_value = "twin")]
+    tracker: String,
+    /// Encoders: twin (default), serial:/dev/PORT[?baud=115200] or tcp:HOST:PORT.
+    #[arg(long, default_value = "twin")]
+    encoders: String,
+    /// Seconds to record (default: the protocol's length; required for udp commands
+    /// unless you stop with Ctrl-C).
+    #[arg(long)]
+    duration: Option<f64>,
     /// Robot description file (default: the built-in three-arm tool).
     #[arg(long)]
     robot: Option<PathBuf>,
@@ -41,20 +58,27 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let robot = load_robot(args.robot.as_deref())?;
-    let protocol = protocol::resolve(&args.protocol)?;
     let start_time_ns = match &args.start_time {
         Some(s) => parse_start_time(s).with_context(|| format!("--start-time {s}"))?,
         None => now_ns(),
     };
-    let options = RecordOptions {
-        protocol,
-        arm: args.arm,
-        seed: args.seed,
-        start_time_ns,
-        realtime: args.realtime,
-        out: args.out.clone(),
-        overwrite: args.force,
-        twin: TwinConfig::default(),
+    if let Some(d) = args.duration {
+        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration {d}: must be a positive number of seconds");
+    }
+    let tracker = bench::parse_tracker_url(&args.tracker).map_err(anyhow::Error::msg)?;
+    let encoders = bench::parse_encoder_url(&args.encoders).map_err(anyhow::Error::msg)?;
+    let commands = match (&args.protocol, &args.commands) {
+        (Some(p), _) => CommandSource::Protocol(protocol::resolve(p)?),
+        (None, Some(c)) => {
+            if let Some(addr) = c.strip_prefix("udp:") {
+                CommandSource::Udp(addr.to_owned())
+            } else {
+                let path = c.strip_prefix("csv:").unwrap_or(c);
+                let text = std::fs::read_to_string(path).with_context(|| format!("reading commands {path}"))?;
+                CommandSource::Protocol(protocol::from_csv_str(&text, path, args.arm.unwrap_or(1))?)
+            }
+        }
+        (None, None) => anyhow::bail!("give --protocol NAME|FILE or --commands csv:FILE|udp:HOST:PORT"),
     };
     // Ctrl-C (and SIGTERM) end the recording cleanly; a second one is not needed.
     ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
@@ -66,32 +90,114 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         bar
     });
-    let summary = cannula_recorder::record(&robot, &options, &STOP, |t, total| {
-        if let Some(bar) = &bar {
-            bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64);
-            bar.set_message(format!("{t:.0} / {total:.0} s"));
+    let on_device = !matches!(tracker, TrackerSource::Twin)
+        || !matches!(encoders, EncoderSource::Twin)
+        || matches!(commands, CommandSource::Udp(_));
+    match commands {
+        CommandSource::Protocol(protocol) if !on_device => {
+            let mut options = RecordOptions {
+                protocol,
+                arm: args.arm,
+                seed: args.seed,
+                start_time_ns,
+                realtime: args.realtime,
+                out: args.out.clone(),
+                overwrite: args.force,
+                twin: TwinConfig::default(),
+            };
+            if let Some(d) = args.duration {
+                options.protocol.duration_s = options.protocol.duration_s.min(d);
+            }
+            let summary = cannula_recorder::record(&robot, &options, &STOP, |t, total| {
+                if let Some(bar) = &bar {
+                    bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64);
+                    bar.set_message(format!("{t:.0} / {total:.0} s"));
+                }
+            })
+            .with_context(|| format!("recording {}", args.out.display()))?;
+            if let Some(bar) = bar {
+                bar.finish_and_clear();
+            }
+            let total: u64 = summary.messages.values().sum();
+            if summary.interrupted {
+                eprintln!(
+                    "stopped at {:.1} s of {:.1} s; the log is complete up to there: {total} messages in {}",
+                    summary.recorded_s,
+                    summary.protocol_s,
+                    args.out.display()
+                );
+            } else if std::io::stderr().is_terminal() {
+                eprintln!(
+                    "recorded {:.1} s, {total} messages, to {}",
+                    summary.recorded_s,
+                    args.out.display()
+                );
+            }
+            Ok(())
         }
-    })
-    .with_context(|| format!("recording {}", args.out.display()))?;
-    if let Some(bar) = bar {
-        bar.finish_and_clear();
+        commands => {
+            let arm = match (&commands, args.arm) {
+                (_, Some(a)) => a,
+                (CommandSource::Protocol(p), None) => p.arm,
+                (CommandSource::Udp(_), None) => 1,
+            };
+            let commands = match commands {
+                CommandSource::Protocol(mut p) => {
+                    p.arm = arm;
+                    CommandSource::Protocol(p)
+                }
+                c => c,
+            };
+            let source_text = format!("tracker {} · encoders {} · commands {}", args.tracker, args.encoders, args
+                .commands
+                .clone()
+                .or(args.protocol.clone().map(|p| format!("protocol {p}")))
+                .unwrap_or_default());
+            let options = BenchOptions {
+                tracker,
+                encoders,
+                commands,
+                arm,
+                seed: args.seed,
+                start_time_ns,
+                duration_s: args.duration,
+                out: args.out.clone(),
+                overwrite: args.force,
+                twin: TwinConfig::default(),
+                source_text,
+            };
+            let summary = bench::record_bench(&robot, &options, &STOP, |t, total| {
+                if let Some(bar) = &bar {
+                    match total {
+                        Some(total) => bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64),
+                        None => bar.tick(),
+                    }
+                    bar.set_message(format!("{t:.0} s"));
+                }
+            })
+            .with_context(|| format!("recording {}", args.out.display()))?;
+            if let Some(bar) = bar {
+                bar.finish_and_clear();
+            }
+            let total: u64 = summary.messages.values().sum();
+            eprintln!(
+                "{} {:.1} s, {total} messages ({} tracker frames, {} without a tip), to {}",
+                if summary.interrupted { "stopped after" } else { "recorded" },
+                summary.recorded_s,
+                summary.tracker_frames,
+                summary.frames_without_tip,
+                args.out.display()
+            );
+            match summary.losses() {
+                Some(lost) => Err(DataSkipped(format!(
+                    "{} is complete and readable, but data was lost: {lost}",
+                    args.out.display()
+                ))
+                .into()),
+                None => Ok(()),
+            }
+        }
     }
-    let total: u64 = summary.messages.values().sum();
-    if summary.interrupted {
-        eprintln!(
-            "stopped at {:.1} s of {:.1} s; the log is complete up to there: {total} messages in {}",
-            summary.recorded_s,
-            summary.protocol_s,
-            args.out.display()
-        );
-    } else if std::io::stderr().is_terminal() {
-        eprintln!(
-            "recorded {:.1} s, {total} messages, to {}",
-            summary.recorded_s,
-            args.out.display()
-        );
-    }
-    Ok(())
 }
 
 fn now_ns() -> i64 {

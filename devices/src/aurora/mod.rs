@@ -11,7 +11,7 @@
 //!     │  BX:0001 (binary) or TX:0001 (text), polled; a new frame number is a new frame
 //!     ├─ a bad CRC or garbage: the reply is dropped, the input flushed, counted; go on
 //!     ├─ ERROR on BX: switch to TX and go on
-//!     └─ I/O error, unplugged device, or no good reply for `max_bad_replies` polls:
+//!     └─ I/O error, unplugged device, or no good reply for `max_bad_time`:
 //!        the driver gives up (`AuroraError::is_lost`); the caller drops it and
 //!        reconnects from Closed, which runs the whole sequence again.
 //! ```
@@ -23,9 +23,10 @@
 //! * **Baud.** `COMM:<code>0000` (8N1, no handshake) is acknowledged at the old
 //!   rate; both sides switch 100 ms later.
 //! * **Ports.** `PHSR:01` handles are freed (`PHF`), `PHSR:02` ones initialized
-//!   (`PINIT`), `PHSR:03` ones asked for their tool (`PHINF:xx0021`: serial number,
-//!   port) and enabled as dynamic tools (`PENA:xxD`). The reference and tip tools
-//!   are then found among the enabled handles by port or serial number.
+//!   (`PINIT`), `PHSR:03` ones enabled as dynamic tools (`PENA:xxD`). Every
+//!   `PHSR:04` (enabled) handle is asked for its tool (`PHINF:xx0021`: serial
+//!   number, port), and the reference and tip tools are found among them by
+//!   port or serial number.
 //! * **Frames.** `BX`/`TX` return the latest frame; polling faster than the
 //!   device's ~40 Hz returns the same frame number again, which is skipped.
 //! * **Tip in reference.** T_ref⁻¹·T_tip, only when both sensors are valid.
@@ -91,8 +92,8 @@ pub struct AuroraConfig {
     pub text_mode: bool,
     /// How long a reply may take.
     pub reply_timeout: Duration,
-    /// Bad replies in a row after which the device counts as lost.
-    pub max_bad_replies: u32,
+    /// How long replies may stay bad (CRC, garbage) before the device counts as lost.
+    pub max_bad_time: Duration,
 }
 
 impl Default for AuroraConfig {
@@ -104,7 +105,7 @@ impl Default for AuroraConfig {
             tip: ToolSelector::Port(2),
             text_mode: false,
             reply_timeout: Duration::from_millis(1000),
-            max_bad_replies: 40,
+            max_bad_time: Duration::from_secs(1),
         }
     }
 }
@@ -162,7 +163,7 @@ pub enum AuroraError {
         "{path}: baud rate {baud} is not one the Aurora knows (9600, 14400, 19200, 38400, 57600, 115200, 230400, 921600)"
     )]
     Baud { path: String, baud: u32 },
-    #[error("{path}: {count} bad replies in a row; the last: {last}")]
+    #[error("{path}: {count} bad replies in a row over a second; the last: {last}")]
     TooManyBadReplies { path: String, count: u32, last: String },
 }
 
@@ -267,6 +268,7 @@ pub struct Aurora {
     text_mode: bool,
     last_frame: Option<u32>,
     bad_in_a_row: u32,
+    first_bad: Option<Instant>,
     /// Replies dropped for a bad CRC or bad bytes since connecting.
     pub bad_replies: u64,
     /// Tools found while connecting: (handle, info).
@@ -313,6 +315,7 @@ impl Aurora {
             text_mode: config.text_mode,
             last_frame: None,
             bad_in_a_row: 0,
+            first_bad: None,
             bad_replies: 0,
             tools: Vec::new(),
         };
@@ -379,6 +382,31 @@ impl Aurora {
         let deadline = Instant::now() + timeout;
         let mut chunk = [0u8; 4096];
         loop {
+            // Bytes that start neither a text reply (printable ASCII) nor a
+            // binary one are line noise: drop them up to the next possible start.
+            let junk = self
+                .buf
+                .iter()
+                .enumerate()
+                .position(|(i, &b)| {
+                    (b.is_ascii_graphic() && b != b'\r')
+                        || (b == protocol::BX_START[0] && self.buf.get(i + 1).is_none_or(|&n| n == protocol::BX_START[1]))
+                })
+                .unwrap_or(self.buf.len());
+            if junk > 0 {
+                self.buf.drain(..junk);
+                self.bad_replies += 1;
+            }
+            // Printable noise before a binary reply: a binary start before any CR ends it.
+            let cr = self.buf.iter().position(|&b| b == b'\r');
+            let bx = self.buf.windows(2).position(|w| w == protocol::BX_START);
+            if let Some(bx) = bx
+                && bx > 0
+                && cr.is_none_or(|cr| bx < cr)
+            {
+                self.buf.drain(..bx);
+                self.bad_replies += 1;
+            }
             if self.buf.len() >= 2 && self.buf[..2] == protocol::BX_START {
                 match protocol::bx_reply_len(&self.buf) {
                     Ok(Some(len)) if self.buf.len() >= len => {
@@ -478,13 +506,17 @@ impl Aurora {
             self.text(&format!("PINIT:{:02X}", h.handle))?;
         }
         for h in self.phsr(0x03)? {
-            let cmd = format!("PHINF:{:02X}0021", h.handle);
-            let body = self.text(&cmd)?;
-            let info = protocol::parse_phinf(&body).map_err(|e| self.reply_error(&cmd, e))?;
-            self.tools.push((h.handle, info));
             self.text(&format!("PENA:{:02X}D", h.handle))?;
         }
+        // Every enabled tool, also those a previous session left enabled.
         let enabled: Vec<u8> = self.phsr(0x04)?.iter().map(|h| h.handle).collect();
+        self.tools.clear();
+        for &h in &enabled {
+            let cmd = format!("PHINF:{h:02X}0021");
+            let body = self.text(&cmd)?;
+            let info = protocol::parse_phinf(&body).map_err(|e| self.reply_error(&cmd, e))?;
+            self.tools.push((h, info));
+        }
         let find = |sel: &ToolSelector| {
             self.tools.iter().find(|(h, info)| {
                 enabled.contains(h)
@@ -521,25 +553,29 @@ impl Aurora {
     /// Polls until the device reports a frame number not seen before.
     ///
     /// A reply with a bad CRC or bad bytes gives [`AuroraError::Reply`] (not
-    /// lost: call again); after `max_bad_replies` of them in a row, or on an
+    /// lost: call again); after `max_bad_time` of nothing but those, or on an
     /// I/O error or time-out, the error [`is_lost`](AuroraError::is_lost).
     pub fn next_frame(&mut self) -> Result<Frame, AuroraError> {
         loop {
             let reply = match self.poll() {
                 Ok(r) => {
                     self.bad_in_a_row = 0;
+                    self.first_bad = None;
                     r
                 }
                 Err(e @ AuroraError::Reply { .. }) => {
                     self.bad_replies += 1;
                     self.bad_in_a_row += 1;
-                    if self.bad_in_a_row >= self.config.max_bad_replies {
+                    let since = *self.first_bad.get_or_insert_with(Instant::now);
+                    if since.elapsed() >= self.config.max_bad_time {
                         return Err(AuroraError::TooManyBadReplies {
                             path: self.config.path.clone(),
                             count: self.bad_in_a_row,
                             last: e.to_string(),
                         });
                     }
+                    // Give the line a moment to settle before the next poll.
+                    std::thread::sleep(Duration::from_millis(5));
                     return Err(e);
                 }
                 Err(AuroraError::Device { code, .. }) if !self.text_mode && code == 0x01 => {
