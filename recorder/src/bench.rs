@@ -125,16 +125,27 @@ impl BenchSummary {
             ));
         }
         if self.bad_replies > 0 {
-            parts.push(format!("{} device replies dropped (bad CRC or bytes)", self.bad_replies));
+            parts.push(format!(
+                "{} device replies dropped (bad CRC or bytes)",
+                self.bad_replies
+            ));
         }
         (!parts.is_empty()).then(|| parts.join("; "))
     }
 }
 
 enum TrackerMsg {
-    Frame { at: Instant, frame: cannula_devices::aurora::Frame },
-    Lost { at: Instant, reason: String },
-    Back { at: Instant },
+    Frame {
+        at: Instant,
+        frame: cannula_devices::aurora::Frame,
+    },
+    Lost {
+        at: Instant,
+        reason: String,
+    },
+    Back {
+        at: Instant,
+    },
     Bad,
 }
 
@@ -188,9 +199,7 @@ fn spawn_tracker(
                 match Aurora::connect(&config) {
                     Ok(a) => {
                         if lost {
-                            let _ = tx.send(TrackerMsg::Back {
-                                at: Instant::now(),
-                            });
+                            let _ = tx.send(TrackerMsg::Back { at: Instant::now() });
                             lost = false;
                         }
                         aurora = Some(a);
@@ -253,9 +262,7 @@ fn spawn_board(
                 match EncoderBoard::connect(&address, motors, rate_hz) {
                     Ok(b) => {
                         if lost {
-                            let _ = tx.send(BoardMsg::Back {
-                                at: Instant::now(),
-                            });
+                            let _ = tx.send(BoardMsg::Back { at: Instant::now() });
                             lost = false;
                         }
                         last_enc = Instant::now();
@@ -372,7 +379,10 @@ fn wait_for_devices(
         if Instant::now() > deadline {
             let mut parts = Vec::new();
             if !tracker_ok && let TrackerSource::Aurora(c) = &options.tracker {
-                parts.push(format!("the Aurora at {} did not start tracking: {tracker_why}", c.path));
+                parts.push(format!(
+                    "the Aurora at {} did not start tracking: {tracker_why}",
+                    c.path
+                ));
             }
             if !board_ok && let EncoderSource::Board(a) = &options.encoders {
                 parts.push(format!("the encoder board at {a} sent no counts: {board_why}"));
@@ -462,7 +472,14 @@ fn from_device(name: &str, s: &cannula_devices::aurora::Sensor) -> SensorPose {
 }
 
 fn from_twin(name: &str, handle: u8, r: &SensorReading) -> SensorPose {
-    sensor_pose(name, handle, r.status, &r.tracker_from_sensor, r.rms_error_m, r.port_status)
+    sensor_pose(
+        name,
+        handle,
+        r.status,
+        &r.tracker_from_sensor,
+        r.rms_error_m,
+        r.port_status,
+    )
 }
 
 struct Out<'a> {
@@ -529,7 +546,13 @@ impl Out<'_> {
         let end_s = (at_ns - self.start) as f64 * 1e-9;
         self.event(at_ns, source, event_kind::GAP_END, "back")?;
         eprintln!("{source} back at {end_s:.2} s");
-        if let Some(g) = self.summary.gaps.iter_mut().rev().find(|g| g.source == source && g.end_s.is_none()) {
+        if let Some(g) = self
+            .summary
+            .gaps
+            .iter_mut()
+            .rev()
+            .find(|g| g.source == source && g.end_s.is_none())
+        {
             g.end_s = Some(end_s);
         }
         Ok(())
@@ -579,7 +602,11 @@ fn bench_into(
 ) -> Result<(), RecordError> {
     let start = options.start_time_ns;
     let (protocol_name, segments, duration_s) = match &options.commands {
-        CommandSource::Protocol(p) => (p.name.clone(), p.segments.clone(), options.duration_s.or(Some(p.duration_s))),
+        CommandSource::Protocol(p) => (
+            p.name.clone(),
+            p.segments.clone(),
+            options.duration_s.or(Some(p.duration_s)),
+        ),
         CommandSource::Udp(a) => (format!("udp:{a}"), Vec::new(), options.duration_s),
     };
     writer.write_metadata(&LogMetadata {
@@ -597,7 +624,11 @@ fn bench_into(
 
     let mut codec = JointCodec::new(robot);
     let names: Vec<String> = codec.joints.iter().map(|(a, j)| joint_name(*a, j)).collect();
-    let limits: Vec<(f64, f64)> = robot.arms.iter().flat_map(|a| a.joints.iter().map(|j| (j.min, j.max))).collect();
+    let limits: Vec<(f64, f64)> = robot
+        .arms
+        .iter()
+        .flat_map(|a| a.joints.iter().map(|j| (j.min, j.max)))
+        .collect();
     let joint_rate = options.twin.joint_rate_hz.max(1);
     let mut plant = Plant::new(robot, &options.twin, options.seed, options.arm);
     let done = std::sync::Arc::new(AtomicBool::new(false));
@@ -680,7 +711,12 @@ fn bench_into(
             }
             for (name, q) in wishes {
                 let Some(i) = names.iter().position(|n| *n == name) else {
-                    out.event(now_ns, "commands", event_kind::REFUSED_COMMAND, &format!("no joint `{name}`"))?;
+                    out.event(
+                        now_ns,
+                        "commands",
+                        event_kind::REFUSED_COMMAND,
+                        &format!("no joint `{name}`"),
+                    )?;
                     out.summary.refused_commands += 1;
                     continue;
                 };
@@ -761,7 +797,11 @@ fn bench_into(
                 if board.is_some() {
                     plant.follow_counts(&counts);
                 }
-                let measured: Vec<f64> = counts.iter().enumerate().map(|(i, &c)| codec.joint_from_counts(i, c)).collect();
+                let measured: Vec<f64> = counts
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &c)| codec.joint_from_counts(i, c))
+                    .collect();
                 let h = header(stamp);
                 out.write(
                     topics::ENCODERS,
@@ -874,7 +914,10 @@ fn split_query(s: &str) -> (&str, Vec<(&str, &str)>) {
     match s.split_once('?') {
         Some((base, q)) => (
             base,
-            q.split('&').filter(|kv| !kv.is_empty()).map(|kv| kv.split_once('=').unwrap_or((kv, ""))).collect(),
+            q.split('&')
+                .filter(|kv| !kv.is_empty())
+                .map(|kv| kv.split_once('=').unwrap_or((kv, "")))
+                .collect(),
         ),
         None => (s, Vec::new()),
     }
@@ -886,7 +929,9 @@ pub fn parse_tracker_url(url: &str) -> Result<TrackerSource, String> {
         return Ok(TrackerSource::Twin);
     }
     let Some(rest) = url.strip_prefix("aurora:") else {
-        return Err(format!("--tracker `{url}`: expected twin or aurora:/dev/PORT[?baud=N&reference=port:N&tip=port:N&mode=bx|tx]"));
+        return Err(format!(
+            "--tracker `{url}`: expected twin or aurora:/dev/PORT[?baud=N&reference=port:N&tip=port:N&mode=bx|tx]"
+        ));
     };
     let (path, query) = split_query(rest);
     if path.is_empty() {
@@ -899,9 +944,14 @@ pub fn parse_tracker_url(url: &str) -> Result<TrackerSource, String> {
     for (k, v) in query {
         match k {
             "baud" => {
-                c.baud = v.parse().map_err(|_| format!("--tracker `{url}`: baud `{v}` is not a number"))?;
+                c.baud = v
+                    .parse()
+                    .map_err(|_| format!("--tracker `{url}`: baud `{v}` is not a number"))?;
                 if cannula_devices::aurora::comm_code(c.baud).is_none() {
-                    return Err(format!("--tracker `{url}`: the Aurora has no {} baud setting (9600, 14400, 19200, 38400, 57600, 115200, 230400, 921600)", c.baud));
+                    return Err(format!(
+                        "--tracker `{url}`: the Aurora has no {} baud setting (9600, 14400, 19200, 38400, 57600, 115200, 230400, 921600)",
+                        c.baud
+                    ));
                 }
             }
             "reference" => c.reference = v.parse().map_err(|e| format!("--tracker reference: {e}"))?,
@@ -913,11 +963,18 @@ pub fn parse_tracker_url(url: &str) -> Result<TrackerSource, String> {
                     _ => return Err(format!("--tracker `{url}`: mode is bx or tx")),
                 }
             }
-            _ => return Err(format!("--tracker `{url}`: unknown option `{k}` (baud, reference, tip, mode)")),
+            _ => {
+                return Err(format!(
+                    "--tracker `{url}`: unknown option `{k}` (baud, reference, tip, mode)"
+                ));
+            }
         }
     }
     if c.reference == c.tip {
-        return Err(format!("--tracker `{url}`: the reference and the tip are the same tool ({})", c.tip));
+        return Err(format!(
+            "--tracker `{url}`: the reference and the tip are the same tool ({})",
+            c.tip
+        ));
     }
     Ok(c).map(TrackerSource::Aurora)
 }
@@ -938,7 +995,11 @@ pub fn parse_encoder_url(url: &str) -> Result<EncoderSource, String> {
         let mut baud = 115_200;
         for (k, v) in query {
             match k {
-                "baud" => baud = v.parse().map_err(|_| format!("--encoders `{url}`: baud `{v}` is not a number"))?,
+                "baud" => {
+                    baud = v
+                        .parse()
+                        .map_err(|_| format!("--encoders `{url}`: baud `{v}` is not a number"))?
+                }
                 _ => return Err(format!("--encoders `{url}`: unknown option `{k}` (baud)")),
             }
         }
@@ -950,7 +1011,9 @@ pub fn parse_encoder_url(url: &str) -> Result<EncoderSource, String> {
             baud,
         }));
     }
-    Err(format!("--encoders `{url}`: expected twin, serial:/dev/PORT[?baud=N] or tcp:HOST:PORT"))
+    Err(format!(
+        "--encoders `{url}`: expected twin, serial:/dev/PORT[?baud=N] or tcp:HOST:PORT"
+    ))
 }
 
 #[cfg(test)]
@@ -965,8 +1028,16 @@ mod tests {
             panic!("aurora expected");
         };
         assert_eq!((c.path.as_str(), c.baud, c.text_mode), ("/dev/ttyUSB0", 230_400, true));
-        assert!(parse_tracker_url("aurora:/dev/x?baud=12345").unwrap_err().contains("baud"));
-        assert!(parse_tracker_url("aurora:/dev/x?reference=port:2").unwrap_err().contains("same tool"));
+        assert!(
+            parse_tracker_url("aurora:/dev/x?baud=12345")
+                .unwrap_err()
+                .contains("baud")
+        );
+        assert!(
+            parse_tracker_url("aurora:/dev/x?reference=port:2")
+                .unwrap_err()
+                .contains("same tool")
+        );
         assert!(matches!(parse_tracker_url("twin"), Ok(TrackerSource::Twin)));
         assert!(matches!(
             parse_encoder_url("serial:/dev/ttyACM0?baud=115200"),

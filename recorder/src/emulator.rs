@@ -68,7 +68,11 @@ impl std::str::FromStr for Fault {
             "missing-tool" => FaultKind::MissingTool,
             "stall" => FaultKind::Stall,
             "unplug" => FaultKind::Unplug,
-            _ => return Err(format!("`{s}`: the kind is crc, garbage, missing-tool, stall or unplug")),
+            _ => {
+                return Err(format!(
+                    "`{s}`: the kind is crc, garbage, missing-tool, stall or unplug"
+                ));
+            }
         };
         if kind == FaultKind::MissingTool && device == FaultDevice::Board {
             return Err(format!("`{s}`: missing-tool is an Aurora fault"));
@@ -384,7 +388,9 @@ fn aurora_loop(
                 line.clear();
                 continue;
             }
-            let missing = clock.active(faults, FaultDevice::Aurora, FaultKind::MissingTool).is_some();
+            let missing = clock
+                .active(faults, FaultDevice::Aurora, FaultKind::MissingTool)
+                .is_some();
             let mut frame_source = |handles: &[u8]| -> TrackingReply {
                 let mut s = lock(sim);
                 s.advance();
@@ -424,8 +430,18 @@ fn aurora_loop(
             }
             if clock.active(faults, FaultDevice::Aurora, FaultKind::Crc).is_some() {
                 // Flip a bit of the CRC: the last byte of a binary reply, the last hex digit of a text one.
-                let at = if reply.last() == Some(&b'\r') { reply.len() - 2 } else { reply.len() - 1 };
-                reply[at] = if reply[at] == b'0' { b'1' } else if reply[at].is_ascii_hexdigit() { b'0' } else { reply[at] ^ 1 };
+                let at = if reply.last() == Some(&b'\r') {
+                    reply.len() - 2
+                } else {
+                    reply.len() - 1
+                };
+                reply[at] = if reply[at] == b'0' {
+                    b'1'
+                } else if reply[at].is_ascii_hexdigit() {
+                    b'0'
+                } else {
+                    reply[at] ^ 1
+                };
             }
             if clock.active(faults, FaultDevice::Aurora, FaultKind::Garbage).is_some() {
                 let junk: Vec<u8> = (0..16).map(|_| rng.random::<u8>()).collect();
@@ -457,24 +473,25 @@ fn board_loop(
     let mut listener: Option<TcpListener> = None;
     let mut pty: Option<Pty> = None;
     let mut tcp_addr = String::new();
-    let open = |listener: &mut Option<TcpListener>, pty: &mut Option<Pty>, addr: &str| -> Result<String, EmulatorError> {
-        match listen {
-            BoardListen::Tcp(a) => {
-                let l = TcpListener::bind(if addr.is_empty() { a.as_str() } else { addr })
-                    .map_err(|e| setup(&format!("listening on {a}"), e))?;
-                l.set_nonblocking(true).map_err(|e| setup("listener", e))?;
-                let local = l.local_addr().map_err(|e| setup("listener", e))?.to_string();
-                *listener = Some(l);
-                Ok(local)
+    let open =
+        |listener: &mut Option<TcpListener>, pty: &mut Option<Pty>, addr: &str| -> Result<String, EmulatorError> {
+            match listen {
+                BoardListen::Tcp(a) => {
+                    let l = TcpListener::bind(if addr.is_empty() { a.as_str() } else { addr })
+                        .map_err(|e| setup(&format!("listening on {a}"), e))?;
+                    l.set_nonblocking(true).map_err(|e| setup("listener", e))?;
+                    let local = l.local_addr().map_err(|e| setup("listener", e))?.to_string();
+                    *listener = Some(l);
+                    Ok(local)
+                }
+                BoardListen::Pty(link) => {
+                    let p = open_pty(link.as_deref())?;
+                    let path = p.path.clone();
+                    *pty = Some(p);
+                    Ok(path)
+                }
             }
-            BoardListen::Pty(link) => {
-                let p = open_pty(link.as_deref())?;
-                let path = p.path.clone();
-                *pty = Some(p);
-                Ok(path)
-            }
-        }
-    };
+        };
     match open(&mut listener, &mut pty, "") {
         Ok(where_) => {
             let shown = if matches!(listen, BoardListen::Tcp(_)) {
@@ -579,7 +596,11 @@ fn board_loop(
         if peer.streaming && now >= next_sample {
             let period = Duration::from_secs_f64(1.0 / peer.rate_hz.max(1) as f64);
             // On schedule, not from now: late loops do not lower the rate.
-            next_sample = if now > next_sample + period * 5 { now + period } else { next_sample + period };
+            next_sample = if now > next_sample + period * 5 {
+                now + period
+            } else {
+                next_sample + period
+            };
             if !stalled {
                 let mut s = lock(sim);
                 s.advance();

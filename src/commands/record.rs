@@ -63,7 +63,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => now_ns(),
     };
     if let Some(d) = args.duration {
-        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration {d}: must be a positive number of seconds");
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration {d}: must be a positive number of seconds"
+        );
     }
     let tracker = bench::parse_tracker_url(&args.tracker).map_err(anyhow::Error::msg)?;
     let encoders = bench::parse_encoder_url(&args.encoders).map_err(anyhow::Error::msg)?;
@@ -148,11 +151,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 c => c,
             };
-            let source_text = format!("tracker {} · encoders {} · commands {}", args.tracker, args.encoders, args
-                .commands
-                .clone()
-                .or(args.protocol.clone().map(|p| format!("protocol {p}")))
-                .unwrap_or_default());
+            let source_text = format!(
+                "tracker {} · encoders {} · commands {}",
+                args.tracker,
+                args.encoders,
+                args.commands
+                    .clone()
+                    .or(args.protocol.clone().map(|p| format!("protocol {p}")))
+                    .unwrap_or_default()
+            );
             let options = BenchOptions {
                 tracker,
                 encoders,
@@ -182,7 +189,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let total: u64 = summary.messages.values().sum();
             eprintln!(
                 "{} {:.1} s, {total} messages ({} tracker frames, {} without a tip), to {}",
-                if summary.interrupted { "stopped after" } else { "recorded" },
+                if summary.interrupted {
+                    "stopped after"
+                } else {
+                    "recorded"
+                },
                 summary.recorded_s,
                 summary.tracker_frames,
                 summary.frames_without_tip,

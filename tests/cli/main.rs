@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod analyze;
+mod bench;
 mod hostile;
 mod hostile_table;
 mod interop;

@@ -390,7 +390,8 @@ impl Aurora {
                 .enumerate()
                 .position(|(i, &b)| {
                     (b.is_ascii_graphic() && b != b'\r')
-                        || (b == protocol::BX_START[0] && self.buf.get(i + 1).is_none_or(|&n| n == protocol::BX_START[1]))
+                        || (b == protocol::BX_START[0]
+                            && self.buf.get(i + 1).is_none_or(|&n| n == protocol::BX_START[1]))
                 })
                 .unwrap_or(self.buf.len());
             if junk > 0 {

@@ -1,0 +1,314 @@
+//! The real drivers against the byte-level emulators (`cannula emulate`):
+//! a recording from the emulated bench matches one from the twin, faults
+//! mid-run leave the recording going, and commands outside the limits are
+//! refused. These run on the wall clock, a few seconds each.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use crate::util::{assert_code, bin, cannula, stderr, stdout, tempdir};
+
+/// A running emulator, killed when dropped.
+struct Emulator {
+    child: Child,
+    aurora: Option<String>,
+    board: Option<String>,
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn emulate(dir: &Path, device: &str, extra: &[&str]) -> Emulator {
+    let link = dir.join("aurora");
+    let mut child = Command::new(bin())
+        .args(["emulate", device, "--board", "tcp:127.0.0.1:0", "--aurora-link"])
+        .arg(&link)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("emulator starts");
+    let mut lines = BufReader::new(child.stdout.take().expect("stdout"));
+    let (mut aurora, mut board) = (None, None);
+    loop {
+        let mut line = String::new();
+        assert!(
+            lines.read_line(&mut line).expect("emulator output") > 0,
+            "emulator ended early"
+        );
+        let line = line.trim();
+        if let Some(p) = line.strip_prefix("aurora ") {
+            aurora = Some(p.to_owned());
+        } else if let Some(p) = line.strip_prefix("encoder-board ") {
+            board = Some(p.to_owned());
+        } else if line == "ready" {
+            break;
+        }
+    }
+    Emulator { child, aurora, board }
+}
+
+fn short_protocol(dir: &Path) -> PathBuf {
+    let p = dir.join("short.toml");
+    std::fs::write(
+        &p,
+        "name = \"short\"\narm = 1\n[joints]\ndistal_deg = [[0, 0], [1.5, 0], [3, 30], [4.5, 0], [6, 0]]\n",
+    )
+    .unwrap();
+    p
+}
+
+/// Messages per topic, from `cannula info`.
+fn counts(dir: &Path, log: &Path) -> std::collections::BTreeMap<String, u64> {
+    let o = cannula(dir, &["info", log.to_str().unwrap()]);
+    stdout(&o)
+        .lines()
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (f.len() == 4 && f[0].starts_with('/')).then(|| (f[0].to_owned(), f[2].parse().unwrap_or(0)))
+        })
+        .collect()
+}
+
+#[test]
+fn emulated_bench_records_what_the_twin_records() {
+    let dir = tempdir();
+    let protocol = short_protocol(dir.path());
+    let emu = emulate(dir.path(), "bench", &["--seed", "4"]);
+    let bench = dir.path().join("bench.mcap");
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--protocol",
+            protocol.to_str().unwrap(),
+            "--tracker",
+            &format!("aurora:{}", emu.aurora.as_deref().unwrap()),
+            "--encoders",
+            emu.board.as_deref().unwrap(),
+            "--out",
+            bench.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let twin = dir.path().join("twin.mcap");
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--protocol",
+            protocol.to_str().unwrap(),
+            "--out",
+            twin.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let (b, t) = (counts(dir.path(), &bench), counts(dir.path(), &twin));
+    for topic in [
+        "/cannula/joints/commanded",
+        "/cannula/joints/measured",
+        "/cannula/motors/encoders",
+        "/tracker/frames",
+        "/tracker/tip_in_reference",
+    ] {
+        let (nb, nt) = (b[topic] as f64, t[topic] as f64);
+        // The bench runs on the wall clock: a few samples either way.
+        assert!((nb - nt).abs() <= 0.03 * nt + 3.0, "{topic}: bench {nb}, twin {nt}");
+    }
+    assert!(!b.contains_key("/cannula/events"), "no events without faults: {b:?}");
+    // It analyzes into the same kind of table, with errors of the twin's order.
+    let o = cannula(dir.path(), &["errors", bench.to_str().unwrap(), "--format", "csv"]);
+    assert_code(&o, 0);
+    let table = stdout(&o);
+    let norm = table
+        .lines()
+        .find(|l| l.contains(",all,") && l.contains(",tip,norm,"))
+        .expect("a norm row");
+    let rmse: f64 = norm.split(',').nth(10).unwrap().parse().unwrap();
+    assert!(rmse > 0.0 && rmse < 3.0, "tip RMSE {rmse} mm: {norm}");
+    let o = cannula(dir.path(), &["errors", twin.to_str().unwrap(), "--format", "csv"]);
+    let header = |t: &str| t.lines().next().unwrap_or("").to_owned();
+    assert_eq!(header(&table), header(&stdout(&o)));
+}
+
+#[test]
+fn faults_mid_run_leave_the_recording_going() {
+    let dir = tempdir();
+    let protocol = short_protocol(dir.path());
+    let emu = emulate(
+        dir.path(),
+        "bench",
+        &[
+            "--fault",
+            "aurora:unplug@1.5+1",
+            "--fault",
+            "aurora:crc@4.5+0.3",
+            "--fault",
+            "aurora:missing-tool@5+0.5",
+            "--fault",
+            "board:stall@2+1",
+        ],
+    );
+    let log = dir.path().join("fault.mcap");
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--protocol",
+            protocol.to_str().unwrap(),
+            "--tracker",
+            &format!("aurora:{}", emu.aurora.as_deref().unwrap()),
+            "--encoders",
+            emu.board.as_deref().unwrap(),
+            "--duration",
+            "7",
+            "--out",
+            log.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 3);
+    let err = stderr(&o);
+    assert!(err.contains("tracker gap") && err.contains("encoders gap"), "{err}");
+    // The log is whole, the gaps are counted, and both devices came back.
+    let o = cannula(dir.path(), &["info", log.to_str().unwrap()]);
+    assert_code(&o, 0);
+    let info = stdout(&o);
+    assert!(info.contains("gaps       tracker: 1"), "{info}");
+    assert!(info.contains("gaps       encoders: 1"), "{info}");
+    assert!(!info.contains("to the end"), "a device did not come back:\n{info}");
+    let c = counts(dir.path(), &log);
+    // 7 s at 40 Hz less the unplugged second and the reconnect.
+    assert!(c["/tracker/frames"] > 120, "{c:?}");
+    assert!(c["/cannula/motors/encoders"] > 450, "{c:?}");
+    // The missing tool: frames without a tip pose.
+    assert!(c["/tracker/frames"] - c["/tracker/tip_in_reference"] >= 10, "{c:?}");
+    let o = cannula(dir.path(), &["errors", log.to_str().unwrap()]);
+    assert_code(&o, 0);
+}
+
+#[test]
+fn a_device_that_is_not_there_is_a_clear_error() {
+    let dir = tempdir();
+    let log = dir.path().join("x.mcap");
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--protocol",
+            "fk-distal",
+            "--tracker",
+            "aurora:/dev/ttyNOPE0",
+            "--out",
+            log.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 1);
+    let err = stderr(&o);
+    assert!(err.contains("/dev/ttyNOPE0") && err.contains("cannot open"), "{err}");
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--protocol",
+            "fk-distal",
+            "--encoders",
+            "tcp:127.0.0.1",
+            "--out",
+            "y.mcap",
+        ],
+    );
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("tcp:HOST:PORT"), "{}", stderr(&o));
+}
+
+#[test]
+fn commands_outside_the_limits_are_refused_and_logged() {
+    let dir = tempdir();
+    let emu = emulate(dir.path(), "encoder-board", &[]);
+    let log = dir.path().join("udp.mcap");
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = {
+        // A free port for the recorder to listen on.
+        let probe = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        probe.local_addr().unwrap().port()
+    };
+    let rec = Command::new(bin())
+        .args([
+            "record",
+            "--commands",
+            &format!("udp:127.0.0.1:{port}"),
+            "--encoders",
+            emu.board.as_deref().unwrap(),
+            "--duration",
+            "3",
+            "--out",
+        ])
+        .arg(&log)
+        .current_dir(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    let to = format!("127.0.0.1:{port}");
+    sock.send_to(br#"{"arm1/distal": 0.4}"#, &to).unwrap();
+    sock.send_to(br#"{"distal": 9.0}"#, &to).unwrap();
+    sock.send_to(br#"{"arm1/elbow": 0.1}"#, &to).unwrap();
+    sock.send_to(b"not json", &to).unwrap();
+    let o = rec.wait_with_output().unwrap();
+    assert_code(&o, 3);
+    let err = stderr(&o);
+    assert!(err.contains("3 commands refused"), "{err}");
+    assert!(err.contains("arm1/distal = 9 outside"), "{err}");
+    let o = cannula(dir.path(), &["info", log.to_str().unwrap()]);
+    assert!(stdout(&o).contains("refused    3 commands"), "{}", stdout(&o));
+    // The accepted command reached the board: measured distal (read by
+    // mcap-ros2-support) moved toward 0.4 rad, never toward 9.
+    let py = crate::util::run_py(
+        "read_topic_max.py",
+        &[log.to_str().unwrap(), "/cannula/joints/measured", "arm1/distal"],
+    );
+    let max: f64 = py.trim().parse().unwrap();
+    assert!(max > 0.2 && max < 0.45, "measured distal peaked at {max} rad");
+}
+
+#[test]
+fn csv_commands_drive_the_twin() {
+    let dir = tempdir();
+    let csv = dir.path().join("cmds.csv");
+    std::fs::write(&csv, "t_s,distal,insertion\n0,0,0\n1,0.5,0.005\n2,0,0\n").unwrap();
+    let log = dir.path().join("csv.mcap");
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--commands",
+            &format!("csv:{}", csv.display()),
+            "--out",
+            log.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let c = counts(dir.path(), &log);
+    assert_eq!(c["/cannula/joints/commanded"], 201, "{c:?}");
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "t_s,distal\n0,0\n1,oops\n").unwrap();
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--commands",
+            bad.to_str().unwrap(),
+            "--out",
+            dir.path().join("b.mcap").to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("bad.csv:3:2"), "{}", stderr(&o));
+    assert!(!dir.path().join("b.mcap").exists());
+}
