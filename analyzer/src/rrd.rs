@@ -15,7 +15,8 @@ use std::path::Path;
 
 use cannula_model::{Robot, WorkspaceSampling, for_each_sample};
 use nalgebra::{Isometry3, Point3, Vector3};
-use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
+pub use rerun::RecordingStream;
+use rerun::{RecordingStreamBuilder, TimeColumn};
 
 use crate::frames::LogData;
 use crate::metrics::LogAnalysis;
@@ -74,6 +75,7 @@ type Columns = Vec<rerun::SerializedComponentColumn>;
 
 /// Sends rows to `entity` in chunks of `rows_per_chunk`, with both timelines;
 /// `make(range)` builds the columns of those rows.
+#[allow(clippy::too_many_arguments)]
 fn send_rows(
     rec: &RecordingStream,
     entity: &str,
@@ -82,10 +84,12 @@ fn send_rows(
     device_t: &[i64],
     make: impl Fn(std::ops::Range<usize>) -> Result<Columns, rerun::SerializationError>,
     path: &Path,
+    from_log_ns: i64,
 ) -> Result<(), RrdError> {
     let e = err(path);
     let n = log_t.len().min(device_t.len());
-    for start in (0..n).step_by(rows_per_chunk) {
+    let first = log_t[..n].partition_point(|&t| t < from_log_ns);
+    for start in (first..n).step_by(rows_per_chunk) {
         let range = start..(start + rows_per_chunk).min(n);
         let times = [
             TimeColumn::new_timestamp_nanos_since_epoch("log_time", log_t[range.clone()].iter().copied()),
@@ -130,23 +134,77 @@ fn send_blueprint(rec: &RecordingStream, path: &Path) -> Result<(), RrdError> {
 
 /// Writes the replay of one analyzed log; `table_markdown` goes in `errors/table`.
 pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str, path: &Path) -> Result<(), RrdError> {
-    let e = err(path);
-    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
     let rec = open(path, "cannula")?;
     send_blueprint(&rec, path)?;
+    log_replay(&rec, data, analysis, Some(table_markdown), &Window::ALL, path)?;
+    rec.flush_blocking().map_err(|x| err(path)(x.to_string()))?;
+    Ok(())
+}
+
+/// Which part of a replay [`log_replay`] sends.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    /// Rows whose log time is at least this, ns.
+    pub from_log_ns: i64,
+    /// The static entities (major cannula, reference, styles).
+    pub statics: bool,
+    /// The whole tracked and modelled trajectories as static line strips.
+    pub paths: bool,
+}
+
+impl Window {
+    /// Everything: a whole replay.
+    pub const ALL: Window = Window {
+        from_log_ns: i64::MIN,
+        statics: true,
+        paths: true,
+    };
+}
+
+/// A live stream to a running viewer over gRPC (`rerun+http://HOST:PORT/proxy`),
+/// with the replay's blueprint. The same [`log_replay`] then sends to it.
+pub fn connect_live(url: &str) -> Result<RecordingStream, RrdError> {
+    let label = Path::new(url);
+    let rec = RecordingStreamBuilder::new("cannula")
+        .connect_grpc_opts(url.to_owned())
+        .map_err(|e| err(label)(e.to_string()))?;
+    send_blueprint(&rec, label)?;
+    Ok(rec)
+}
+
+/// Sends the replay of `data` (or the rows of it in `window`) to `rec`: the
+/// one code path of `.rrd` files and the live view. `label` names the
+/// destination in errors.
+pub fn log_replay(
+    rec: &RecordingStream,
+    data: &LogData,
+    analysis: &LogAnalysis,
+    table_markdown: Option<&str>,
+    window: &Window,
+    label: &Path,
+) -> Result<(), RrdError> {
+    let path = label;
+    let from = window.from_log_ns;
+    let e = err(path);
+    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
     let robot = &data.robot;
-    re(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
-    re(rec.log_static(
-        "world/major_cannula",
-        &rerun::LineStrips3D::new([[[0.0, 0.0, 0.0], [0.0, 0.0, robot.tool.l_s_m as f32 * MM]]])
-            .with_radii([3.57f32])
-            .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 170, 90)]),
-    ))?;
+    if window.statics {
+        re(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
+        re(rec.log_static(
+            "world/major_cannula",
+            &rerun::LineStrips3D::new([[[0.0, 0.0, 0.0], [0.0, 0.0, robot.tool.l_s_m as f32 * MM]]])
+                .with_radii([3.57f32])
+                .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 170, 90)]),
+        ))?;
+    }
+    // The registration may still change (live): sent every time.
     re(rec.log_static("world/reference", &frame_arrows(&analysis.base_from_reference, 10.0)))?;
-    re(rec.log_static(
-        "errors/table",
-        &rerun::TextDocument::new(table_markdown).with_media_type(rerun::MediaType::markdown()),
-    ))?;
+    if let Some(table) = table_markdown {
+        re(rec.log_static(
+            "errors/table",
+            &rerun::TextDocument::new(table).with_media_type(rerun::MediaType::markdown()),
+        ))?;
+    }
     let axis_colors = [
         rerun::Color::from_rgb(230, 60, 60),
         rerun::Color::from_rgb(60, 200, 60),
@@ -177,14 +235,16 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
             .collect();
         let color = ARM_COLORS[a % ARM_COLORS.len()];
         let entity = format!("world/arm{}/backbone", arm.index);
-        re(rec.log_static(
-            entity.as_str(),
-            &rerun::LineStrips3D::update_fields()
-                .with_radii([0.965f32])
-                .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
-        ))?;
+        if window.statics {
+            re(rec.log_static(
+                entity.as_str(),
+                &rerun::LineStrips3D::update_fields()
+                    .with_radii([0.965f32])
+                    .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
+            ))?;
+        }
         send_rows(
-            &rec,
+            rec,
             &entity,
             LIST_ROWS_PER_CHUNK,
             jl,
@@ -196,6 +256,7 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
                     .collect())
             },
             path,
+            from,
         )?;
         for (k, joint) in arm.joints.iter().enumerate() {
             let values: Vec<f64> = data
@@ -209,7 +270,7 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
                 joint.name,
                 joint.kind.display_unit()
             );
-            send_rows(&rec, &entity, ROWS_PER_CHUNK, jl, jd, scalars(values), path)?;
+            send_rows(rec, &entity, ROWS_PER_CHUNK, jl, jd, scalars(values), path, from)?;
         }
     }
 
@@ -229,28 +290,32 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
         .collect();
     let red = rerun::Color::from_rgb(255, 80, 80);
     let cyan = rerun::Color::from_rgb(80, 220, 255);
-    re(rec.log_static(
-        "world/tip/tracked_path",
-        &rerun::LineStrips3D::new([tracked.clone()])
-            .with_radii([0.05f32])
-            .with_colors([red]),
-    ))?;
-    re(rec.log_static(
-        "world/tip/model_path",
-        &rerun::LineStrips3D::new([model.clone()])
-            .with_radii([0.05f32])
-            .with_colors([cyan]),
-    ))?;
+    if window.paths {
+        re(rec.log_static(
+            "world/tip/tracked_path",
+            &rerun::LineStrips3D::new([tracked.clone()])
+                .with_radii([0.05f32])
+                .with_colors([red]),
+        ))?;
+        re(rec.log_static(
+            "world/tip/model_path",
+            &rerun::LineStrips3D::new([model.clone()])
+                .with_radii([0.05f32])
+                .with_colors([cyan]),
+        ))?;
+    }
     for (name, points, color) in [("tracked", &tracked, red), ("model", &model, cyan)] {
         let entity = format!("world/tip/{name}");
-        re(rec.log_static(
-            entity.as_str(),
-            &rerun::Points3D::update_fields()
-                .with_radii([0.25f32])
-                .with_colors([color]),
-        ))?;
+        if window.statics {
+            re(rec.log_static(
+                entity.as_str(),
+                &rerun::Points3D::update_fields()
+                    .with_radii([0.25f32])
+                    .with_colors([color]),
+            ))?;
+        }
         send_rows(
-            &rec,
+            rec,
             &entity,
             ROWS_PER_CHUNK,
             &tl,
@@ -262,16 +327,19 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
                     .collect())
             },
             path,
+            from,
         )?;
     }
-    re(rec.log_static(
-        "world/tip/error",
-        &rerun::LineStrips3D::update_fields()
-            .with_radii([0.08f32])
-            .with_colors([rerun::Color::from_rgb(255, 255, 255)]),
-    ))?;
+    if window.statics {
+        re(rec.log_static(
+            "world/tip/error",
+            &rerun::LineStrips3D::update_fields()
+                .with_radii([0.08f32])
+                .with_colors([rerun::Color::from_rgb(255, 255, 255)]),
+        ))?;
+    }
     send_rows(
-        &rec,
+        rec,
         "world/tip/error",
         LIST_ROWS_PER_CHUNK,
         &tl,
@@ -284,15 +352,18 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
                 .collect())
         },
         path,
+        from,
     )?;
     // The modelled tip frame of the analyzed arm: three arrows per sample.
     let frame_entity = format!("world/arm{}/tip_frame", data.arm);
-    re(rec.log_static(
-        frame_entity.as_str(),
-        &rerun::Arrows3D::update_fields().with_colors(axis_colors),
-    ))?;
+    if window.statics {
+        re(rec.log_static(
+            frame_entity.as_str(),
+            &rerun::Arrows3D::update_fields().with_colors(axis_colors),
+        ))?;
+    }
     send_rows(
-        &rec,
+        rec,
         &frame_entity,
         LIST_ROWS_PER_CHUNK,
         &tl,
@@ -316,39 +387,51 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
                 .collect())
         },
         path,
+        from,
     )?;
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
         send_rows(
-            &rec,
+            rec,
             &format!("plots/tip/{axis}/tracked"),
             ROWS_PER_CHUNK,
             &tl,
             td,
             scalars(tracked.iter().map(|p| p[i] as f64).collect()),
             path,
+            from,
         )?;
         send_rows(
-            &rec,
+            rec,
             &format!("plots/tip/{axis}/model"),
             ROWS_PER_CHUNK,
             &tl,
             td,
             scalars(model.iter().map(|p| p[i] as f64).collect()),
             path,
+            from,
         )?;
         send_rows(
-            &rec,
+            rec,
             &format!("plots/error/{axis}"),
             ROWS_PER_CHUNK,
             &tl,
             td,
             scalars(analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect()),
             path,
+            from,
         )?;
     }
     let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
-    send_rows(&rec, "plots/error/norm", ROWS_PER_CHUNK, &tl, td, scalars(norms), path)?;
-    rec.flush_blocking().map_err(|x| e(x.to_string()))?;
+    send_rows(
+        rec,
+        "plots/error/norm",
+        ROWS_PER_CHUNK,
+        &tl,
+        td,
+        scalars(norms),
+        path,
+        from,
+    )?;
     Ok(())
 }
 

@@ -568,6 +568,24 @@ mod tests {
         assert!(HostMessage::parse(&frame("SET 1 99999999999999999999")).is_err());
     }
 
+    /// The example session in docs/encoder-board-protocol.md (checksums worked out outside this code).
+    #[test]
+    fn the_documented_session_parses() {
+        let doc = include_str!("../../docs/encoder-board-protocol.md");
+        let mut seen = 0;
+        for line in doc.lines() {
+            let line = line.trim();
+            if let Some(l) = line.strip_prefix("host : ") {
+                assert!(HostMessage::parse(l.as_bytes()).is_ok(), "{l}");
+                seen += 1;
+            } else if let Some(l) = line.strip_prefix("board: ") {
+                assert!(BoardMessage::parse(l.as_bytes()).is_ok(), "{l}");
+                seen += 1;
+            }
+        }
+        assert_eq!(seen, 10);
+    }
+
     #[test]
     fn board_clock_anchors_and_follows() {
         let mut c = BoardClock::default();

@@ -74,6 +74,8 @@ pub struct BenchOptions {
     pub twin: TwinConfig,
     /// How the recording was asked for, for the metadata.
     pub source_text: String,
+    /// Samples for a live view.
+    pub tap: Option<std::sync::mpsc::SyncSender<crate::LiveSample>>,
 }
 
 /// A stretch of time a device gave nothing.
@@ -198,6 +200,21 @@ fn spawn_tracker(
             let Some(a) = aurora.as_mut() else {
                 match Aurora::connect(&config) {
                     Ok(a) => {
+                        let (r, t) = a.handles();
+                        let describe = |h: u8| {
+                            a.tools
+                                .iter()
+                                .find(|(x, _)| *x == h)
+                                .map_or(format!("handle {h:02X}"), |(_, i)| {
+                                    format!("handle {h:02X}, port {}, serial {}", i.port, i.serial_number)
+                                })
+                        };
+                        eprintln!(
+                            "aurora {}: tracking; reference {}; tip {}",
+                            config.path,
+                            describe(r),
+                            describe(t)
+                        );
                         if lost {
                             let _ = tx.send(TrackerMsg::Back { at: Instant::now() });
                             lost = false;
@@ -357,6 +374,13 @@ fn spawn_board(
 /// Device warnings logged per source; more are only counted.
 pub const MAX_WARNINGS: usize = 20;
 
+/// Each UDP datagram line: joint commands, or why it was refused.
+type UdpCommands = mpsc::Receiver<Result<Vec<(String, f64)>, String>>;
+
+/// A tracker frame to write: log time, stamp, frame number, the two sensors,
+/// and the tip in the reference when both are valid.
+type FrameOut = (i64, i64, u32, SensorPose, SensorPose, Option<Isometry3<f64>>);
+
 /// How long a device may take to connect and send its first sample.
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(15);
 
@@ -416,7 +440,7 @@ fn wait_for_devices(
     Ok(true)
 }
 
-fn spawn_udp(addr: &str, arm: usize) -> Result<mpsc::Receiver<Result<Vec<(String, f64)>, String>>, String> {
+fn spawn_udp(addr: &str, arm: usize) -> Result<UdpCommands, String> {
     let socket = UdpSocket::bind(addr).map_err(|e| format!("udp:{addr}: cannot listen: {e}"))?;
     socket
         .set_read_timeout(Some(Duration::from_millis(200)))
@@ -596,7 +620,7 @@ fn bench_into(
     summary: &mut BenchSummary,
     robot: &Robot,
     options: &BenchOptions,
-    udp: Option<mpsc::Receiver<Result<Vec<(String, f64)>, String>>>,
+    udp: Option<UdpCommands>,
     stop: &'static AtomicBool,
     progress: &mut impl FnMut(f64, Option<f64>),
 ) -> Result<(), RecordError> {
@@ -802,6 +826,11 @@ fn bench_into(
                     .enumerate()
                     .map(|(i, &c)| codec.joint_from_counts(i, c))
                     .collect();
+                crate::tap(&options.tap, || crate::LiveSample::Joints {
+                    log_ns,
+                    stamp_ns: stamp,
+                    measured: measured.clone(),
+                });
                 let h = header(stamp);
                 out.write(
                     topics::ENCODERS,
@@ -828,7 +857,7 @@ fn bench_into(
             }
 
             // Tracker: the Aurora's frames, or the twin's at its rate.
-            let mut frames: Vec<(i64, i64, u32, SensorPose, SensorPose, Option<Isometry3<f64>>)> = Vec::new();
+            let mut frames: Vec<FrameOut> = Vec::new();
             match &tracker_rx {
                 Some(rx) => {
                     while let Ok(m) = rx.try_recv() {
@@ -855,7 +884,7 @@ fn bench_into(
                     }
                 }
                 None => {
-                    if (ticks - 1) % tracker_every == 0 {
+                    if (ticks - 1).is_multiple_of(tracker_every) {
                         let f = plant.tracker_frame();
                         let lat = plant.latency_ns();
                         let rel = (f.reference.status == 1 && f.tip.status == 1)
@@ -886,6 +915,13 @@ fn bench_into(
                     },
                 )?;
                 out.summary.tracker_frames += 1;
+                if let Some(reference_from_tip) = rel {
+                    crate::tap(&options.tap, || crate::LiveSample::Tip {
+                        log_ns,
+                        stamp_ns: stamp,
+                        reference_from_tip,
+                    });
+                }
                 match rel {
                     Some(reference_from_tip) => out.write(
                         topics::TIP_IN_REFERENCE,
@@ -976,7 +1012,7 @@ pub fn parse_tracker_url(url: &str) -> Result<TrackerSource, String> {
             c.tip
         ));
     }
-    Ok(c).map(TrackerSource::Aurora)
+    Ok(TrackerSource::Aurora(c))
 }
 
 /// `twin`, `serial:/dev/ttyACM0[?baud=115200]` or `tcp:HOST:PORT`.

@@ -165,7 +165,7 @@ impl Sim {
         let dt = 1.0 / self.rate_hz as f64;
         while self.steps < due {
             if let Some((codec, protocol)) = &mut self.driver
-                && self.steps % 10 == 0
+                && self.steps.is_multiple_of(10)
             {
                 let t = self.steps as f64 * dt;
                 for i in 0..codec.len() {
@@ -179,7 +179,7 @@ impl Sim {
             }
             self.plant.step(dt);
             self.steps += 1;
-            if self.steps % self.tracker_every == 0 {
+            if self.steps.is_multiple_of(self.tracker_every) {
                 self.latest = Some(self.plant.tracker_frame());
             }
         }

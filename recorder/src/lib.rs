@@ -23,6 +23,32 @@ use nalgebra::Isometry3;
 pub use protocol::{Protocol, ProtocolError};
 pub use twin::{JointCodec, Plant, PlantFrame, TwinConfig, TwinEvent};
 
+/// A sample for a live view, as it is written: `cannula record --live` turns
+/// these into the replay overlays while recording.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LiveSample {
+    /// Measured joints of every motor (robot order, SI).
+    Joints {
+        log_ns: i64,
+        stamp_ns: i64,
+        measured: Vec<f64>,
+    },
+    /// The tracked tip in the reference frame.
+    Tip {
+        log_ns: i64,
+        stamp_ns: i64,
+        reference_from_tip: Isometry3<f64>,
+    },
+}
+
+/// Hands a sample to the live view without ever blocking the recording: when
+/// the view falls behind, samples are dropped.
+pub fn tap(tap: &Option<std::sync::mpsc::SyncSender<LiveSample>>, sample: impl FnOnce() -> LiveSample) {
+    if let Some(t) = tap {
+        let _ = t.try_send(sample());
+    }
+}
+
 /// What to record and where.
 #[derive(Debug, Clone)]
 pub struct RecordOptions {
@@ -38,6 +64,8 @@ pub struct RecordOptions {
     /// Overwrite an existing file.
     pub overwrite: bool,
     pub twin: TwinConfig,
+    /// Samples for a live view.
+    pub tap: Option<std::sync::mpsc::SyncSender<LiveSample>>,
 }
 
 /// What a recording wrote.
@@ -229,6 +257,11 @@ fn record_into(
                         },
                     )?;
                     count(topics::ENCODERS, &mut summary);
+                    tap(&options.tap, || LiveSample::Joints {
+                        log_ns: stamp,
+                        stamp_ns: stamp,
+                        measured: measured.clone(),
+                    });
                     writer.write(topics::JOINTS_MEASURED, stamp, stamp, &js(measured))?;
                     count(topics::JOINTS_MEASURED, &mut summary);
                 }
@@ -269,6 +302,11 @@ fn record_into(
                             },
                             pose: pose_of(&reference_from_tip),
                         };
+                        tap(&options.tap, || LiveSample::Tip {
+                            log_ns: received,
+                            stamp_ns: stamp,
+                            reference_from_tip,
+                        });
                         writer.write(topics::TIP_IN_REFERENCE, received, stamp, &msg)?;
                         count(topics::TIP_IN_REFERENCE, &mut summary);
                     } else {

@@ -36,6 +36,7 @@ fn record(robot: &Robot, name: &str, dir: &Path, seed: u64) -> anyhow::Result<Pa
         out: out.clone(),
         overwrite: true,
         twin: TwinConfig::default(),
+        tap: None,
     };
     cannula_recorder::record(robot, &options, &AtomicBool::new(false), |_, _| {})
         .with_context(|| format!("recording {}", out.display()))?;

@@ -11,6 +11,7 @@ pub mod emulate;
 pub mod errors;
 pub mod fk;
 pub mod info;
+pub mod live;
 pub mod protocols;
 pub mod record;
 pub mod recover;

@@ -29,6 +29,10 @@ pub struct Args {
     /// Encoders: twin (default), serial:/dev/PORT[?baud=115200] or tcp:HOST:PORT.
     #[arg(long, default_value = "twin")]
     encoders: String,
+    /// Stream the replay overlays to a running Rerun viewer while recording
+    /// (default URL rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, num_args = 0..=1, default_missing_value = super::live::DEFAULT_URL)]
+    live: Option<String>,
     /// Seconds to record (default: the protocol's length; required for udp commands
     /// unless you stop with Ctrl-C).
     #[arg(long)]
@@ -93,6 +97,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         bar
     });
+    let live_arm = args.arm.unwrap_or(match &commands {
+        CommandSource::Protocol(p) => p.arm,
+        CommandSource::Udp(_) => 1,
+    });
+    let (tap, live) = match &args.live {
+        Some(url) => match super::live::Live::start(url, &robot, live_arm, start_time_ns)? {
+            Some((tx, live)) => (Some(tx), Some(live)),
+            None => (None, None),
+        },
+        None => (None, None),
+    };
+    let result = record_with(args, robot, start_time_ns, tracker, encoders, commands, tap, bar);
+    if let Some(live) = live {
+        live.finish();
+    }
+    result
+}
+
+#[allow(clippy::too_many_arguments)]
+fn record_with(
+    args: Args,
+    robot: cannula_model::Robot,
+    start_time_ns: i64,
+    tracker: TrackerSource,
+    encoders: EncoderSource,
+    commands: CommandSource,
+    tap: Option<std::sync::mpsc::SyncSender<cannula_recorder::LiveSample>>,
+    bar: Option<indicatif::ProgressBar>,
+) -> anyhow::Result<()> {
     let on_device = !matches!(tracker, TrackerSource::Twin)
         || !matches!(encoders, EncoderSource::Twin)
         || matches!(commands, CommandSource::Udp(_));
@@ -107,6 +140,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 out: args.out.clone(),
                 overwrite: args.force,
                 twin: TwinConfig::default(),
+                tap,
             };
             if let Some(d) = args.duration {
                 options.protocol.duration_s = options.protocol.duration_s.min(d);
@@ -172,6 +206,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 overwrite: args.force,
                 twin: TwinConfig::default(),
                 source_text,
+                tap,
             };
             let summary = bench::record_bench(&robot, &options, &STOP, |t, total| {
                 if let Some(bar) = &bar {

@@ -8,6 +8,7 @@ mod bench;
 mod hostile;
 mod hostile_table;
 mod interop;
+mod live;
 mod model;
 mod record;
 mod recover;

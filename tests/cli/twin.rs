@@ -48,6 +48,7 @@ fn norm_rmse_mm(twin: TwinConfig, joints: JointSource) -> f64 {
         realtime: false,
         out: out.clone(),
         overwrite: false,
+        tap: None,
         twin,
     };
     cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
