@@ -118,7 +118,15 @@ fn permute<T: Clone>(order: &[usize], v: &mut Vec<T>) {
 
 /// Reads a log into samples.
 pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
-    let reader = LogReader::open(path)?;
+    read_from(LogReader::open(path)?, path, options)
+}
+
+/// Reads a log held in memory into samples; `label` names it in errors.
+pub fn read_log_bytes(label: &Path, bytes: Vec<u8>, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
+    read_from(LogReader::from_bytes(label, bytes)?, label, options)
+}
+
+fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
     let header = reader.header()?;
     let metadata = header.metadata;
     let robot = match &options.robot {

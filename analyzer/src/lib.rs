@@ -11,7 +11,7 @@ pub mod table;
 use std::path::{Path, PathBuf};
 
 pub use analysis::Align;
-pub use frames::{JointSource, LogData, ReadOptions, read_log};
+pub use frames::{JointSource, LogData, ReadOptions, read_log, read_log_bytes};
 pub use metrics::{ErrorRow, LogAnalysis, Stats, analyze};
 pub use table::Format;
 

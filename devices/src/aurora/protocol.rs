@@ -78,7 +78,8 @@ pub fn parse_command(line: &[u8]) -> Result<(String, String), ParseError> {
             at: 0,
         });
     };
-    if rest.len() >= 4 {
+    // (A non-ASCII byte before the CRC would put the split inside a character.)
+    if rest.len() >= 4 && rest.is_char_boundary(rest.len() - 4) {
         let (args, tail) = rest.split_at(rest.len() - 4);
         if let Ok(said) = u16::from_str_radix(tail, 16)
             && tail.bytes().all(|b| b.is_ascii_hexdigit())
