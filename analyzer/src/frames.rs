@@ -1,7 +1,7 @@
 //! Reading a log (ours or any ROS 2 MCAP with a JointState and a PoseStamped
 //! topic) into time-sorted joint and tip samples, and into polars DataFrames.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use cannula_model::Robot;
@@ -202,16 +202,39 @@ fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<Lo
     let mut all_index: Vec<Vec<Option<usize>>> = Vec::new();
     let mut decode_errors: BTreeMap<String, (u64, String)> = BTreeMap::new();
     let mut first_log_ns: Option<i64> = None;
+    // What each channel is for, decided once per channel (not per message).
+    #[derive(Clone, Copy, PartialEq)]
+    enum Role {
+        Joints,
+        Tip,
+        Tf,
+        Other,
+    }
+    let mut roles: HashMap<u16, Role> = HashMap::new();
     let report = reader.for_each_message(|m| {
         first_log_ns.get_or_insert(m.log_time_ns);
-        seen_topics
-            .entry(m.topic.to_owned())
-            .or_insert_with(|| m.schema_name.to_owned());
+        let role = *roles.entry(m.channel_id).or_insert_with(|| {
+            seen_topics
+                .entry(m.topic.to_owned())
+                .or_insert_with(|| m.schema_name.to_owned());
+            if m.topic == joints_topic {
+                Role::Joints
+            } else if m.topic == tip_topic {
+                Role::Tip
+            } else if m.topic == topics::TF_STATIC {
+                Role::Tf
+            } else {
+                Role::Other
+            }
+        });
+        if role == Role::Other {
+            return;
+        }
         let mut fail = |e: String| {
             let entry = decode_errors.entry(m.topic.to_owned()).or_insert((0, e));
             entry.0 += 1;
         };
-        if m.topic == joints_topic {
+        if role == Role::Joints {
             if m.schema_name != JointState::TYPE_NAME {
                 return;
             }
@@ -257,7 +280,7 @@ fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<Lo
                     .collect();
                 data.all_arms_q.push(all);
             }
-        } else if m.topic == tip_topic {
+        } else if role == Role::Tip {
             if m.schema_name != PoseStamped::TYPE_NAME {
                 return;
             }
@@ -272,7 +295,7 @@ fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<Lo
                 },
                 Err(e) => fail(e.to_string()),
             }
-        } else if m.topic == topics::TF_STATIC && m.schema_name == TfMessage::TYPE_NAME {
+        } else if role == Role::Tf && m.schema_name == TfMessage::TYPE_NAME {
             match decode::<TfMessage>(m.data) {
                 Ok(tf) => {
                     for t in tf.transforms {

@@ -226,6 +226,8 @@ pub enum CdrError {
     Cdr(#[from] cdr_encoding::Error),
     #[error("a sequence claims {claimed} elements but only {remaining} bytes remain")]
     LengthTooLarge { claimed: u64, remaining: usize },
+    #[error("{extra} bytes are left after the message: it was written with another definition of the type")]
+    Trailing { extra: usize },
 }
 
 /// Encodes a message: the CDR header, then little-endian CDR.
@@ -239,16 +241,20 @@ pub fn encode<T: RosMessage>(message: &T) -> Result<Vec<u8>, CdrError> {
 
 /// Decodes a message written with either byte order.
 pub fn decode<T: RosMessage>(data: &[u8]) -> Result<T, CdrError> {
+    decode_counted(data).map(|(v, _)| v)
+}
+
+/// Decodes a message and says how many body bytes it used.
+fn decode_counted<T: RosMessage>(data: &[u8]) -> Result<(T, usize), CdrError> {
     if data.len() < 4 {
         return Err(CdrError::TooShort { len: data.len() });
     }
     let body = &data[4..];
-    let (value, _) = match (data[0], data[1]) {
+    Ok(match (data[0], data[1]) {
         (0x00, 0x01) => cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(body)?,
         (0x00, 0x00) => cdr_encoding::from_bytes::<T, byteorder::BigEndian>(body)?,
         (kind, options) => return Err(CdrError::Encapsulation { kind, options }),
-    };
-    Ok(value)
+    })
 }
 
 /// The parts of a `sensor_msgs/msg/JointState` that analysis needs, decoded
@@ -418,4 +424,29 @@ mod tests {
         }
         assert!(decode::<JointState>(&[0, 7, 0, 0, 1, 2, 3]).is_err());
     }
+}
+
+/// Decodes `data` as the type its channel's schema names, when that is one of
+/// ours: `None` for other types, else whether the bytes fit the type. A
+/// schema that does not match its messages shows up here, per channel.
+pub fn check_decodes(schema_name: &str, data: &[u8]) -> Option<Result<(), CdrError>> {
+    fn whole<T: RosMessage>(data: &[u8]) -> Result<(), CdrError> {
+        let (_, used) = decode_counted::<T>(data)?;
+        // Up to 3 bytes of alignment padding may follow; more is another layout.
+        let extra = data.len().saturating_sub(4 + used);
+        if extra > 3 {
+            Err(CdrError::Trailing { extra })
+        } else {
+            Ok(())
+        }
+    }
+    Some(match schema_name {
+        n if n == JointState::TYPE_NAME => whole::<JointState>(data),
+        n if n == PoseStamped::TYPE_NAME => whole::<PoseStamped>(data),
+        n if n == TfMessage::TYPE_NAME => whole::<TfMessage>(data),
+        n if n == EncoderCounts::TYPE_NAME => whole::<EncoderCounts>(data),
+        n if n == TrackerFrame::TYPE_NAME => whole::<TrackerFrame>(data),
+        n if n == Event::TYPE_NAME => whole::<Event>(data),
+        _ => return None,
+    })
 }

@@ -167,6 +167,9 @@ pub(crate) fn chunk_records<'a>(
 /// A message as it is in the log.
 #[derive(Debug, Clone, Copy)]
 pub struct RawMessage<'a> {
+    /// The channel's id in this file: the same for every message of a topic,
+    /// so a reader can look up what it wants once per channel.
+    pub channel_id: u16,
     pub topic: &'a str,
     /// Schema name, e.g. `sensor_msgs/msg/JointState`; empty if none.
     pub schema_name: &'a str,
@@ -424,6 +427,7 @@ impl LogReader {
                 Some(ch) => {
                     let log_time_ns = header.log_time.min(i64::MAX as u64) as i64;
                     f(RawMessage {
+                        channel_id: header.channel_id,
                         topic: &ch.topic,
                         schema_name: &ch.schema_name,
                         encoding: &ch.encoding,

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use std::collections::BTreeMap;
 
-use cannula_schema::{Event, LogReader, decode, event_kind, topics};
+use cannula_schema::{Event, LogReader, check_decodes, decode, event_kind, topics};
 
 use super::DataSkipped;
 
@@ -68,6 +68,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             t.rate_hz()
         );
     }
+    let mismatched = check_schemas(&reader)?;
     if info.topics.iter().any(|t| t.topic == topics::EVENTS) {
         print_events(&reader, info.first_log_time_ns.unwrap_or(0))?;
     }
@@ -89,6 +90,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             r.chunks,
             until.map(|s| format!(", up to {s:.3} s")).unwrap_or_default(),
             args.log.display()
+        ))
+        .into());
+    }
+    if !mismatched.is_empty() {
+        return Err(DataSkipped(format!(
+            "messages that do not fit their channel's schema: {}",
+            mismatched.join("; ")
         ))
         .into());
     }
@@ -153,4 +161,40 @@ fn print_events(reader: &LogReader, first_ns: i64) -> anyhow::Result<()> {
         println!("warnings   {warnings} (device messages on {})", topics::EVENTS);
     }
     Ok(())
+}
+
+/// Decodes every message whose schema is one of ours and reports, per
+/// channel, the messages that do not fit it. Returns one line per such channel.
+fn check_schemas(reader: &LogReader) -> anyhow::Result<Vec<String>> {
+    // channel id → (topic, schema, checked, bad, first error)
+    let mut per: BTreeMap<u16, (String, String, u64, u64, String)> = BTreeMap::new();
+    reader.for_each_message(|m| {
+        let Some(result) = check_decodes(m.schema_name, m.data) else {
+            return;
+        };
+        let e = per
+            .entry(m.channel_id)
+            .or_insert_with(|| (m.topic.to_owned(), m.schema_name.to_owned(), 0, 0, String::new()));
+        e.2 += 1;
+        if let Err(err) = result {
+            if e.3 == 0 {
+                e.4 = err.to_string();
+            }
+            e.3 += 1;
+        }
+    })?;
+    let bad: Vec<String> = per
+        .iter()
+        .filter(|(_, e)| e.3 > 0)
+        .map(|(id, (topic, schema, n, bad, first))| {
+            format!("channel {id} {topic} ({schema}): {bad} of {n} messages (first: {first})")
+        })
+        .collect();
+    if !bad.is_empty() {
+        println!();
+        for b in &bad {
+            println!("schema     {b}");
+        }
+    }
+    Ok(bad)
 }

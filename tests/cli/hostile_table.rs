@@ -86,6 +86,38 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             ("p.toml", b"[joints]\ndistal_deg = [[0, 0], [5, 10], [4, 0]]\n".to_vec())
         }
         "existing output file" => ("exists.mcap", b"precious".to_vec()),
+        "log whose JointState channel carries PoseStamped bytes" => {
+            use cannula_schema::RosMessage;
+            let mut buf = std::io::Cursor::new(Vec::new());
+            let mut w = mcap::WriteOptions::new().profile("ros2").create(&mut buf).unwrap();
+            let schema = w
+                .add_schema(
+                    cannula_schema::JointState::TYPE_NAME,
+                    "ros2msg",
+                    cannula_schema::schemas::joint_state().as_bytes(),
+                )
+                .unwrap();
+            let ch = w.add_channel(schema, "/joints", "cdr", &Default::default()).unwrap();
+            let pose = cannula_schema::encode(&cannula_schema::PoseStamped::default()).unwrap();
+            for i in 0..5u32 {
+                let header = mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: i,
+                    log_time: u64::from(i) * 1_000_000,
+                    publish_time: u64::from(i) * 1_000_000,
+                };
+                w.write_to_known_channel(&header, &pose).unwrap();
+            }
+            w.finish().unwrap();
+            drop(w);
+            ("mismatch.mcap", buf.into_inner())
+        }
+        "CSV of commands with a cell that is not a number" => ("cmds.csv", b"t_s,distal\n0,0\n1,oops\n".to_vec()),
+        "encoder board URL without a port"
+        | "Aurora URL with a baud rate the Aurora lacks"
+        | "emulator fault that does not parse" => {
+            return PathBuf::new();
+        }
         "good log, tip topic that is not there"
         | "good log, arm that does not exist"
         | "joint value outside its limit" => {
