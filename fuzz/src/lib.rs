@@ -86,6 +86,50 @@ fn mcap_info(bytes: &[u8]) -> Outcome {
     }
 }
 
+/// The streamed file reader against the in-memory one: the same messages,
+/// the same report, on any input (a differential check of two walkers).
+fn mcap_file_vs_bytes(bytes: &[u8]) -> Outcome {
+    use cannula_schema::LogReader;
+    let dir = std::env::temp_dir().join(format!("cannula-fuzz-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    let path = dir.join("stream.mcap");
+    if std::fs::write(&path, bytes).is_err() {
+        return "io".to_owned();
+    }
+    let from_file = LogReader::open(&path);
+    let from_bytes = LogReader::from_bytes(&path, bytes.to_vec());
+    let (f, b) = match (from_file, from_bytes) {
+        (Ok(f), Ok(b)) => (f, b),
+        (Err(e1), Err(e2)) => {
+            assert_eq!(e1.to_string(), e2.to_string(), "open and from_bytes refuse differently");
+            return outcome::<(), _>(Err(e1));
+        }
+        (f, b) => panic!("open gave {:?}, from_bytes {:?}", f.is_ok(), b.is_ok()),
+    };
+    let collect = |r: &LogReader| {
+        let mut msgs: Vec<(String, i64, usize)> = Vec::new();
+        let report = r.for_each_message(|m| msgs.push((m.topic.to_owned(), m.log_time_ns, m.data.len())));
+        (
+            msgs,
+            report
+                .map(|r| (r.messages, r.complete, r.expected_messages, r.problem))
+                .map_err(|e| e.to_string()),
+        )
+    };
+    let (a, c) = (collect(&f), collect(&b));
+    assert_eq!(a, c, "the streamed and the in-memory reader disagree");
+    let (h1, h2) = (
+        f.header().map_err(|e| e.to_string()),
+        b.header().map_err(|e| e.to_string()),
+    );
+    assert_eq!(h1, h2, "the headers differ");
+    match a.1 {
+        Ok((_, _, _, Some(problem))) => kind_of(&problem),
+        Ok(_) => "complete".to_owned(),
+        Err(e) => kind_of(&e),
+    }
+}
+
 fn mcap_recover(bytes: &[u8]) -> Outcome {
     let dir = std::env::temp_dir().join(format!("cannula-fuzz-{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
@@ -238,6 +282,11 @@ pub const TARGETS: &[Target] = &[
         name: "mcap_info",
         dictionary: &["\u{89}MCAP0\r\n"],
         run: mcap_info,
+    },
+    Target {
+        name: "mcap_file_vs_bytes",
+        dictionary: &["\u{89}MCAP0\r\n"],
+        run: mcap_file_vs_bytes,
     },
     Target {
         name: "mcap_recover",

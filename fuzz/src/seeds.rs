@@ -124,7 +124,7 @@ fn reply() -> TrackingReply {
 pub fn write_all(root: &Path) -> anyhow::Result<()> {
     let log = tiny_log()?;
     let plain = uncompressed(&log)?;
-    for t in ["mcap_frames", "mcap_info", "mcap_recover"] {
+    for t in ["mcap_frames", "mcap_info", "mcap_file_vs_bytes", "mcap_recover"] {
         put(root, t, "twin-zstd.mcap", &log)?;
         put(root, t, "twin-uncompressed.mcap", &plain)?;
     }

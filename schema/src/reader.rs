@@ -260,12 +260,120 @@ pub struct LogHeader {
     pub robot_toml: Option<String>,
 }
 
-/// A log opened for reading (held in memory).
+/// A log opened for reading: streamed from its file (a pass holds a batch of
+/// chunks at a time, never the whole file), or held in memory.
 #[derive(Debug)]
 pub struct LogReader {
     path: PathBuf,
-    data: Vec<u8>,
+    source: Source,
 }
+
+#[derive(Debug)]
+enum Source {
+    Bytes(Vec<u8>),
+    /// Read record by record on each pass; the file's length at opening.
+    File {
+        len: u64,
+    },
+}
+
+/// Longest top-level record a streamed pass reads into memory; the chunk cap
+/// plus room for its header.
+const MAX_RECORD: u64 = MAX_CHUNK_UNCOMPRESSED + 1024 * 1024;
+
+/// The top-level records of a file, read one at a time. Chunk and message
+/// index bodies are skipped (seeked over) when `skip_chunks` is set.
+struct FileTopLevel {
+    file: std::io::BufReader<std::fs::File>,
+    pos: u64,
+    len: u64,
+    done: bool,
+    skip_chunks: bool,
+}
+
+impl Iterator for FileTopLevel {
+    type Item = Result<(u8, Vec<u8>), String>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        use std::io::{Read, Seek, SeekFrom};
+        if self.done {
+            return None;
+        }
+        let left = self.len.saturating_sub(self.pos);
+        if left == 0 || left == MAGIC.len() as u64 {
+            // The end, or the closing magic (checked by the footer test).
+            self.done = true;
+            return None;
+        }
+        if left < 9 {
+            self.done = true;
+            return Some(Err(format!(
+                "the file ends inside a record header at byte {}",
+                self.pos
+            )));
+        }
+        let mut head = [0u8; 9];
+        if let Err(e) = self.file.read_exact(&mut head) {
+            self.done = true;
+            return Some(Err(format!("reading at byte {}: {e}", self.pos)));
+        }
+        let op = head[0];
+        let mut len_bytes = [0u8; 8];
+        len_bytes.copy_from_slice(&head[1..9]);
+        let len = u64::from_le_bytes(len_bytes);
+        if len > left - 9 {
+            self.done = true;
+            return Some(Err(format!(
+                "a record at byte {} claims {len} bytes but only {} remain",
+                self.pos,
+                left - 9
+            )));
+        }
+        let start = self.pos;
+        self.pos += 9 + len;
+        if op == OP_FOOTER || op == OP_DATA_END {
+            self.done = true;
+        }
+        if self.skip_chunks && (op == OP_CHUNK || op == OP_MESSAGE_INDEX) {
+            return Some(match self.file.seek(SeekFrom::Start(self.pos)) {
+                Ok(_) => Ok((op, Vec::new())),
+                Err(e) => {
+                    self.done = true;
+                    Err(format!("seeking past the record at byte {start}: {e}"))
+                }
+            });
+        }
+        if len > MAX_RECORD {
+            self.done = true;
+            return Some(Err(format!(
+                "a record at byte {start} claims {len} bytes, more than the {} MiB cap",
+                MAX_RECORD >> 20
+            )));
+        }
+        let mut body = Vec::new();
+        match (&mut self.file).take(len).read_to_end(&mut body) {
+            Ok(n) if n as u64 == len => Some(Ok((op, body))),
+            Ok(n) => {
+                self.done = true;
+                Some(Err(format!(
+                    "the file ends inside the record at byte {start} ({n} of {len} bytes)"
+                )))
+            }
+            Err(e) => {
+                self.done = true;
+                Some(Err(format!("reading the record at byte {start}: {e}")))
+            }
+        }
+    }
+}
+
+/// A top-level record, borrowed from memory or read from the file.
+struct Rec<'a> {
+    op: u8,
+    body: std::borrow::Cow<'a, [u8]>,
+}
+
+type Records<'a> = Box<dyn Iterator<Item = Result<Rec<'a>, String>> + 'a>;
 
 struct ChannelEntry {
     topic: String,
@@ -276,11 +384,24 @@ struct ChannelEntry {
 impl LogReader {
     /// Opens a log and checks it is MCAP.
     pub fn open(path: &Path) -> Result<LogReader, ReadError> {
-        let data = std::fs::read(path).map_err(|source| ReadError::Io {
+        use std::io::Read;
+        let io = |source| ReadError::Io {
             path: path.to_owned(),
             source,
-        })?;
-        LogReader::from_bytes(path, data)
+        };
+        let mut file = std::fs::File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        if len == 0 {
+            return Err(ReadError::Empty { path: path.to_owned() });
+        }
+        let mut magic = [0u8; 8];
+        if len < MAGIC.len() as u64 || file.read_exact(&mut magic).is_err() || magic != MAGIC {
+            return Err(ReadError::NotMcap { path: path.to_owned() });
+        }
+        Ok(LogReader {
+            path: path.to_owned(),
+            source: Source::File { len },
+        })
     }
 
     /// A log already in memory; `path` is for messages.
@@ -293,7 +414,7 @@ impl LogReader {
         }
         Ok(LogReader {
             path: path.to_owned(),
-            data,
+            source: Source::Bytes(data),
         })
     }
 
@@ -304,11 +425,109 @@ impl LogReader {
 
     /// The file's size, bytes.
     pub fn len_bytes(&self) -> usize {
-        self.data.len()
+        match &self.source {
+            Source::Bytes(d) => d.len(),
+            Source::File { len } => *len as usize,
+        }
+    }
+
+    /// The last bytes of the log: the footer record and the closing magic.
+    fn tail(&self) -> Option<Vec<u8>> {
+        const TAIL: u64 = 9 + 20 + 8;
+        match &self.source {
+            Source::Bytes(d) => d.get(d.len().checked_sub(TAIL as usize)?..).map(<[u8]>::to_vec),
+            Source::File { len } => {
+                use std::io::{Read, Seek, SeekFrom};
+                let mut f = std::fs::File::open(&self.path).ok()?;
+                f.seek(SeekFrom::Start(len.checked_sub(TAIL)?)).ok()?;
+                let mut t = vec![0u8; TAIL as usize];
+                f.read_exact(&mut t).ok()?;
+                Some(t)
+            }
+        }
+    }
+
+    /// Where the summary section starts, from a well-formed footer.
+    fn summary_start(&self) -> Option<u64> {
+        let t = self.tail()?;
+        if !t.ends_with(MAGIC) || t[0] != OP_FOOTER || t[1..9] != 20u64.to_le_bytes() {
+            return None;
+        }
+        Some(u64::from_le_bytes(t[9..17].try_into().ok()?))
     }
 
     fn is_complete(&self) -> bool {
-        self.data.len() >= 2 * MAGIC.len() && self.data.ends_with(MAGIC) && mcap::read::footer(&self.data).is_ok()
+        self.len_bytes() >= 2 * MAGIC.len() && self.summary_start().is_some()
+    }
+
+    /// The message count of the summary's statistics record, if there is one.
+    fn summary_message_count(&self) -> Option<u64> {
+        let start = self.summary_start()?;
+        if start == 0 {
+            return None;
+        }
+        let end = self.len_bytes() as u64 - (9 + 20 + 8);
+        if start >= end || end - start > MAX_RECORD {
+            return None;
+        }
+        let section = match &self.source {
+            Source::Bytes(d) => d.get(start as usize..end as usize)?.to_vec(),
+            Source::File { .. } => {
+                use std::io::{Read, Seek, SeekFrom};
+                let mut f = std::fs::File::open(&self.path).ok()?;
+                f.seek(SeekFrom::Start(start)).ok()?;
+                let mut v = Vec::new();
+                f.take(end - start).read_to_end(&mut v).ok()?;
+                v
+            }
+        };
+        let mut at = 0usize;
+        while at + 9 <= section.len() {
+            let op = section[at];
+            let len = u64::from_le_bytes(section[at + 1..at + 9].try_into().ok()?) as usize;
+            let body = section.get(at + 9..at + 9 + len)?;
+            if let Ok(Record::Statistics(st)) = mcap::read::parse_record(op, body) {
+                return Some(st.message_count);
+            }
+            at += 9 + len;
+        }
+        None
+    }
+
+    /// The top-level records, in file order.
+    fn records(&self, skip_chunks: bool) -> Result<Records<'_>, ReadError> {
+        Ok(match &self.source {
+            Source::Bytes(d) => Box::new(TopLevel::new(d).map(|r| {
+                r.map(|r| Rec {
+                    op: r.op,
+                    body: std::borrow::Cow::Borrowed(r.body),
+                })
+            })),
+            Source::File { len } => {
+                use std::io::{Seek, SeekFrom};
+                let io = |source| ReadError::Io {
+                    path: self.path.clone(),
+                    source,
+                };
+                let mut file = std::fs::File::open(&self.path).map_err(io)?;
+                file.seek(SeekFrom::Start(MAGIC.len() as u64)).map_err(io)?;
+                Box::new(
+                    FileTopLevel {
+                        file: std::io::BufReader::with_capacity(256 * 1024, file),
+                        pos: MAGIC.len() as u64,
+                        len: *len,
+                        done: false,
+                        skip_chunks,
+                    }
+                    .map(|r| {
+                        r.map(|(op, body)| Rec {
+                            op,
+                            body: std::borrow::Cow::Owned(body),
+                        })
+                    }),
+                )
+            }
+        })
     }
 
     /// Header, metadata and attachments from a linear pass over the top-level
@@ -322,7 +541,7 @@ impl LogReader {
             path: self.path.clone(),
             reason,
         };
-        for (i, record) in TopLevel::new(&self.data).enumerate() {
+        for (i, record) in self.records(true)?.enumerate() {
             let raw = match record {
                 Ok(r) => r,
                 Err(reason) if i == 0 => return Err(corrupt(reason)),
@@ -331,7 +550,7 @@ impl LogReader {
             if raw.op == OP_CHUNK || raw.op == OP_MESSAGE_INDEX {
                 continue;
             }
-            let record = match mcap::read::parse_record(raw.op, raw.body) {
+            let record = match mcap::read::parse_record(raw.op, &raw.body) {
                 Ok(r) => r,
                 Err(e) if i == 0 => return Err(corrupt(e.to_string())),
                 Err(_) => continue,
@@ -356,7 +575,7 @@ impl LogReader {
         }
         if profile.is_empty() && library.is_empty() && metadata.is_none() {
             // A file that starts with the magic but no header record.
-            if let Some(Ok(first)) = TopLevel::new(&self.data).next()
+            if let Some(Ok(first)) = self.records(true)?.next()
                 && first.op != OP_HEADER
             {
                 return Err(corrupt(format!(
@@ -401,10 +620,8 @@ impl LogReader {
             complete: self.is_complete(),
             ..Default::default()
         };
-        if report.complete
-            && let Ok(Some(summary)) = mcap::Summary::read(&self.data)
-        {
-            report.expected_messages = summary.stats.map(|s| s.message_count);
+        if report.complete {
+            report.expected_messages = self.summary_message_count();
         }
         let mut schemas: HashMap<u16, String> = HashMap::new();
         let mut channels: HashMap<u16, ChannelEntry> = HashMap::new();
@@ -444,17 +661,24 @@ impl LogReader {
         };
         // Chunks are gathered in batches and decompressed in parallel, then
         // their records are handed on in file order.
-        let mut batch: Vec<(mcap::records::ChunkHeader, &[u8])> = Vec::with_capacity(CHUNK_BATCH);
-        let flush = |batch: &mut Vec<(mcap::records::ChunkHeader, &[u8])>,
+        // Each chunk with its whole record body; its data is the body's last `compressed_size` bytes.
+        let mut batch: Vec<(mcap::records::ChunkHeader, std::borrow::Cow<'_, [u8]>)> = Vec::with_capacity(CHUNK_BATCH);
+        let flush = |batch: &mut Vec<(mcap::records::ChunkHeader, std::borrow::Cow<'_, [u8]>)>,
                      report: &mut ReadReport,
                      handle: &mut dyn FnMut(Record<'_>, &mut ReadReport)|
          -> bool {
             use rayon::prelude::*;
-            let decoded: Vec<Result<std::borrow::Cow<'_, [u8]>, String>> = batch
+            let taken = std::mem::take(batch);
+            let decoded: Vec<Result<std::borrow::Cow<'_, [u8]>, String>> = taken
                 .par_iter()
-                .map(|(header, data)| chunk_records(header, data))
+                .map(|(header, body)| {
+                    let n = usize::try_from(header.compressed_size).unwrap_or(usize::MAX);
+                    match body.len().checked_sub(n) {
+                        Some(at) => chunk_records(header, &body[at..]),
+                        None => Err("its data is longer than its record".to_owned()),
+                    }
+                })
                 .collect();
-            batch.clear();
             for records in decoded {
                 let records = match records {
                     Ok(r) => r,
@@ -480,7 +704,7 @@ impl LogReader {
             true
         };
         let mut ended = false;
-        for record in TopLevel::new(&self.data) {
+        for record in self.records(false)? {
             let raw = match record {
                 Ok(r) => r,
                 Err(reason) => {
@@ -498,8 +722,20 @@ impl LogReader {
                     ended = true;
                     break;
                 }
-                op => match mcap::read::parse_record(op, raw.body) {
-                    Ok(Record::Chunk { header, data }) => {
+                OP_CHUNK => {
+                    let header = match mcap::read::parse_record(OP_CHUNK, &raw.body) {
+                        Ok(Record::Chunk { header, .. }) => header,
+                        Ok(_) => continue,
+                        Err(e) => {
+                            if flush(&mut batch, &mut report, &mut handle) {
+                                report.problem = Some(format!("the log is cut off or damaged: {e}"));
+                            }
+                            report.complete = false;
+                            ended = true;
+                            break;
+                        }
+                    };
+                    {
                         if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
                             if flush(&mut batch, &mut report, &mut handle) {
                                 report.problem = Some(format!(
@@ -512,15 +748,14 @@ impl LogReader {
                             ended = true;
                             break;
                         }
-                        let std::borrow::Cow::Borrowed(data) = data else {
-                            unreachable!("records parsed from a slice borrow it")
-                        };
-                        batch.push((header, data));
+                        batch.push((header, raw.body));
                         if batch.len() == CHUNK_BATCH && !flush(&mut batch, &mut report, &mut handle) {
                             ended = true;
                             break;
                         }
                     }
+                }
+                op => match mcap::read::parse_record(op, &raw.body) {
                     Ok(other) => {
                         // Records between chunks must come after the chunks before them.
                         if !flush(&mut batch, &mut report, &mut handle) {
