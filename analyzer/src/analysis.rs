@@ -113,13 +113,52 @@ pub fn rigid_fit(from: &[Point3<f64>], to: &[Point3<f64>]) -> Option<Isometry3<f
     if from.len() < 3 || from.len() != to.len() {
         return None;
     }
-    let n = from.len() as f64;
-    let ca = from.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
-    let cb = to.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
-    let mut h = Matrix3::zeros();
+    // The same running sums as the streamed analysis, so that both give the
+    // same fit to the last digit even when the fit is ill-conditioned (a tip
+    // that only rotates about its axis barely moves).
+    let mut sums = RigidSums::default();
     for (a, b) in from.iter().zip(to) {
-        h += (a.coords - ca) * (b.coords - cb).transpose();
+        sums.add(&a.coords, &b.coords);
     }
+    sums.fit()
+}
+
+/// Running sums for [`rigid_fit`] in flat memory. Points are summed as offsets
+/// from the first pair, which keeps Σ a bᵀ − n ā b̄ᵀ from cancelling digits.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RigidSums {
+    pub n: u64,
+    origin: Option<(Vector3<f64>, Vector3<f64>)>,
+    sum_a: Vector3<f64>,
+    sum_b: Vector3<f64>,
+    sum_ab: Matrix3<f64>,
+}
+
+impl RigidSums {
+    pub fn add(&mut self, a: &Vector3<f64>, b: &Vector3<f64>) {
+        let (oa, ob) = *self.origin.get_or_insert((*a, *b));
+        let (da, db) = (a - oa, b - ob);
+        self.n += 1;
+        self.sum_a += da;
+        self.sum_b += db;
+        self.sum_ab += da * db.transpose();
+    }
+
+    /// The fit taking the `a` points onto the `b` points, as [`rigid_fit`].
+    pub fn fit(&self) -> Option<Isometry3<f64>> {
+        let (oa, ob) = self.origin?;
+        if self.n < 3 {
+            return None;
+        }
+        let nf = self.n as f64;
+        let (ma, mb) = (self.sum_a / nf, self.sum_b / nf);
+        // Σ (a − ā)(b − b̄)ᵀ = Σ a bᵀ − n ā b̄ᵀ, on the offsets.
+        let h = self.sum_ab - ma * mb.transpose() * nf;
+        fit_from_covariance(&h, &(oa + ma), &(ob + mb))
+    }
+}
+
+fn fit_from_covariance(h: &Matrix3<f64>, ca: &Vector3<f64>, cb: &Vector3<f64>) -> Option<Isometry3<f64>> {
     let svd = h.svd(true, true);
     let (u, v_t) = (svd.u?, svd.v_t?);
     let v = v_t.transpose();

@@ -118,15 +118,73 @@ fn permute<T: Clone>(order: &[usize], v: &mut Vec<T>) {
 
 /// Reads a log into samples.
 pub fn read_log(path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
-    read_from(LogReader::open(path)?, path, options)
+    read_from(LogReader::open(path)?, path, options, None)
 }
 
 /// Reads a log held in memory into samples; `label` names it in errors.
 pub fn read_log_bytes(label: &Path, bytes: Vec<u8>, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
-    read_from(LogReader::from_bytes(label, bytes)?, label, options)
+    read_from(LogReader::from_bytes(label, bytes)?, label, options, None)
 }
 
-fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<LogData, AnalyzeError> {
+/// One sample as it is read, for a streaming consumer.
+#[derive(Debug, Clone)]
+pub enum Sample {
+    /// The analyzed arm's joints (SI, robot order) at stamp `t_ns`.
+    Joints { t_ns: i64, log_t_ns: i64, q: Vec<f64> },
+    /// reference_from_tip at stamp `t_ns`.
+    Tip {
+        t_ns: i64,
+        log_t_ns: i64,
+        reference_from_tip: Isometry3<f64>,
+    },
+}
+
+/// What a streamed pass found besides its samples.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StreamOrder {
+    /// Joint stamps never went backwards.
+    pub joints_sorted: bool,
+    /// Tip stamps never went backwards.
+    pub tips_sorted: bool,
+}
+
+/// Reads a log and hands every sample to `sink` in file order, keeping none:
+/// the returned [`LogData`] has the metadata, robot, warnings and report but
+/// empty sample vectors. Memory stays flat however long the log.
+pub fn stream_log(
+    path: &Path,
+    options: &ReadOptions,
+    sink: &mut dyn FnMut(Sample),
+) -> Result<(LogData, StreamOrder), AnalyzeError> {
+    let mut order = StreamOrder {
+        joints_sorted: true,
+        tips_sorted: true,
+    };
+    let (mut last_j, mut last_t) = (i64::MIN, i64::MIN);
+    let mut wrapped = |s: Sample| {
+        match &s {
+            Sample::Joints { t_ns, .. } => {
+                order.joints_sorted &= *t_ns >= last_j;
+                last_j = last_j.max(*t_ns);
+            }
+            Sample::Tip { t_ns, .. } => {
+                order.tips_sorted &= *t_ns >= last_t;
+                last_t = last_t.max(*t_ns);
+            }
+        }
+        sink(s)
+    };
+    let data = read_from(LogReader::open(path)?, path, options, Some(&mut wrapped))?;
+    Ok((data, order))
+}
+
+fn read_from(
+    reader: LogReader,
+    path: &Path,
+    options: &ReadOptions,
+    mut sink: Option<&mut dyn FnMut(Sample)>,
+) -> Result<LogData, AnalyzeError> {
+    let (mut n_joints, mut n_tips) = (0u64, 0u64);
     let header = reader.header()?;
     let metadata = header.metadata;
     let robot = match &options.robot {
@@ -270,7 +328,17 @@ fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<Lo
                 fail("a joint position is missing or not finite".to_owned());
                 return;
             };
-            data.joint_t_ns.push(stamp_or(m.log_time_ns, js.stamp.as_nanos()));
+            n_joints += 1;
+            let t_ns = stamp_or(m.log_time_ns, js.stamp.as_nanos());
+            if let Some(sink) = sink.as_mut() {
+                sink(Sample::Joints {
+                    t_ns,
+                    log_t_ns: m.log_time_ns,
+                    q,
+                });
+                return;
+            }
+            data.joint_t_ns.push(t_ns);
             data.joint_log_t_ns.push(m.log_time_ns);
             data.joint_q.push(q);
             if options.keep_all_arms {
@@ -287,9 +355,20 @@ fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<Lo
             match decode::<PoseStamped>(m.data) {
                 Ok(p) => match iso_from_pose(&p.pose) {
                     Some(iso) => {
-                        data.tip_t_ns.push(stamp_or(m.log_time_ns, p.header.stamp.as_nanos()));
-                        data.tip_log_t_ns.push(m.log_time_ns);
-                        data.reference_from_tip.push(iso);
+                        n_tips += 1;
+                        let t_ns = stamp_or(m.log_time_ns, p.header.stamp.as_nanos());
+                        match sink.as_mut() {
+                            Some(sink) => sink(Sample::Tip {
+                                t_ns,
+                                log_t_ns: m.log_time_ns,
+                                reference_from_tip: iso,
+                            }),
+                            None => {
+                                data.tip_t_ns.push(t_ns);
+                                data.tip_log_t_ns.push(m.log_time_ns);
+                                data.reference_from_tip.push(iso);
+                            }
+                        }
                     }
                     None => fail("a pose is not finite or its quaternion is zero".to_owned()),
                 },
@@ -351,7 +430,7 @@ fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<Lo
     };
     check_topic(&joints_topic, "joint", JointState::TYPE_NAME)?;
     check_topic(&tip_topic, "tracked tip", PoseStamped::TYPE_NAME)?;
-    if data.joint_q.is_empty() {
+    if n_joints == 0 {
         let have = names_in_log.unwrap_or_default();
         let missing: Vec<&str> = wanted
             .iter()
@@ -365,7 +444,7 @@ fn read_from(reader: LogReader, path: &Path, options: &ReadOptions) -> Result<Lo
             found: have.join(", "),
         });
     }
-    if data.tip_t_ns.is_empty() {
+    if n_tips == 0 {
         return Err(AnalyzeError::NoSamples {
             path: path.to_owned(),
             topic: tip_topic,

@@ -6,6 +6,7 @@ pub mod analysis;
 pub mod frames;
 pub mod metrics;
 pub mod rrd;
+pub mod stream;
 pub mod table;
 
 use std::path::{Path, PathBuf};

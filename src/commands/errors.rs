@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, bail};
-use cannula_analyzer::{ErrorRow, Format, analyze, collect_logs, read_log, table};
+use cannula_analyzer::{ErrorRow, Format, analyze, collect_logs, read_log, stream, table};
 use rayon::prelude::*;
 
 use super::DataSkipped;
@@ -64,11 +64,18 @@ pub fn rows_for(
     let results: Vec<(Vec<ErrorRow>, Vec<String>)> = paths
         .par_iter()
         .map(|path| {
-            let out = match read_log(path, &options).and_then(|data| {
-                let a = analyze(&data, align)?;
-                Ok((data, a))
-            }) {
-                Ok((data, a)) => {
+            // Two streamed passes in flat memory; a log whose stamps go
+            // backwards is read whole instead, to be sorted.
+            let result = stream::error_rows(path, &options, align).and_then(|r| match r {
+                Some((data, rows)) => Ok((data, rows)),
+                None => {
+                    let data = read_log(path, &options)?;
+                    let a = analyze(&data, align)?;
+                    Ok((data, a.rows))
+                }
+            });
+            let out = match result {
+                Ok((data, rows)) => {
                     let mut notes: Vec<String> = data
                         .warnings
                         .iter()
@@ -90,7 +97,7 @@ pub fn rows_for(
                                 .unwrap_or_default()
                         ));
                     }
-                    (a.rows, notes)
+                    (rows, notes)
                 }
                 Err(e) => (Vec::new(), vec![format!("{e}")]),
             };

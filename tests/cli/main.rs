@@ -12,5 +12,6 @@ mod live;
 mod model;
 mod record;
 mod recover;
+mod stream;
 mod twin;
 mod util;

@@ -1,0 +1,350 @@
+//! Error tables in flat memory: two streamed passes over the log, keeping
+//! only running sums, never the samples. Pass 1 finds the registration: the
+//! home pose (running mean) or the rigid fit (sums of the cross-covariance);
+//! pass 2 computes the errors into per-segment accumulators. The rows are the
+//! ones [`crate::analyze`] gives from the whole log in memory (a test holds
+//! the two equal); `cannula errors` uses this path, `replay` the other.
+//!
+//! Association is the same linear interpolation as [`crate::analysis::associate`]:
+//! a tracked sample waits until the joint stream has a sample after it, so
+//! only the joints around the pending tracked samples are held.
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use cannula_model::{Arm, ArmKinematics};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector4};
+
+use crate::AnalyzeError;
+use crate::analysis::{Align, RigidSums, recover_joints};
+use crate::frames::{LogData, ReadOptions, Sample, stream_log};
+use crate::metrics::{ErrorRow, Stats, log_label};
+
+/// One tracked sample with the model evaluated at its stamp.
+struct Associated {
+    t_ns: i64,
+    reference_from_tip: Isometry3<f64>,
+    q: Vec<f64>,
+    model: Isometry3<f64>,
+}
+
+/// Called once per tracked sample when its association is decided: the
+/// associated sample (or `None` outside the joint stream), its stamp and pose.
+type Decided<'a> = dyn FnMut(Option<Associated>, i64, &Isometry3<f64>) + 'a;
+
+/// The time association of two sorted streams, holding only what pending
+/// tracked samples need.
+struct Merger {
+    kin: ArmKinematics,
+    joints: VecDeque<(i64, Vec<f64>)>,
+    tips: VecDeque<(i64, Isometry3<f64>)>,
+    first_joint_t: Option<i64>,
+    last_done_t: i64,
+}
+
+impl Merger {
+    fn new(arm: &Arm) -> Merger {
+        Merger {
+            kin: arm.kinematics().clone(),
+            joints: VecDeque::new(),
+            tips: VecDeque::new(),
+            first_joint_t: None,
+            last_done_t: i64::MIN,
+        }
+    }
+
+    /// The joints at `t` (the last sample at or before `t`, and the next), as
+    /// `interpolate` in analysis.rs computes them; `None` before the stream.
+    fn at(&self, t: i64) -> Option<Vec<f64>> {
+        let i = self.joints.iter().rposition(|(tj, _)| *tj <= t)?;
+        let (t0, q0) = &self.joints[i];
+        match self.joints.get(i + 1) {
+            Some((t1, q1)) if t1 != t0 => {
+                let w = (t - t0) as f64 / (t1 - t0) as f64;
+                Some(q0.iter().zip(q1).map(|(a, b)| a + (b - a) * w).collect())
+            }
+            _ => Some(q0.clone()),
+        }
+    }
+
+    fn drain(&mut self, at_end: bool, out: &mut Decided<'_>) {
+        let last_joint_t = self.joints.back().map(|(t, _)| *t);
+        while let Some(&(t, iso)) = self.tips.front() {
+            // Decided once a joint sample after it is in, or at the end.
+            let ready = at_end || last_joint_t.is_some_and(|lj| lj > t);
+            if !ready {
+                break;
+            }
+            self.tips.pop_front();
+            let inside = last_joint_t.is_some_and(|lj| t <= lj) && self.first_joint_t.is_some_and(|f| t >= f);
+            let assoc = inside.then(|| self.at(t)).flatten().map(|q| Associated {
+                t_ns: t,
+                reference_from_tip: iso,
+                model: self.kin.tip_pose(&q),
+                q,
+            });
+            out(assoc, t, &iso);
+            self.last_done_t = t;
+        }
+        // Keep the last joint at or before the next tracked sample, and all after it.
+        let keep_from = self.tips.front().map_or(self.last_done_t, |(t, _)| *t);
+        while self.joints.len() > 2 && self.joints[1].0 <= keep_from {
+            self.joints.pop_front();
+        }
+    }
+
+    /// The end of the log: every pending tracked sample is decided.
+    fn push_end(&mut self, out: &mut Decided<'_>) {
+        self.drain(true, out);
+    }
+
+    fn push(&mut self, s: Sample, out: &mut Decided<'_>) {
+        match s {
+            Sample::Joints { t_ns, q, .. } => {
+                self.first_joint_t.get_or_insert(t_ns);
+                self.joints.push_back((t_ns, q));
+            }
+            Sample::Tip {
+                t_ns,
+                reference_from_tip,
+                ..
+            } => self.tips.push_back((t_ns, reference_from_tip)),
+        }
+        self.drain(false, out);
+    }
+}
+
+/// Running sign-aligned quaternion sum, as `mean_rotation` in analysis.rs.
+#[derive(Default)]
+struct RotationSum {
+    first: Option<Vector4<f64>>,
+    sum: Vector4<f64>,
+}
+
+impl RotationSum {
+    fn add(&mut self, r: &UnitQuaternion<f64>) {
+        let v = r.coords;
+        let f = *self.first.get_or_insert(v);
+        self.sum += if f.dot(&v) < 0.0 { -v } else { v };
+    }
+    fn mean(&self) -> Option<UnitQuaternion<f64>> {
+        (self.sum.norm() > 0.0).then(|| UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(self.sum)))
+    }
+}
+
+#[derive(Clone, Copy, Default)]
+struct Acc {
+    sq: f64,
+    abs: f64,
+    max: f64,
+    n: u64,
+}
+
+impl Acc {
+    fn add(&mut self, e: f64) {
+        self.sq += e * e;
+        self.abs += e.abs();
+        self.max = self.max.max(e.abs());
+        self.n += 1;
+    }
+    fn stats(&self) -> Stats {
+        if self.n == 0 {
+            return Stats::default();
+        }
+        Stats {
+            rmse: (self.sq / self.n as f64).sqrt(),
+            mae: self.abs / self.n as f64,
+            max: self.max,
+            samples: self.n,
+        }
+    }
+}
+
+/// The robot and arm a read will use (as `read_log` resolves them).
+fn arm_for(path: &Path, options: &ReadOptions) -> Result<Arm, AnalyzeError> {
+    let header = cannula_schema::LogReader::open(path)?.header()?;
+    let robot = match &options.robot {
+        Some(r) => r.clone(),
+        None => match header.robot_toml {
+            Some(text) => {
+                cannula_model::Robot::from_toml_str(&text, &format!("{} (attached robot.toml)", path.display()))
+                    .map_err(|e| AnalyzeError::Robot(e.into()))?
+            }
+            None => cannula_model::Robot::three_arm_tool(),
+        },
+    };
+    let arm = options
+        .arm
+        .or(header.metadata.as_ref().and_then(|m| m.arm))
+        .unwrap_or(1);
+    Ok(robot.arm(arm).map_err(AnalyzeError::Robot)?.clone())
+}
+
+/// The rows of `errors` for one log, from two streamed passes; `None` when
+/// the log's stamps go backwards (then the in-memory path sorts them first).
+pub fn error_rows(
+    path: &Path,
+    options: &ReadOptions,
+    align: Align,
+) -> Result<Option<(LogData, Vec<ErrorRow>)>, AnalyzeError> {
+    let options = ReadOptions {
+        keep_all_arms: false,
+        ..options.clone()
+    };
+    let arm = arm_for(path, &options)?;
+
+    // Pass 1: what the registration needs.
+    let mut q0: Option<Vec<f64>> = None;
+    let mut moved_t: Option<i64> = None;
+    let (mut home_n, mut home_p, mut home_r) = (0u64, Vector3::zeros(), RotationSum::default());
+    let mut rigid = RigidSums::default();
+    let mut decided = |moved: Option<i64>, a: Option<Associated>, t: i64, iso: &Isometry3<f64>| {
+        // Every joint at or before `t` has been seen here: if none moved yet, `t` is home.
+        if moved.is_none_or(|m| t < m) {
+            home_n += 1;
+            home_p += iso.translation.vector;
+            home_r.add(&iso.rotation);
+        }
+        if let Some(a) = a {
+            rigid.add(&a.reference_from_tip.translation.vector, &a.model.translation.vector);
+        }
+    };
+    let mut merger = Merger::new(&arm);
+    let mut sink = |s: Sample| {
+        if let Sample::Joints { t_ns, q, .. } = &s {
+            match &q0 {
+                None => q0 = Some(q.clone()),
+                Some(first) if moved_t.is_none() && q.iter().zip(first).any(|(a, b)| (a - b).abs() > 1e-7) => {
+                    moved_t = Some(*t_ns);
+                }
+                Some(_) => {}
+            }
+        }
+        let moved = moved_t;
+        merger.push(s, &mut |a, t, iso| decided(moved, a, t, iso));
+    };
+    let (data, order) = stream_log(path, &options, &mut sink)?;
+    if !(order.joints_sorted && order.tips_sorted) {
+        return Ok(None);
+    }
+    let moved = moved_t;
+    merger.push_end(&mut |a, t, iso| decided(moved, a, t, iso));
+    let n = rigid.n;
+    if n == 0 {
+        return Err(AnalyzeError::NoOverlap {
+            path: data.path.clone(),
+        });
+    }
+    let registration_error = |reason: String| AnalyzeError::Registration {
+        path: data.path.clone(),
+        reason,
+    };
+    let base_from_reference = match align {
+        Align::None => Isometry3::identity(),
+        Align::Tf => data.base_from_reference_tf.ok_or_else(|| {
+            registration_error(
+                "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)".into(),
+            )
+        })?,
+        Align::Rigid => rigid
+            .fit()
+            .ok_or_else(|| registration_error(format!("a rigid fit needs at least 3 associated samples, got {n}")))?,
+        Align::Home => {
+            let q0 = q0
+                .as_ref()
+                .ok_or_else(|| registration_error("no joint samples".into()))?;
+            if home_n == 0 {
+                return Err(registration_error(
+                    "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)".into(),
+                ));
+            }
+            let p = home_p / home_n as f64;
+            let r = home_r.mean().unwrap_or_default();
+            let reference_from_tip_home = Isometry3::from_parts(Translation3::from(p), r);
+            arm.kinematics().tip_pose(q0) * reference_from_tip_home.inverse()
+        }
+    };
+
+    // Pass 2: the errors, into accumulators per segment.
+    let mut segments: Vec<(String, f64, f64)> = vec![("all".to_owned(), f64::NEG_INFINITY, f64::INFINITY)];
+    if let Some(m) = &data.metadata {
+        segments.extend(m.segments.iter().map(|s| (s.name.clone(), s.start_s, s.end_s)));
+    }
+    let nj = arm.joints.len();
+    // Per segment: x, y, z, norm, then each joint.
+    let mut acc = vec![vec![Acc::default(); 4 + nj]; segments.len()];
+    let start_ns = data.start_ns;
+    let mut account = |a: Associated| {
+        let tracked = base_from_reference * a.reference_from_tip;
+        let e = tracked.translation.vector - a.model.translation.vector;
+        let rec = recover_joints(&arm, &a.q, &a.model, &tracked);
+        let t_rel = (a.t_ns - start_ns) as f64 * 1e-9;
+        for (k, (_, s0, s1)) in segments.iter().enumerate() {
+            if !(t_rel >= *s0 && t_rel < *s1) {
+                continue;
+            }
+            for i in 0..3 {
+                acc[k][i].add(e[i] * 1e3);
+            }
+            acc[k][3].add(e.norm() * 1e3);
+            for (j, joint) in arm.joints.iter().enumerate() {
+                if let Some(v) = rec.values.get(j).copied().flatten() {
+                    acc[k][4 + j].add(joint.kind.to_display(v - a.q[j]));
+                }
+            }
+        }
+    };
+    let mut merger = Merger::new(&arm);
+    let mut sink = |s: Sample| {
+        merger.push(s, &mut |a, _, _| {
+            if let Some(a) = a {
+                account(a);
+            }
+        })
+    };
+    let (data2, _) = stream_log(path, &options, &mut sink)?;
+    merger.push_end(&mut |a, _, _| {
+        if let Some(a) = a {
+            account(a);
+        }
+    });
+    drop(data2);
+
+    let protocol = data.metadata.as_ref().map(|m| m.protocol.clone()).unwrap_or_default();
+    let row = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| ErrorRow {
+        log: log_label(&data),
+        protocol: protocol.clone(),
+        segment: segment.to_owned(),
+        arm: data.arm,
+        joints: data.joint_source.as_str().to_owned(),
+        align: align.as_str().to_owned(),
+        kind: kind.to_owned(),
+        axis: axis.to_owned(),
+        unit: unit.to_owned(),
+        rmse: s.rmse,
+        mae: s.mae,
+        max: s.max,
+        samples: s.samples,
+    };
+    let mut rows = Vec::new();
+    for (k, (name, _, _)) in segments.iter().enumerate() {
+        if acc[k][3].n == 0 {
+            continue;
+        }
+        for (i, axis) in ["x", "y", "z", "norm"].into_iter().enumerate() {
+            rows.push(row(name, "tip", axis, "mm", acc[k][i].stats()));
+        }
+        for (j, joint) in arm.joints.iter().enumerate() {
+            if acc[k][4 + j].n > 0 {
+                rows.push(row(
+                    name,
+                    "joint",
+                    &joint.name,
+                    joint.kind.display_unit(),
+                    acc[k][4 + j].stats(),
+                ));
+            }
+        }
+    }
+    Ok(Some((data, rows)))
+}
