@@ -28,6 +28,10 @@ pub enum ByArg {
     Log,
 }
 
+/// Logs larger than this (bytes) are analyzed in two streamed passes; their
+/// samples would take about 1.3× the file size in memory.
+const STREAM_ABOVE_BYTES: u64 = 64 * 1024 * 1024;
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Logs, or directories: every .mcap under them.
@@ -64,16 +68,24 @@ pub fn rows_for(
     let results: Vec<(Vec<ErrorRow>, Vec<String>)> = paths
         .par_iter()
         .map(|path| {
-            // Two streamed passes in flat memory; a log whose stamps go
-            // backwards is read whole instead, to be sorted.
-            let result = stream::error_rows(path, &options, align).and_then(|r| match r {
-                Some((data, rows)) => Ok((data, rows)),
-                None => {
-                    let data = read_log(path, &options)?;
-                    let a = analyze(&data, align)?;
-                    Ok((data, a.rows))
-                }
-            });
+            // A log up to STREAM_ABOVE_BYTES is analyzed in one pass with its
+            // samples in memory; a longer one in two streamed passes in flat
+            // memory, unless its stamps go backwards (then it is read whole, to
+            // be sorted). Memory per log is so bounded whatever its length.
+            let in_memory = || -> Result<_, cannula_analyzer::AnalyzeError> {
+                let data = read_log(path, &options)?;
+                let a = analyze(&data, align)?;
+                Ok((data, a.rows))
+            };
+            let big = std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES);
+            let result = if big {
+                stream::error_rows(path, &options, align).and_then(|r| match r {
+                    Some(done) => Ok(done),
+                    None => in_memory(),
+                })
+            } else {
+                in_memory()
+            };
             let out = match result {
                 Ok((data, rows)) => {
                     let mut notes: Vec<String> = data
