@@ -434,6 +434,11 @@ pub const TARGETS: &[Target] = &[
     },
 ];
 
+/// Removes the scratch files the file-based targets write.
+pub fn cleanup() {
+    let _ = std::fs::remove_dir_all(std::env::temp_dir().join(format!("cannula-fuzz-{}", std::process::id())));
+}
+
 /// The target called `name`.
 pub fn target(name: &str) -> Option<&'static Target> {
     TARGETS.iter().find(|t| t.name == name)
@@ -621,6 +626,7 @@ pub fn fuzz(
         }
     }
     std::panic::set_hook(hook);
+    cleanup();
     report.outcomes = seen.len();
     report.corpus = corpus.len();
     report

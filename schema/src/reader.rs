@@ -295,7 +295,7 @@ impl Iterator for FileTopLevel {
     type Item = Result<(u8, Vec<u8>), String>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        use std::io::{Read, Seek, SeekFrom};
+        use std::io::Read;
         if self.done {
             return None;
         }
@@ -335,7 +335,8 @@ impl Iterator for FileTopLevel {
             self.done = true;
         }
         if self.skip_chunks && (op == OP_CHUNK || op == OP_MESSAGE_INDEX) {
-            return Some(match self.file.seek(SeekFrom::Start(self.pos)) {
+            // Relative, so a skip inside the buffer costs no system call.
+            return Some(match self.file.seek_relative(len as i64) {
                 Ok(_) => Ok((op, Vec::new())),
                 Err(e) => {
                     self.done = true;
@@ -513,7 +514,8 @@ impl LogReader {
                 file.seek(SeekFrom::Start(MAGIC.len() as u64)).map_err(io)?;
                 Box::new(
                     FileTopLevel {
-                        file: std::io::BufReader::with_capacity(256 * 1024, file),
+                        // Small when skipping chunks (seeks), large when reading them.
+                        file: std::io::BufReader::with_capacity(if skip_chunks { 8 * 1024 } else { 256 * 1024 }, file),
                         pos: MAGIC.len() as u64,
                         len: *len,
                         done: false,
