@@ -234,25 +234,7 @@ fn read_from(
         .map(|a| a.joints.iter().map(|j| joint_name(a.index, &j.name)).collect())
         .collect();
 
-    let mut data = LogData {
-        path: path.to_owned(),
-        metadata: metadata.clone(),
-        robot: robot.clone(),
-        arm: arm_index,
-        joint_source: options.joints,
-        joint_t_ns: Vec::new(),
-        joint_log_t_ns: Vec::new(),
-        joint_q: Vec::new(),
-        all_arms_q: Vec::new(),
-        tip_t_ns: Vec::new(),
-        tip_log_t_ns: Vec::new(),
-        reference_from_tip: Vec::new(),
-        base_from_reference_tf: None,
-        start_ns: metadata.as_ref().map_or(0, |m| m.start_time_ns),
-        report: ReadReport::default(),
-        warnings: Vec::new(),
-        skipped_messages: 0,
-    };
+    let mut data = LogData::empty(path, robot.clone(), arm_index, options.joints, metadata.clone());
     let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
     let mut names_in_log: Option<Vec<String>> = None;
     let mut names_digest: Option<u64> = None;
@@ -481,6 +463,36 @@ fn read_from(
 }
 
 impl LogData {
+    /// A log's description without samples, to be filled. The log starts at
+    /// the metadata's start time (0 without metadata).
+    pub fn empty(
+        path: &Path,
+        robot: Robot,
+        arm: usize,
+        joint_source: JointSource,
+        metadata: Option<LogMetadata>,
+    ) -> LogData {
+        LogData {
+            path: path.to_owned(),
+            start_ns: metadata.as_ref().map_or(0, |m| m.start_time_ns),
+            metadata,
+            robot,
+            arm,
+            joint_source,
+            joint_t_ns: Vec::new(),
+            joint_log_t_ns: Vec::new(),
+            joint_q: Vec::new(),
+            all_arms_q: Vec::new(),
+            tip_t_ns: Vec::new(),
+            tip_log_t_ns: Vec::new(),
+            reference_from_tip: Vec::new(),
+            base_from_reference_tf: None,
+            report: ReadReport::default(),
+            warnings: Vec::new(),
+            skipped_messages: 0,
+        }
+    }
+
     /// The joint samples as a DataFrame: `t_s` (from the log start) and one
     /// column per joint of the analyzed arm, SI, named `arm{j}/{joint}`.
     pub fn joints_frame(&self) -> Result<DataFrame, PolarsError> {

@@ -123,9 +123,28 @@ pub fn log_label(data: &LogData) -> String {
         .map_or_else(|| data.path.display().to_string(), |n| n.to_string_lossy().into_owned())
 }
 
+/// One table row of `data`: `what` is (kind, axis, unit).
+pub(crate) fn error_row(data: &LogData, align: Align, segment: &str, what: (&str, &str, &str), s: Stats) -> ErrorRow {
+    let (kind, axis, unit) = what;
+    ErrorRow {
+        log: log_label(data),
+        protocol: data.metadata.as_ref().map(|m| m.protocol.clone()).unwrap_or_default(),
+        segment: segment.to_owned(),
+        arm: data.arm,
+        joints: data.joint_source.as_str().to_owned(),
+        align: align.as_str().to_owned(),
+        kind: kind.to_owned(),
+        axis: axis.to_owned(),
+        unit: unit.to_owned(),
+        rmse: s.rmse,
+        mae: s.mae,
+        max: s.max,
+        samples: s.samples,
+    }
+}
+
 fn rows(data: &LogData, a: &LogAnalysis) -> Vec<ErrorRow> {
     let arm = &data.robot.arms[data.arm - 1];
-    let protocol = data.metadata.as_ref().map(|m| m.protocol.clone()).unwrap_or_default();
     let mut segments: Vec<(String, f64, f64)> = vec![("all".to_owned(), f64::NEG_INFINITY, f64::INFINITY)];
     if let Some(m) = &data.metadata {
         segments.extend(m.segments.iter().map(|s| (s.name.clone(), s.start_s, s.end_s)));
@@ -136,20 +155,8 @@ fn rows(data: &LogData, a: &LogAnalysis) -> Vec<ErrorRow> {
         .iter()
         .map(|t| (t - data.start_ns) as f64 * 1e-9)
         .collect();
-    let base = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| ErrorRow {
-        log: log_label(data),
-        protocol: protocol.clone(),
-        segment: segment.to_owned(),
-        arm: data.arm,
-        joints: data.joint_source.as_str().to_owned(),
-        align: a.align.as_str().to_owned(),
-        kind: kind.to_owned(),
-        axis: axis.to_owned(),
-        unit: unit.to_owned(),
-        rmse: s.rmse,
-        mae: s.mae,
-        max: s.max,
-        samples: s.samples,
+    let base = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| {
+        error_row(data, a.align, segment, (kind, axis, unit), s)
     };
     let mut out = Vec::new();
     for (name, start, end) in &segments {

@@ -18,7 +18,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector4};
 use crate::AnalyzeError;
 use crate::analysis::{Align, RigidSums, recover_joints};
 use crate::frames::{LogData, ReadOptions, Sample, stream_log};
-use crate::metrics::{ErrorRow, Stats, log_label};
+use crate::metrics::{ErrorRow, Stats, error_row};
 
 /// One tracked sample with the model evaluated at its stamp.
 struct Associated {
@@ -310,21 +310,8 @@ pub fn error_rows(
     });
     drop(data2);
 
-    let protocol = data.metadata.as_ref().map(|m| m.protocol.clone()).unwrap_or_default();
-    let row = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| ErrorRow {
-        log: log_label(&data),
-        protocol: protocol.clone(),
-        segment: segment.to_owned(),
-        arm: data.arm,
-        joints: data.joint_source.as_str().to_owned(),
-        align: align.as_str().to_owned(),
-        kind: kind.to_owned(),
-        axis: axis.to_owned(),
-        unit: unit.to_owned(),
-        rmse: s.rmse,
-        mae: s.mae,
-        max: s.max,
-        samples: s.samples,
+    let row = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| {
+        error_row(&data, align, segment, (kind, axis, unit), s)
     };
     let mut rows = Vec::new();
     for (k, (name, _, _)) in segments.iter().enumerate() {

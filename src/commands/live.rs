@@ -4,7 +4,7 @@
 //! never the recording: the recorder only ever `try_send`s samples here.
 
 use std::net::{TcpStream, ToSocketAddrs};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -86,25 +86,9 @@ impl Live {
 }
 
 fn empty_data(robot: Robot, arm: usize, start_ns: i64) -> LogData {
-    LogData {
-        path: PathBuf::from("live"),
-        metadata: None,
-        robot,
-        arm,
-        joint_source: JointSource::Measured,
-        joint_t_ns: Vec::new(),
-        joint_log_t_ns: Vec::new(),
-        joint_q: Vec::new(),
-        all_arms_q: Vec::new(),
-        tip_t_ns: Vec::new(),
-        tip_log_t_ns: Vec::new(),
-        reference_from_tip: Vec::new(),
-        base_from_reference_tf: None,
-        start_ns,
-        report: Default::default(),
-        warnings: Vec::new(),
-        skipped_messages: 0,
-    }
+    let mut data = LogData::empty(Path::new("live"), robot, arm, JointSource::Measured, None);
+    data.start_ns = start_ns;
+    data
 }
 
 fn run(
