@@ -300,10 +300,21 @@ impl Iterator for FileTopLevel {
             return None;
         }
         let left = self.len.saturating_sub(self.pos);
-        if left == 0 || left == MAGIC.len() as u64 {
-            // The end, or the closing magic (checked by the footer test).
+        if left == 0 {
             self.done = true;
             return None;
+        }
+        if left == MAGIC.len() as u64 {
+            // The closing magic ends the walk; any other 8 bytes are a cut-off record header.
+            self.done = true;
+            let mut tail = [0u8; 8];
+            return match self.file.read_exact(&mut tail) {
+                Ok(()) if tail == MAGIC => None,
+                _ => Some(Err(format!(
+                    "the file ends inside a record header at byte {}",
+                    self.pos
+                ))),
+            };
         }
         if left < 9 {
             self.done = true;
