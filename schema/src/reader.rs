@@ -674,7 +674,7 @@ impl LogReader {
         };
         // Chunks are gathered in batches and decompressed in parallel, then
         // their records are handed on in file order.
-        // Each chunk with its whole record body; its data is the body's last `compressed_size` bytes.
+        // Each chunk with its whole record body (its data is sliced out when decoded).
         let mut batch: Vec<(mcap::records::ChunkHeader, std::borrow::Cow<'_, [u8]>)> = Vec::with_capacity(CHUNK_BATCH);
         let flush = |batch: &mut Vec<(mcap::records::ChunkHeader, std::borrow::Cow<'_, [u8]>)>,
                      report: &mut ReadReport,
@@ -685,9 +685,12 @@ impl LogReader {
             let decoded: Vec<Result<std::borrow::Cow<'_, [u8]>, String>> = taken
                 .par_iter()
                 .map(|(header, body)| {
+                    // The chunk's data follows its fixed fields (start, end, size, CRC:
+                    // 28 bytes), the compression string (4 + n) and the data length (8).
+                    let at = 40 + header.compression.len();
                     let n = usize::try_from(header.compressed_size).unwrap_or(usize::MAX);
-                    match body.len().checked_sub(n) {
-                        Some(at) => chunk_records(header, &body[at..]),
+                    match body.get(at..at.saturating_add(n)) {
+                        Some(data) => chunk_records(header, data),
                         None => Err("its data is longer than its record".to_owned()),
                     }
                 })
