@@ -41,6 +41,21 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // A reader that stops early (`cannula protocols | head`) closes the pipe;
+    // printing then fails. That ends the output, not the program with a panic.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let message = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.starts_with("failed printing to stdout") && message.contains("Broken pipe") {
+            std::process::exit(0);
+        }
+        default_hook(info);
+    }));
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => commands::fk::run(args),

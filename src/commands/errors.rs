@@ -166,8 +166,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )),
         None => Box::new(std::io::stdout().lock()),
     };
-    table::write(&rows, format, &mut out).context("writing the table")?;
-    out.flush()?;
+    let written = table::write(&rows, format, &mut out)
+        .map_err(anyhow::Error::from)
+        .and_then(|()| out.flush().map_err(anyhow::Error::from));
+    if let Err(e) = written {
+        // A reader that stopped early (`| head`) got what it wanted.
+        let broken_pipe = e.chain().any(|c| {
+            c.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+        }) || e.to_string().contains("Broken pipe");
+        if !(args.out.is_none() && broken_pipe) {
+            return Err(e.context("writing the table"));
+        }
+    }
     if !problems.is_empty() {
         return Err(DataSkipped(format!(
             "{} problem(s) above; the table holds what could be read",

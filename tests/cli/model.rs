@@ -122,3 +122,22 @@ fn workspace_json_extents() {
     }
     assert_eq!(v["arms"].as_array().unwrap().len(), 3);
 }
+
+/// A reader that closes the pipe early (`| head`) ends the output quietly.
+#[test]
+fn a_closed_pipe_is_not_a_panic() {
+    use std::process::{Command, Stdio};
+    for args in [vec!["protocols"], vec!["workspace", "--json"]] {
+        let mut child = Command::new(crate::util::bin())
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert_eq!(o.status.code(), Some(0), "{args:?}: {err}");
+    }
+}
