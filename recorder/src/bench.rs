@@ -495,7 +495,7 @@ fn from_device(name: &str, s: &cannula_devices::aurora::Sensor) -> SensorPose {
     }
 }
 
-fn from_twin(name: &str, handle: u8, r: &SensorReading) -> SensorPose {
+pub(crate) fn from_twin(name: &str, handle: u8, r: &SensorReading) -> SensorPose {
     sensor_pose(
         name,
         handle,
@@ -887,8 +887,7 @@ fn bench_into(
                     if (ticks - 1).is_multiple_of(tracker_every) {
                         let f = plant.tracker_frame();
                         let lat = plant.latency_ns();
-                        let rel = (f.reference.status == 1 && f.tip.status == 1)
-                            .then(|| f.reference.tracker_from_sensor.inverse() * f.tip.tracker_from_sensor);
+                        let rel = crate::twin::reference_from_tip(&f.reference, &f.tip);
                         frames.push((
                             now_ns + lat,
                             now_ns,

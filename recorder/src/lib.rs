@@ -15,8 +15,8 @@ use std::time::{Duration, Instant};
 
 use cannula_model::Robot;
 use cannula_schema::{
-    EncoderCounts, Header, JointState, LogMetadata, LogWriter, Pose, PoseStamped, SensorPose, TfMessage, Time,
-    TrackerFrame, TransformStamped, WriteError, joint_name, topics,
+    EncoderCounts, Header, JointState, LogMetadata, LogWriter, Pose, PoseStamped, TfMessage, Time, TrackerFrame,
+    TransformStamped, WriteError, joint_name, topics,
 };
 use nalgebra::Isometry3;
 
@@ -273,14 +273,7 @@ fn record_into(
                     ..
                 } => {
                     let received = stamp + latency_ns;
-                    let sensor = |name: &str, handle: u8, r: &twin::SensorReading| SensorPose {
-                        name: name.to_owned(),
-                        port_handle: handle,
-                        status: r.status,
-                        pose: pose_of(&r.tracker_from_sensor),
-                        rms_error_m: r.rms_error_m,
-                        port_status: r.port_status,
-                    };
+                    let sensor = bench::from_twin;
                     let frame = TrackerFrame {
                         header: Header {
                             stamp: time(stamp),
@@ -292,9 +285,7 @@ fn record_into(
                     writer.write(topics::TRACKER_FRAMES, received, stamp, &frame)?;
                     count(topics::TRACKER_FRAMES, &mut summary);
                     summary.tracker_frames += 1;
-                    if reference.status == 1 && tip.status == 1 {
-                        // reference_from_tip = (tracker_from_reference)⁻¹ · tracker_from_tip
-                        let reference_from_tip = reference.tracker_from_sensor.inverse() * tip.tracker_from_sensor;
+                    if let Some(reference_from_tip) = twin::reference_from_tip(&reference, &tip) {
                         let msg = PoseStamped {
                             header: Header {
                                 stamp: time(stamp),

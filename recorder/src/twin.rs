@@ -132,6 +132,12 @@ pub struct SensorReading {
     pub port_status: u32,
 }
 
+/// reference ← tip = (tracker ← reference)⁻¹ · (tracker ← tip), when both sensors are ok.
+pub fn reference_from_tip(reference: &SensorReading, tip: &SensorReading) -> Option<Isometry3<f64>> {
+    (reference.status == 1 && tip.status == 1)
+        .then(|| reference.tracker_from_sensor.inverse() * tip.tracker_from_sensor)
+}
+
 /// What the twin produces, in time order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum TwinEvent {

@@ -719,15 +719,27 @@ impl LogReader {
             }
             true
         };
+        // Stops the pass: what came before is handed on, then the problem is said.
+        let stop = |batch: &mut Vec<(mcap::records::ChunkHeader, std::borrow::Cow<'_, [u8]>)>,
+                    report: &mut ReadReport,
+                    handle: &mut dyn FnMut(Record<'_>, &mut ReadReport),
+                    problem: String| {
+            if flush(batch, report, handle) {
+                report.problem = Some(problem);
+            }
+            report.complete = false;
+        };
         let mut ended = false;
         for record in self.records(false)? {
             let raw = match record {
                 Ok(r) => r,
                 Err(reason) => {
-                    if flush(&mut batch, &mut report, &mut handle) {
-                        report.problem = Some(format!("the log is cut off or damaged: {reason}"));
-                    }
-                    report.complete = false;
+                    stop(
+                        &mut batch,
+                        &mut report,
+                        &mut handle,
+                        format!("the log is cut off or damaged: {reason}"),
+                    );
                     ended = true;
                     break;
                 }
@@ -743,32 +755,30 @@ impl LogReader {
                         Ok(Record::Chunk { header, .. }) => header,
                         Ok(_) => continue,
                         Err(e) => {
-                            if flush(&mut batch, &mut report, &mut handle) {
-                                report.problem = Some(format!("the log is cut off or damaged: {e}"));
-                            }
-                            report.complete = false;
+                            stop(
+                                &mut batch,
+                                &mut report,
+                                &mut handle,
+                                format!("the log is cut off or damaged: {e}"),
+                            );
                             ended = true;
                             break;
                         }
                     };
-                    {
-                        if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
-                            if flush(&mut batch, &mut report, &mut handle) {
-                                report.problem = Some(format!(
-                                    "a chunk claims {} bytes uncompressed, more than the {} MiB cap; reading stopped there",
-                                    header.uncompressed_size,
-                                    MAX_CHUNK_UNCOMPRESSED >> 20
-                                ));
-                            }
-                            report.complete = false;
-                            ended = true;
-                            break;
-                        }
-                        batch.push((header, raw.body));
-                        if batch.len() == CHUNK_BATCH && !flush(&mut batch, &mut report, &mut handle) {
-                            ended = true;
-                            break;
-                        }
+                    if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
+                        let problem = format!(
+                            "a chunk claims {} bytes uncompressed, more than the {} MiB cap; reading stopped there",
+                            header.uncompressed_size,
+                            MAX_CHUNK_UNCOMPRESSED >> 20
+                        );
+                        stop(&mut batch, &mut report, &mut handle, problem);
+                        ended = true;
+                        break;
+                    }
+                    batch.push((header, raw.body));
+                    if batch.len() == CHUNK_BATCH && !flush(&mut batch, &mut report, &mut handle) {
+                        ended = true;
+                        break;
                     }
                 }
                 op => match mcap::read::parse_record(op, &raw.body) {
@@ -781,10 +791,12 @@ impl LogReader {
                         handle(other, &mut report)
                     }
                     Err(e) => {
-                        if flush(&mut batch, &mut report, &mut handle) {
-                            report.problem = Some(format!("the log is cut off or damaged: {e}"));
-                        }
-                        report.complete = false;
+                        stop(
+                            &mut batch,
+                            &mut report,
+                            &mut handle,
+                            format!("the log is cut off or damaged: {e}"),
+                        );
                         ended = true;
                         break;
                     }

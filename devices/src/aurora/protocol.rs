@@ -460,6 +460,17 @@ fn format_signed(v: f32, width: usize, scale: f32) -> String {
     format!("{}{:0w$}", if n < 0 { '-' } else { '+' }, n.abs(), w = width - 1)
 }
 
+/// The position after the newline that must end a TX line at `at`.
+fn line_end(body: &str, at: usize) -> Result<usize, ParseError> {
+    if body.as_bytes().get(at) != Some(&b'\n') {
+        return Err(ParseError::Malformed {
+            what: "TX line end",
+            at,
+        });
+    }
+    Ok(at + 1)
+}
+
 /// A `TX:0001` reply body (CRC already checked and removed): 2 hex of handle
 /// count; per handle a line of 2 hex handle, then `MISSING`, `DISABLED` or
 /// q0 qx qy qz (signed, 6 characters, ×1e-4), x y z (signed, 7 characters,
@@ -479,13 +490,7 @@ pub fn parse_tx(body: &str) -> Result<TrackingReply, ParseError> {
             ToolState::Missing
         } else if rest.starts_with("DISABLED") {
             at += 8;
-            if body.as_bytes().get(at) != Some(&b'\n') {
-                return Err(ParseError::Malformed {
-                    what: "TX line end",
-                    at,
-                });
-            }
-            at += 1;
+            at = line_end(body, at)?;
             tools.push(ToolReading {
                 handle,
                 state: ToolState::Disabled,
@@ -515,13 +520,7 @@ pub fn parse_tx(body: &str) -> Result<TrackingReply, ParseError> {
         let port: u32 = hex(field(body, at, 8, "TX port status")?, at, "TX port status")?;
         let frame: u32 = hex(field(body, at + 8, 8, "TX frame number")?, at + 8, "TX frame number")?;
         at += 16;
-        if body.as_bytes().get(at) != Some(&b'\n') {
-            return Err(ParseError::Malformed {
-                what: "TX line end",
-                at,
-            });
-        }
-        at += 1;
+        at = line_end(body, at)?;
         tools.push(ToolReading {
             handle,
             state,
