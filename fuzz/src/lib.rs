@@ -90,9 +90,10 @@ fn mcap_info(bytes: &[u8]) -> Outcome {
 /// the same report, on any input (a differential check of two walkers).
 fn mcap_file_vs_bytes(bytes: &[u8]) -> Outcome {
     use cannula_schema::LogReader;
-    let dir = std::env::temp_dir().join(format!("cannula-fuzz-{}", std::process::id()));
-    let _ = std::fs::create_dir_all(&dir);
-    let path = dir.join("stream.mcap");
+    // A scratch directory of this call alone, removed when it drops: parallel
+    // callers (the tests of one binary share a pid) never see each other's file.
+    let Some(dir) = scratch() else { return "io".to_owned() };
+    let path = dir.path().join("stream.mcap");
     if std::fs::write(&path, bytes).is_err() {
         return "io".to_owned();
     }
@@ -130,11 +131,15 @@ fn mcap_file_vs_bytes(bytes: &[u8]) -> Outcome {
     }
 }
 
+/// A fresh scratch directory, unique to the caller and removed when dropped.
+fn scratch() -> Option<tempfile::TempDir> {
+    tempfile::Builder::new().prefix("cannula-fuzz-").tempdir().ok()
+}
+
 fn mcap_recover(bytes: &[u8]) -> Outcome {
-    let dir = std::env::temp_dir().join(format!("cannula-fuzz-{}", std::process::id()));
-    let _ = std::fs::create_dir_all(&dir);
-    let input = dir.join("in.mcap");
-    let output = dir.join("out.mcap");
+    let Some(dir) = scratch() else { return "io".to_owned() };
+    let input = dir.path().join("in.mcap");
+    let output = dir.path().join("out.mcap");
     if std::fs::write(&input, bytes).is_err() {
         return "io".to_owned();
     }
@@ -249,6 +254,9 @@ fn aurora_peer(bytes: &[u8]) -> Outcome {
         serial_number: "3A1B2C4D".into(),
         port,
         channel: 0,
+        system_type: '1',
+        wired: true,
+        ..ToolInfo::default()
     };
     let mut peer = AuroraPeer::new(vec![tool(1), tool(2)]);
     let mut frame = |_: &[u8]| TrackingReply {
@@ -433,11 +441,6 @@ pub const TARGETS: &[Target] = &[
         run: board_line,
     },
 ];
-
-/// Removes the scratch files the file-based targets write.
-pub fn cleanup() {
-    let _ = std::fs::remove_dir_all(std::env::temp_dir().join(format!("cannula-fuzz-{}", std::process::id())));
-}
 
 /// The target called `name`.
 pub fn target(name: &str) -> Option<&'static Target> {
@@ -626,7 +629,6 @@ pub fn fuzz(
         }
     }
     std::panic::set_hook(hook);
-    cleanup();
     report.outcomes = seen.len();
     report.corpus = corpus.len();
     report

@@ -26,7 +26,6 @@ fn corpora_and_crash_cases_replay_without_a_panic() {
             }
         }
     }
-    cannula_fuzz::cleanup();
     assert!(failures.is_empty(), "panics:\n{}", failures.join("\n"));
     assert!(ran >= TARGETS.len());
 }

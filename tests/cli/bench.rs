@@ -7,7 +7,7 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
-use crate::util::{assert_code, bin, cannula, stderr, stdout, tempdir};
+use crate::util::{assert_code, bin, cannula, free_port, stderr, stdout, tempdir};
 
 /// A running emulator, killed when dropped.
 struct Emulator {
@@ -232,11 +232,8 @@ fn commands_outside_the_limits_are_refused_and_logged() {
     let emu = emulate(dir.path(), "encoder-board", &[]);
     let log = dir.path().join("udp.mcap");
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    let port = {
-        // A free port for the recorder to listen on.
-        let probe = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-        probe.local_addr().unwrap().port()
-    };
+    // A port for the recorder to listen on, given to no other test.
+    let port = free_port();
     let rec = Command::new(bin())
         .args([
             "record",

@@ -6,15 +6,7 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::util::{assert_code, cannula, run_py, stderr, stdout, tempdir, venv_tool};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use crate::util::{assert_code, cannula, free_port, run_py, stderr, stdout, tempdir, venv_tool};
 
 struct Viewer(Child);
 

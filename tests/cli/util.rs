@@ -42,6 +42,27 @@ pub fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("temp dir")
 }
 
+/// A loopback port that no other test of this binary has been given.
+///
+/// The kernel's free port (bind to 0, then close) can be handed out again
+/// before its taker binds it, and the tests of one binary run in parallel
+/// threads: so every port given out is remembered, and a repeat is skipped.
+/// The probe binds TCP and UDP both, so either kind of listener may use it.
+pub fn free_port() -> u16 {
+    use std::collections::HashSet;
+    use std::sync::Mutex;
+    static GIVEN: Mutex<Option<HashSet<u16>>> = Mutex::new(None);
+    let mut given = GIVEN.lock().unwrap_or_else(|e| e.into_inner());
+    let given = given.get_or_insert_with(HashSet::new);
+    loop {
+        let tcp = std::net::TcpListener::bind("127.0.0.1:0").expect("a free TCP port");
+        let port = tcp.local_addr().expect("bound address").port();
+        if std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok() && given.insert(port) {
+            return port;
+        }
+    }
+}
+
 /// A log recorded once per test binary and shared (read-only) by many tests.
 pub fn shared_log(protocol: &str) -> PathBuf {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
