@@ -807,8 +807,22 @@ fn build_arm(ctx: &Ctx<'_>, tool: &Tool, index: usize, raw: &Spanned<RawArm>) ->
                         ),
                     ));
                 }
+                // The bends of one arm use different gearmotors (the paper's
+                // proximal 986.41:1, distal 379.17:1): a default would be wrong for
+                // one of them, so the ratio must be said.
+                let gear = match act.and_then(|a| a.gear_ratio.as_ref()) {
+                    Some(v) => ctx.positive(v, &act_key("gear_ratio"))?,
+                    None => {
+                        return Err(ctx.error_at(
+                            s.actuation.as_ref().map_or(span.clone(), |a| a.span()),
+                            &act_key("gear_ratio"),
+                            "a `bend` segment needs `actuation.gear_ratio` (its gearmotor's ratio; \
+                             there is no default, the proximal and distal gearmotors differ)",
+                        ));
+                    }
+                };
                 let chain = ActuationChain {
-                    gear_ratio: act_positive(|a| &a.gear_ratio, "gear_ratio", 379.17)?,
+                    gear_ratio: gear,
                     counts_per_motor_rev: counts_per_rev,
                     transmission: Transmission::TendonNotch {
                         spool_radius_m,

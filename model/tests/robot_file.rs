@@ -131,3 +131,24 @@ fn out_of_range_joint_names_joint_value_and_limit() {
     );
     assert!(matches!(robot.arm(4), Err(ModelError::NoSuchArm { arm: 4, count: 3 })));
 }
+
+/// A bend without its gearmotor ratio was silently given the distal 379.17:1,
+/// 2.6× off for a proximal section (986.41:1): it is refused with its line.
+#[test]
+fn bend_without_gear_ratio_is_refused_with_its_line() {
+    let (text, err) = load_modified(
+        "actuation = { gear_ratio = 986.41, counts_per_motor_rev = 12, spool_radius_mm = 2.0 }",
+        "actuation = { counts_per_motor_rev = 12, spool_radius_mm = 2.0 }",
+    );
+    assert_eq!(err.key, "arm[1].segments[2].actuation.gear_ratio", "{err}");
+    assert_eq!(err.line, line_of(&text, "joint = \"proximal\""));
+    assert!(err.message.contains("gear_ratio"), "{err}");
+    // No actuation table at all is refused the same way.
+    let text = DEFAULT_ROBOT_TOML.replacen(
+        ", actuation = { gear_ratio = 986.41, counts_per_motor_rev = 12, spool_radius_mm = 2.0 }",
+        "",
+        1,
+    );
+    let err = Robot::from_toml_str(&text, "bad.toml").expect_err("must be refused");
+    assert!(err.key.ends_with("actuation.gear_ratio"), "{err}");
+}
