@@ -160,7 +160,22 @@ impl AuroraPeer {
                 None => err(0x08),
             },
             "PHINF" => match port_index(&self.ports, &args) {
-                Some(i) => protocol::text_reply(&protocol::format_phinf(&self.ports[i].info)),
+                Some(i) => {
+                    // `PHINF:hh` alone asks for option 0001, as on the device.
+                    let options = match args.get(2..).filter(|o| !o.is_empty()) {
+                        None => protocol::phinf_option::BASIC,
+                        Some(o) => match u16::from_str_radix(o, 16) {
+                            Ok(v) if o.len() == 4 => v,
+                            _ => return err(0x07),
+                        },
+                    };
+                    let mut info = self.ports[i].info.clone();
+                    info.port_status = u32::from(Self::status(&self.ports[i]));
+                    match protocol::format_phinf(&info, options) {
+                        Some(body) => protocol::text_reply(&body),
+                        None => err(0x07),
+                    }
+                }
                 None => err(0x08),
             },
             "PENA" => match port_index(&self.ports, &args) {
@@ -298,6 +313,9 @@ mod tests {
             serial_number: format!("3A1B2C{port:02X}"),
             port,
             channel: 0,
+            system_type: '1',
+            wired: true,
+            ..ToolInfo::default()
         }
     }
 

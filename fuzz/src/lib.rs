@@ -238,7 +238,8 @@ fn aurora_text(bytes: &[u8]) -> Outcome {
         Some(t) => {
             let _ = p::parse_phsr(t);
             let _ = p::parse_tx(t);
-            outcome(p::parse_phinf(t))
+            let _ = p::parse_phinf(t, 0x007F);
+            outcome(p::parse_phinf(t, p::phinf_option::DRIVER))
         }
         None => "utf8".into(),
     }

@@ -18,9 +18,9 @@ fn put(root: &Path, target: &str, name: &str, bytes: &[u8]) -> anyhow::Result<()
 
 fn tiny_log() -> anyhow::Result<Vec<u8>> {
     use cannula_recorder::{Protocol, RecordOptions, TwinConfig};
-    let dir = std::env::temp_dir().join(format!("cannula-seed-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let out = dir.join("tiny.mcap");
+    // Unique to this call and removed when it drops (it was a fixed per-pid path).
+    let dir = tempfile::Builder::new().prefix("cannula-seed-").tempdir()?;
+    let out = dir.path().join("tiny.mcap");
     let protocol = Protocol {
         name: "tiny".into(),
         description: "a fuzz seed".into(),
@@ -237,8 +237,12 @@ pub fn write_all(root: &Path) -> anyhow::Result<()> {
         serial_number: "3A1B2C4D".into(),
         port: 2,
         channel: 0,
+        system_type: '1',
+        wired: true,
+        ..ToolInfo::default()
     };
-    put(root, "aurora_text", "phinf", p::format_phinf(&info).as_bytes())?;
+    let phinf = p::format_phinf(&info, p::phinf_option::DRIVER).unwrap_or_default();
+    put(root, "aurora_text", "phinf", phinf.as_bytes())?;
     put(root, "aurora_text", "command", b"PHSR:0020FF")?;
     let session: Vec<u8> = [
         "INIT:",

@@ -214,6 +214,9 @@ fn tool(port: u8, seed: u64) -> ToolInfo {
         serial_number: format!("{:06X}{port:02X}", seed & 0xFF_FFFF),
         port,
         channel: 0,
+        system_type: '1',
+        wired: true,
+        ..ToolInfo::default()
     }
 }
 

@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod emulator;
+mod output;
 pub mod protocol;
 pub mod twin;
 
@@ -15,11 +16,11 @@ use std::time::{Duration, Instant};
 
 use cannula_model::Robot;
 use cannula_schema::{
-    EncoderCounts, Header, JointState, LogMetadata, LogWriter, Pose, PoseStamped, TfMessage, Time, TrackerFrame,
-    TransformStamped, WriteError, joint_name, topics,
+    Header, LogMetadata, LogWriter, Pose, TfMessage, Time, TransformStamped, WriteError, joint_name, topics,
 };
 use nalgebra::Isometry3;
 
+pub use output::{Gap, MAX_WARNINGS, Tally};
 pub use protocol::{Protocol, ProtocolError};
 pub use twin::{JointCodec, Plant, PlantFrame, TwinConfig, TwinEvent};
 
@@ -96,6 +97,10 @@ pub enum RecordError {
     Actuation(#[from] cannula_model::ActuationError),
     #[error("{0}")]
     Device(String),
+    /// The devices never all came up (or the wait was stopped): the log was
+    /// removed, since it held nothing but its metadata.
+    #[error("{0}")]
+    NothingRecorded(String),
 }
 
 fn time(ns: i64) -> Time {
@@ -182,13 +187,12 @@ fn record_into(
             },
         }],
     };
-    writer.write(topics::TF_STATIC, start, start, &tf)?;
+    let mut out = output::Out::new(writer, start, &options.tap);
+    out.write(topics::TF_STATIC, start, start, &tf)?;
     let mut summary = RecordSummary {
         protocol_s: protocol.duration_s,
         ..Default::default()
     };
-    *summary.messages.entry(topics::TF_STATIC.to_owned()).or_default() += 1;
-
     let names: Vec<String> = robot
         .arms
         .iter()
@@ -197,9 +201,6 @@ fn record_into(
     let wall_start = Instant::now();
     let mut last_progress = -1.0;
     let mut failure: Option<RecordError> = None;
-    let count = |topic: &str, summary: &mut RecordSummary| {
-        *summary.messages.entry(topic.to_owned()).or_default() += 1;
-    };
     let twin_result = twin::run(robot, protocol, &options.twin, options.seed, |event| {
         if stop.load(Ordering::Relaxed) {
             summary.interrupted = true;
@@ -225,96 +226,43 @@ fn record_into(
         }
         summary.recorded_s = t_s;
         let stamp = start + t_ns;
-        let outcome: Result<(), WriteError> = (|| {
-            match event {
-                TwinEvent::Joints {
-                    commanded,
-                    measured,
-                    counts,
-                    ..
-                } => {
-                    let header = Header {
-                        stamp: time(stamp),
-                        frame_id: String::new(),
-                    };
-                    let js = |position: Vec<f64>| JointState {
-                        header: header.clone(),
-                        name: names.clone(),
-                        position,
-                        velocity: Vec::new(),
-                        effort: Vec::new(),
-                    };
-                    writer.write(topics::JOINTS_COMMANDED, stamp, stamp, &js(commanded))?;
-                    count(topics::JOINTS_COMMANDED, &mut summary);
-                    writer.write(
-                        topics::ENCODERS,
-                        stamp,
-                        stamp,
-                        &EncoderCounts {
-                            header: header.clone(),
-                            name: names.clone(),
-                            counts,
-                        },
-                    )?;
-                    count(topics::ENCODERS, &mut summary);
-                    tap(&options.tap, || LiveSample::Joints {
-                        log_ns: stamp,
-                        stamp_ns: stamp,
-                        measured: measured.clone(),
-                    });
-                    writer.write(topics::JOINTS_MEASURED, stamp, stamp, &js(measured))?;
-                    count(topics::JOINTS_MEASURED, &mut summary);
-                }
-                TwinEvent::Tracker {
-                    latency_ns,
-                    frame_number,
-                    reference,
-                    tip,
-                    ..
-                } => {
-                    let received = stamp + latency_ns;
-                    let sensor = bench::from_twin;
-                    let frame = TrackerFrame {
-                        header: Header {
-                            stamp: time(stamp),
-                            frame_id: "tracker".to_owned(),
-                        },
-                        frame_number,
-                        sensors: vec![sensor("reference", 0x0A, &reference), sensor("tip", 0x0B, &tip)],
-                    };
-                    writer.write(topics::TRACKER_FRAMES, received, stamp, &frame)?;
-                    count(topics::TRACKER_FRAMES, &mut summary);
-                    summary.tracker_frames += 1;
-                    if let Some(reference_from_tip) = twin::reference_from_tip(&reference, &tip) {
-                        let msg = PoseStamped {
-                            header: Header {
-                                stamp: time(stamp),
-                                frame_id: "reference".to_owned(),
-                            },
-                            pose: pose_of(&reference_from_tip),
-                        };
-                        tap(&options.tap, || LiveSample::Tip {
-                            log_ns: received,
-                            stamp_ns: stamp,
-                            reference_from_tip,
-                        });
-                        writer.write(topics::TIP_IN_REFERENCE, received, stamp, &msg)?;
-                        count(topics::TIP_IN_REFERENCE, &mut summary);
-                    } else {
-                        summary.frames_without_tip += 1;
-                    }
-                }
-            }
-            Ok(())
-        })();
+        let outcome = match event {
+            TwinEvent::Joints {
+                commanded,
+                measured,
+                counts,
+                ..
+            } => out
+                .commanded(stamp, &names, &commanded)
+                .and_then(|()| out.measured(stamp, stamp, &names, counts, measured)),
+            TwinEvent::Tracker {
+                latency_ns,
+                frame_number,
+                reference,
+                tip,
+                ..
+            } => out.tracker_frame(
+                stamp + latency_ns,
+                stamp,
+                frame_number,
+                [
+                    output::from_twin("reference", 0x0A, &reference),
+                    output::from_twin("tip", 0x0B, &tip),
+                ],
+                twin::reference_from_tip(&reference, &tip),
+            ),
+        };
         match outcome {
             Ok(()) => true,
             Err(e) => {
-                failure = Some(e.into());
+                failure = Some(e);
                 false
             }
         }
     });
+    summary.messages = std::mem::take(&mut out.tally.messages);
+    summary.tracker_frames = out.tally.tracker_frames;
+    summary.frames_without_tip = out.tally.frames_without_tip;
     if let Some(e) = failure {
         return Err(e);
     }

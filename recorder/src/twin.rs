@@ -16,8 +16,13 @@ use rand_distr::StandardNormal;
 
 use crate::protocol::Protocol;
 
-/// Parameters of the twin. The defaults give errors of the paper's order.
-#[derive(Debug, Clone, PartialEq)]
+/// Parameters of the twin. The defaults reproduce the paper's Table I
+/// (docs/twin.md gives each one's cause, evidence and the rows it moves).
+///
+/// A TOML file of overrides (`record --twin-config`, `demo --twin-config`)
+/// names fields as here, in SI units; fields it leaves out keep their defaults.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TwinConfig {
     /// Simulation step rate, Hz.
     pub sim_rate_hz: u32,
@@ -33,17 +38,33 @@ pub struct TwinConfig {
     pub insertion_gain_error: f64,
     /// Backlash of the insertion drive, m.
     pub insertion_backlash_m: f64,
-    /// Tendon backlash of the bending joints (hysteresis), m of stroke.
-    pub bend_backlash_m: f64,
-    /// Relative error of the notch lever arm r_i + ȳ.
-    pub bend_lever_error: f64,
-    /// Fraction of bend lost to compliance under load.
-    pub bend_compliance: f64,
+    /// Tendon load pulls the tube back through the insertion drive's
+    /// compliance: m of insertion lost per rad of bend in the arm.
+    pub axial_pullback_m_per_rad: f64,
+    /// Tendon backlash of the proximal bends (every bend but the last), m of stroke.
+    pub proximal_backlash_m: f64,
+    /// Relative error of the proximal notch lever arm r_i + ȳ.
+    pub proximal_lever_error: f64,
+    /// Fraction of proximal bend lost to compliance under load.
+    pub proximal_compliance: f64,
+    /// Tendon backlash of the distal bend (the arm's last), m of stroke.
+    pub distal_backlash_m: f64,
+    /// Relative error of the distal notch lever arm r_i + ȳ.
+    pub distal_lever_error: f64,
+    /// Fraction of distal bend lost to compliance under load.
+    pub distal_compliance: f64,
+    /// Tendon coupling: the tendons of the bends beyond a bend run through it,
+    /// and their tension straightens it by this many rad per rad of those bends.
+    pub coupling_rad_per_rad: f64,
+    /// Friction of that coupling: the straightening only moves once the
+    /// tension has changed by this much (rad of the coupled loss), so it
+    /// depends on direction (a play operator on the loss).
+    pub coupling_friction_rad: f64,
+    /// The distal tendon runs off the tube's axis: its tension twists the tube
+    /// about its axis inside the rotation's slack, rad of twist per rad of distal bend.
+    pub distal_twist_rad_per_rad: f64,
     /// True rotation tendon slack, m (the nominal model says 0.9 mm).
     pub rotation_slack_m: f64,
-    /// Tendon coupling: a bend loses this many radians per radian of the bends
-    /// beyond it, whose tendons run through it.
-    pub bend_coupling: f64,
     /// Extra rotation dead band per radian of bend in the arm, m of stroke: the
     /// bent tube's friction winds the rotation tendon up before the tip turns.
     pub rotation_windup_m_per_rad: f64,
@@ -61,7 +82,12 @@ pub struct TwinConfig {
     pub tip_length_offset_m: f64,
     /// Where the tip sensor's coil sits in the tip frame, m: glued beside the
     /// tube, a little behind the tip. The nominal model does not know it.
+    #[serde(deserialize_with = "vector3", serialize_with = "vector3_out")]
     pub tip_sensor_offset_m: Vector3<f64>,
+    /// How the tip sensor's frame is turned in the tip frame (a rotation
+    /// vector, rad): a coil glued by hand is rolled and tilted a little.
+    #[serde(deserialize_with = "vector3", serialize_with = "vector3_out")]
+    pub tip_sensor_rotation_rad: Vector3<f64>,
     /// Tracker white jitter per axis (1σ), m.
     pub jitter_m: f64,
     /// Tracker orientation jitter per axis (1σ), rad.
@@ -74,10 +100,180 @@ pub struct TwinConfig {
     pub missing_fraction: f64,
     /// Transport latency from device to recorder, s.
     pub latency_s: f64,
-    /// Tracker (field generator) frame ← robot base frame.
+    /// Tracker (field generator) frame ← robot base frame (not in config files).
+    #[serde(skip)]
     pub tracker_from_base: Isometry3<f64>,
-    /// Robot base frame ← reference sensor.
+    /// Robot base frame ← reference sensor (not in config files).
+    #[serde(skip)]
     pub base_from_reference: Isometry3<f64>,
+}
+
+fn vector3_out<S: serde::Serializer>(v: &Vector3<f64>, s: S) -> Result<S::Ok, S::Error> {
+    serde::Serialize::serialize(&[v.x, v.y, v.z], s)
+}
+
+fn vector3<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vector3<f64>, D::Error> {
+    let [x, y, z] = <[f64; 3] as serde::Deserialize>::deserialize(d)?;
+    Ok(Vector3::new(x, y, z))
+}
+
+/// A twin configuration file that cannot be used, with where and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{source_name}{at}: {message}")]
+pub struct TwinConfigError {
+    pub source_name: String,
+    /// `:line:column`, when the problem has a place.
+    pub at: String,
+    pub message: String,
+}
+
+impl TwinConfig {
+    /// The twin with nothing to hide: every plant deviation and all tracker
+    /// noise off, the rotation slack as the nominal model says (0.9 mm). Its
+    /// tracked tip is the model's up to controller lag and encoder quantization.
+    pub fn ideal() -> TwinConfig {
+        TwinConfig {
+            insertion_gain_error: 0.0,
+            insertion_backlash_m: 0.0,
+            axial_pullback_m_per_rad: 0.0,
+            proximal_backlash_m: 0.0,
+            proximal_lever_error: 0.0,
+            proximal_compliance: 0.0,
+            distal_backlash_m: 0.0,
+            distal_lever_error: 0.0,
+            distal_compliance: 0.0,
+            coupling_rad_per_rad: 0.0,
+            coupling_friction_rad: 0.0,
+            distal_twist_rad_per_rad: 0.0,
+            rotation_slack_m: 0.9e-3,
+            rotation_windup_m_per_rad: 0.0,
+            sleeve_radius_error: 0.0,
+            l_s_offset_m: 0.0,
+            w0_offset_m: 0.0,
+            phi0_offset_rad: 0.0,
+            bend_length_scale: 1.0,
+            tip_length_offset_m: 0.0,
+            tip_sensor_offset_m: Vector3::zeros(),
+            tip_sensor_rotation_rad: Vector3::zeros(),
+            jitter_m: 0.0,
+            orientation_jitter_rad: 0.0,
+            distortion_m: 0.0,
+            orientation_distortion_rad: 0.0,
+            ..TwinConfig::default()
+        }
+    }
+
+    /// The defaults overridden by a TOML text (fields in SI, as in this struct).
+    /// Refuses unknown keys, values that are not finite, and values out of
+    /// their physical range, naming the key and its line.
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<TwinConfig, TwinConfigError> {
+        let err = |at: String, message: String| TwinConfigError {
+            source_name: source_name.to_owned(),
+            at,
+            message,
+        };
+        let config: TwinConfig = toml::from_str(text).map_err(|e| {
+            let at = e.span().map_or(String::new(), |sp| {
+                let before = &text[..sp.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let column = sp.start - before.rfind('\n').map_or(0, |p| p + 1) + 1;
+                format!(":{line}:{column}")
+            });
+            err(at, e.message().to_owned())
+        })?;
+        let line_of = |key: &str| {
+            text.lines()
+                .position(|l| l.trim_start().starts_with(key))
+                .map_or(String::new(), |i| format!(":{}:1", i + 1))
+        };
+        config
+            .check()
+            .map_err(|(key, why)| err(line_of(&key), format!("{key}: {why}")))?;
+        Ok(config)
+    }
+
+    /// Reads [`TwinConfig::from_toml_str`] from a file.
+    pub fn from_file(path: &std::path::Path) -> Result<TwinConfig, TwinConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TwinConfigError {
+            source_name: path.display().to_string(),
+            at: String::new(),
+            message: format!("cannot read: {e}"),
+        })?;
+        TwinConfig::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The configuration as a TOML text that [`TwinConfig::from_toml_str`] reads back.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Every real-valued field by name (a vector field once per component).
+    pub fn scalars(&self) -> Vec<(String, f64)> {
+        let Ok(toml::Value::Table(t)) = toml::Value::try_from(self) else {
+            return Vec::new();
+        };
+        let mut out = Vec::new();
+        for (k, v) in t {
+            match v {
+                toml::Value::Float(x) => out.push((k, x)),
+                toml::Value::Array(a) => out.extend(a.iter().filter_map(|x| x.as_float()).map(|x| (k.clone(), x))),
+                _ => {}
+            }
+        }
+        out
+    }
+
+    /// The first field out of its range, with why.
+    fn check(&self) -> Result<(), (String, String)> {
+        let scalars = self.scalars();
+        for (key, v) in &scalars {
+            if !v.is_finite() {
+                return Err((key.clone(), format!("must be finite, got {v}")));
+            }
+        }
+        for (key, v) in [
+            ("sim_rate_hz", self.sim_rate_hz),
+            ("joint_rate_hz", self.joint_rate_hz),
+            ("tracker_rate_hz", self.tracker_rate_hz),
+        ] {
+            if v == 0 || v > self.sim_rate_hz {
+                return Err((key.into(), format!("must be in 1..=sim_rate_hz ({}), got {v}", self.sim_rate_hz)));
+            }
+        }
+        if self.missing_fraction < 0.0 || self.missing_fraction > 1.0 {
+            return Err((
+                "missing_fraction".into(),
+                format!("must be in [0, 1], got {}", self.missing_fraction),
+            ));
+        }
+        for (key, &v) in scalars.iter().map(|(k, v)| (k.as_str(), v)) {
+            let nonnegative = key.ends_with("backlash_m")
+                || key.ends_with("slack_m")
+                || key.contains("jitter")
+                || key.contains("distortion")
+                || key.starts_with("latency")
+                || key.contains("speed")
+                || key.contains("gain_per_s")
+                || key.contains("hysteresis")
+                || key.contains("windup");
+            if nonnegative && v < 0.0 {
+                return Err((key.into(), format!("must be ≥ 0, got {v}")));
+            }
+        }
+        if self.motor_free_speed_rpm <= 0.0 || self.controller_gain_per_s <= 0.0 {
+            return Err((
+                "motor_free_speed_rpm".into(),
+                "and controller_gain_per_s must be > 0".to_owned(),
+            ));
+        }
+        if self.bend_length_scale <= 0.0 {
+            return Err((
+                "bend_length_scale".into(),
+                format!("must be > 0, got {}", self.bend_length_scale),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for TwinConfig {
@@ -90,12 +286,18 @@ impl Default for TwinConfig {
             controller_gain_per_s: 25.0,
             insertion_gain_error: 0.05,
             insertion_backlash_m: 0.1e-3,
-            bend_backlash_m: 0.08e-3,
-            bend_lever_error: 0.06,
-            bend_compliance: 0.10,
+            axial_pullback_m_per_rad: 0.0,
+            proximal_backlash_m: 0.08e-3,
+            proximal_lever_error: 0.06,
+            proximal_compliance: 0.10,
+            distal_backlash_m: 0.08e-3,
+            distal_lever_error: 0.06,
+            distal_compliance: 0.10,
+            coupling_rad_per_rad: 0.04,
+            coupling_friction_rad: 0.0,
+            distal_twist_rad_per_rad: 0.0,
             rotation_slack_m: 1.5e-3,
             rotation_windup_m_per_rad: 1.5e-3,
-            bend_coupling: 0.04,
             sleeve_radius_error: 0.02,
             l_s_offset_m: 0.6e-3,
             w0_offset_m: 0.1e-3,
@@ -103,6 +305,7 @@ impl Default for TwinConfig {
             bend_length_scale: 1.05,
             tip_length_offset_m: 0.3e-3,
             tip_sensor_offset_m: Vector3::new(1.3e-3, 0.4e-3, -1.5e-3),
+            tip_sensor_rotation_rad: Vector3::zeros(),
             jitter_m: 0.02e-3,
             orientation_jitter_rad: 0.05f64.to_radians(),
             distortion_m: 0.5e-3,
@@ -234,7 +437,10 @@ pub struct Plant {
     actual: Robot,
     motors: Vec<Motor>,
     arm_index: usize,
+    /// The tracked arm's bend joints, base first.
     bend_joints: Vec<usize>,
+    /// The friction of each of those bends' coupling (rad of coupled loss).
+    coupling: Vec<Play>,
     /// Total |bend| per arm at the last step, which widens the rotation's dead band.
     bend_load: Vec<f64>,
     bend_now: Vec<f64>,
@@ -271,10 +477,12 @@ impl Plant {
         let actual = actual_robot(robot, config);
         let mut motors: Vec<Motor> = Vec::new();
         for arm in &robot.arms {
+            let last_bend = arm.joints.iter().rposition(|j| j.kind == JointKind::Bend);
             for (k, joint) in arm.joints.iter().enumerate() {
                 let speed_rad_s =
                     config.motor_free_speed_rpm / joint.actuation.gear_ratio * std::f64::consts::TAU / 60.0;
-                let actual_chain = actual_chain(&joint.actuation, joint.kind, config);
+                let distal = last_bend == Some(k);
+                let actual_chain = actual_chain(&joint.actuation, joint.kind, distal, config);
                 motors.push(Motor {
                     arm: arm.index,
                     joint: k,
@@ -285,10 +493,10 @@ impl Plant {
                     angle_rad: 0.0,
                     target_rad: 0.0,
                     max_speed_rad_s: speed_rad_s,
-                    compliance: if joint.kind == JointKind::Bend {
-                        config.bend_compliance
-                    } else {
-                        0.0
+                    compliance: match (joint.kind, distal) {
+                        (JointKind::Bend, true) => config.distal_compliance,
+                        (JointKind::Bend, false) => config.proximal_compliance,
+                        _ => 0.0,
                     },
                 });
             }
@@ -306,6 +514,7 @@ impl Plant {
                     .collect()
             })
             .unwrap_or_default();
+        let coupling = vec![Play::new(config.coupling_friction_rad); bend_joints.len()];
         let first_frame: u32 = rng.random_range(1_000..100_000);
         Plant {
             config: config.clone(),
@@ -315,6 +524,7 @@ impl Plant {
             motors,
             arm_index,
             bend_joints,
+            coupling,
             bend_load: vec![0.0; robot.arms.len()],
             bend_now: vec![0.0; robot.arms.len()],
             q_true: [0.0; 8],
@@ -360,14 +570,35 @@ impl Plant {
                 self.bend_now[m.arm - 1] += q.abs();
             }
         }
-        // Bends nearer the base lose bend to the tension of the tendons beyond them.
-        for (k, &j) in self.bend_joints.iter().enumerate() {
-            let beyond: f64 = self.bend_joints[k + 1..].iter().map(|&o| q_true[o]).sum();
-            q_true[j] -= self.config.bend_coupling * beyond;
-        }
+        self.couple(&mut q_true);
         self.q_true = q_true;
         std::mem::swap(&mut self.bend_load, &mut self.bend_now);
         self.bend_now.iter_mut().for_each(|b| *b = 0.0);
+    }
+
+    /// What the joints do to each other on the tracked arm (`q` holds each
+    /// joint's own value and becomes the true joints):
+    /// - the tendons of the bends beyond a bend run through it, and their
+    ///   tension straightens it, through friction (a play operator on the loss);
+    /// - the off-axis distal tendon twists the tube about its axis;
+    /// - the tendons' load pulls the tube back through the insertion drive.
+    fn couple(&mut self, q: &mut [f64; 8]) {
+        let c = &self.config;
+        let bends = &self.bend_joints;
+        let total_bend: f64 = bends.iter().map(|&j| q[j].abs()).sum();
+        for (k, &j) in bends.iter().enumerate() {
+            let beyond: f64 = bends[k + 1..].iter().map(|&o| q[o]).sum();
+            let loss = self.coupling[k].update(c.coupling_rad_per_rad * beyond);
+            q[j] -= loss;
+        }
+        let joints = &self.actual.arms[self.arm_index - 1].joints;
+        let find = |kind: JointKind| joints.iter().take(8).position(|j| j.kind == kind);
+        if let (Some(r), Some(&d)) = (find(JointKind::Rotation), bends.last()) {
+            q[r] += c.distal_twist_rad_per_rad * q[d];
+        }
+        if let Some(i) = find(JointKind::Insertion) {
+            q[i] -= c.axial_pullback_m_per_rad * total_bend;
+        }
     }
 
     /// The encoder counts of every motor.
@@ -401,7 +632,7 @@ impl Plant {
         let base_from_tip = arm.kinematics().tip_pose(&self.q_true[..n]);
         let tip_from_sensor = Isometry3::from_parts(
             Translation3::from(config.tip_sensor_offset_m),
-            UnitQuaternion::identity(),
+            UnitQuaternion::from_scaled_axis(config.tip_sensor_rotation_rad),
         );
         let tracker_from_tip_true = config.tracker_from_base * base_from_tip * tip_from_sensor;
         let (rng, field) = (&mut self.rng, &self.field);
@@ -483,7 +714,7 @@ fn actual_robot(nominal: &Robot, c: &TwinConfig) -> Robot {
     r
 }
 
-fn actual_chain(nominal: &ActuationChain, kind: JointKind, c: &TwinConfig) -> ActuationChain {
+fn actual_chain(nominal: &ActuationChain, kind: JointKind, distal: bool, c: &TwinConfig) -> ActuationChain {
     let mut a = *nominal;
     match (&mut a.transmission, kind) {
         (Transmission::LeadScrew { pitch_m }, _) => {
@@ -491,8 +722,13 @@ fn actual_chain(nominal: &ActuationChain, kind: JointKind, c: &TwinConfig) -> Ac
             a.backlash_m = c.insertion_backlash_m;
         }
         (Transmission::TendonNotch { lever_m, .. }, _) => {
-            *lever_m *= 1.0 + c.bend_lever_error;
-            a.backlash_m = c.bend_backlash_m;
+            let (lever_error, backlash) = if distal {
+                (c.distal_lever_error, c.distal_backlash_m)
+            } else {
+                (c.proximal_lever_error, c.proximal_backlash_m)
+            };
+            *lever_m *= 1.0 + lever_error;
+            a.backlash_m = backlash;
         }
         (Transmission::TendonSleeve { sleeve_radius_m, .. }, _) => {
             *sleeve_radius_m *= 1.0 + c.sleeve_radius_error;

@@ -10,9 +10,9 @@ use std::process::{Child, Command, Stdio};
 use crate::util::{assert_code, bin, cannula, free_port, stderr, stdout, tempdir};
 
 /// A running emulator, killed when dropped.
-struct Emulator {
+pub(crate) struct Emulator {
     child: Child,
-    aurora: Option<String>,
+    pub aurora: Option<String>,
     board: Option<String>,
 }
 
@@ -23,7 +23,7 @@ impl Drop for Emulator {
     }
 }
 
-fn emulate(dir: &Path, device: &str, extra: &[&str]) -> Emulator {
+pub(crate) fn emulate(dir: &Path, device: &str, extra: &[&str]) -> Emulator {
     let link = dir.join("aurora");
     let mut child = Command::new(bin())
         .args(["emulate", device, "--board", "tcp:127.0.0.1:0", "--aurora-link"])
@@ -308,4 +308,51 @@ fn csv_commands_drive_the_twin() {
     assert_code(&o, 1);
     assert!(stderr(&o).contains("bad.csv:3:2"), "{}", stderr(&o));
     assert!(!dir.path().join("b.mcap").exists());
+}
+
+/// While `record` waits for its devices it says what it waits for and what
+/// each device last said; Ctrl-C then says nothing was recorded, exits 1, and
+/// leaves no log behind.
+#[test]
+fn the_wait_for_devices_says_what_it_waits_for_and_ctrl_c_leaves_nothing() {
+    let dir = tempdir();
+    let log = dir.path().join("never.mcap");
+    let mut child = Command::new(bin())
+        .args([
+            "record",
+            "--protocol",
+            "fk-distal",
+            "--tracker",
+            "aurora:/dev/ttyNOPE7",
+            "--out",
+        ])
+        .arg(&log)
+        .current_dir(dir.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("record starts");
+    let mut err = BufReader::new(child.stderr.take().expect("stderr"));
+    let mut first = String::new();
+    // The first report comes after 3 s.
+    loop {
+        first.clear();
+        assert!(err.read_line(&mut first).expect("stderr line") > 0, "record ended early");
+        if first.starts_with("waiting") {
+            break;
+        }
+    }
+    assert!(
+        first.contains("the Aurora at /dev/ttyNOPE7 to start tracking") && first.contains("cannot open"),
+        "{first}"
+    );
+    let _ = Command::new("kill")
+        .args(["-s", "INT", &child.id().to_string()])
+        .status();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut err, &mut rest).expect("stderr");
+    let status = child.wait().expect("record ends");
+    assert_eq!(status.code(), Some(1), "{rest}");
+    assert!(rest.contains("nothing was recorded") && rest.contains("stopped after"), "{rest}");
+    assert!(!log.exists(), "a log was left behind");
 }

@@ -10,6 +10,7 @@ mod hostile_table;
 mod interop;
 mod live;
 mod model;
+mod ndi;
 mod record;
 mod recover;
 mod stream;

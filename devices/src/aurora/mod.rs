@@ -513,9 +513,10 @@ impl Aurora {
         let enabled: Vec<u8> = self.phsr(0x04)?.iter().map(|h| h.handle).collect();
         self.tools.clear();
         for &h in &enabled {
-            let cmd = format!("PHINF:{h:02X}0021");
+            let options = protocol::phinf_option::DRIVER;
+            let cmd = format!("PHINF:{h:02X}{options:04X}");
             let body = self.text(&cmd)?;
-            let info = protocol::parse_phinf(&body).map_err(|e| self.reply_error(&cmd, e))?;
+            let info = protocol::parse_phinf(&body, options).map_err(|e| self.reply_error(&cmd, e))?;
             self.tools.push((h, info));
         }
         let find = |sel: &ToolSelector| {

@@ -1,0 +1,269 @@
+//! What both recording loops write, and how they count it: the log writer
+//! with a tally of messages per topic, events (warnings, refused commands,
+//! gaps), joint samples and tracker frames, and the sensor messages of the
+//! twin and of a real Aurora. The twin loop (`lib.rs`) and the bench loop
+//! (`bench/`) both write through [`Out`], so their logs have one shape.
+
+use std::collections::BTreeMap;
+
+use cannula_schema::{
+    EncoderCounts, Event, Header, JointState, LogWriter, PoseStamped, SensorPose, TrackerFrame, event_kind, topics,
+};
+use nalgebra::Isometry3;
+
+use crate::twin::SensorReading;
+use crate::{LiveSample, RecordError, pose_of, tap, time};
+
+/// Device warnings logged per source; more are only counted.
+pub const MAX_WARNINGS: usize = 20;
+
+/// A stretch of time a device gave nothing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    pub source: &'static str,
+    pub start_s: f64,
+    /// `None` when the recording ended inside the gap.
+    pub end_s: Option<f64>,
+    pub reason: String,
+}
+
+/// What a recording wrote, counted as it was written.
+#[derive(Debug, Clone, Default)]
+pub struct Tally {
+    /// Messages per topic.
+    pub messages: BTreeMap<String, u64>,
+    pub tracker_frames: u64,
+    /// Tracker frames without a valid tip-in-reference pose.
+    pub frames_without_tip: u64,
+    pub gaps: Vec<Gap>,
+    /// Device warnings, `source: text`, the first [`MAX_WARNINGS`] per source.
+    pub warnings: Vec<String>,
+}
+
+/// The log writer of one recording, with its tally.
+pub(crate) struct Out<'a> {
+    pub writer: &'a mut LogWriter,
+    pub tally: Tally,
+    /// The log's start, ns since the Unix epoch.
+    pub start: i64,
+    /// Samples for a live view.
+    pub tap: &'a Option<std::sync::mpsc::SyncSender<LiveSample>>,
+}
+
+fn header(stamp: i64, frame_id: &str) -> Header {
+    Header {
+        stamp: time(stamp),
+        frame_id: frame_id.to_owned(),
+    }
+}
+
+impl<'a> Out<'a> {
+    pub fn new(
+        writer: &'a mut LogWriter,
+        start: i64,
+        tap: &'a Option<std::sync::mpsc::SyncSender<LiveSample>>,
+    ) -> Out<'a> {
+        Out {
+            writer,
+            tally: Tally::default(),
+            start,
+            tap,
+        }
+    }
+
+    /// Writes one message and counts it.
+    pub fn write<M: cannula_schema::RosMessage + serde::Serialize>(
+        &mut self,
+        topic: &str,
+        log_ns: i64,
+        stamp: i64,
+        m: &M,
+    ) -> Result<(), RecordError> {
+        self.writer.write(topic, log_ns, stamp, m)?;
+        *self.tally.messages.entry(topic.to_owned()).or_default() += 1;
+        Ok(())
+    }
+
+    /// The commanded joints at `stamp`.
+    pub fn commanded(&mut self, stamp: i64, names: &[String], position: &[f64]) -> Result<(), RecordError> {
+        let js = JointState {
+            header: header(stamp, ""),
+            name: names.to_vec(),
+            position: position.to_vec(),
+            velocity: Vec::new(),
+            effort: Vec::new(),
+        };
+        self.write(topics::JOINTS_COMMANDED, stamp, stamp, &js)
+    }
+
+    /// One encoder sample: the counts and the joints measured from them.
+    pub fn measured(
+        &mut self,
+        log_ns: i64,
+        stamp: i64,
+        names: &[String],
+        counts: Vec<i64>,
+        measured: Vec<f64>,
+    ) -> Result<(), RecordError> {
+        tap(self.tap, || LiveSample::Joints {
+            log_ns,
+            stamp_ns: stamp,
+            measured: measured.clone(),
+        });
+        let h = header(stamp, "");
+        self.write(
+            topics::ENCODERS,
+            log_ns,
+            stamp,
+            &EncoderCounts {
+                header: h.clone(),
+                name: names.to_vec(),
+                counts,
+            },
+        )?;
+        self.write(
+            topics::JOINTS_MEASURED,
+            log_ns,
+            stamp,
+            &JointState {
+                header: h,
+                name: names.to_vec(),
+                position: measured,
+                velocity: Vec::new(),
+                effort: Vec::new(),
+            },
+        )
+    }
+
+    /// One tracker frame (received at `log_ns`, measured at `stamp`) and the
+    /// tip in the reference when both sensors were valid.
+    pub fn tracker_frame(
+        &mut self,
+        log_ns: i64,
+        stamp: i64,
+        frame_number: u32,
+        sensors: [SensorPose; 2],
+        reference_from_tip: Option<Isometry3<f64>>,
+    ) -> Result<(), RecordError> {
+        let frame = TrackerFrame {
+            header: header(stamp, "tracker"),
+            frame_number,
+            sensors: sensors.to_vec(),
+        };
+        self.write(topics::TRACKER_FRAMES, log_ns, stamp, &frame)?;
+        self.tally.tracker_frames += 1;
+        match reference_from_tip {
+            Some(reference_from_tip) => {
+                tap(self.tap, || LiveSample::Tip {
+                    log_ns,
+                    stamp_ns: stamp,
+                    reference_from_tip,
+                });
+                let msg = PoseStamped {
+                    header: header(stamp, "reference"),
+                    pose: pose_of(&reference_from_tip),
+                };
+                self.write(topics::TIP_IN_REFERENCE, log_ns, stamp, &msg)
+            }
+            None => {
+                self.tally.frames_without_tip += 1;
+                Ok(())
+            }
+        }
+    }
+
+    /// An event on `/cannula/events`.
+    pub fn event(&mut self, at_ns: i64, source: &str, kind: &str, text: &str) -> Result<(), RecordError> {
+        let e = Event {
+            header: header(at_ns, ""),
+            source: source.to_owned(),
+            kind: kind.to_owned(),
+            text: text.to_owned(),
+        };
+        self.write(topics::EVENTS, at_ns, at_ns, &e)
+    }
+
+    /// A device warning on the events topic; after [`MAX_WARNINGS`] per source only counted.
+    pub fn warning(&mut self, at_ns: i64, source: &str, text: &str) -> Result<(), RecordError> {
+        let n = self.tally.warnings.iter().filter(|w| w.starts_with(source)).count();
+        if n < MAX_WARNINGS {
+            self.tally.warnings.push(format!("{source}: {text}"));
+            let text = if n + 1 == MAX_WARNINGS {
+                format!("{text} (further warnings from {source} are counted, not logged)")
+            } else {
+                text.to_owned()
+            };
+            self.event(at_ns, source, event_kind::WARNING, &text)?;
+        }
+        Ok(())
+    }
+
+    /// A device went away at `at_ns`.
+    pub fn gap_start(&mut self, at_ns: i64, source: &'static str, reason: String) -> Result<(), RecordError> {
+        let start_s = (at_ns - self.start) as f64 * 1e-9;
+        self.event(at_ns, source, event_kind::GAP_START, &reason)?;
+        eprintln!("warning: {source} lost at {start_s:.2} s: {reason}; recording goes on");
+        self.tally.gaps.push(Gap {
+            source,
+            start_s,
+            end_s: None,
+            reason,
+        });
+        Ok(())
+    }
+
+    /// A device that went away is back at `at_ns`.
+    pub fn gap_end(&mut self, at_ns: i64, source: &'static str) -> Result<(), RecordError> {
+        let end_s = (at_ns - self.start) as f64 * 1e-9;
+        self.event(at_ns, source, event_kind::GAP_END, "back")?;
+        eprintln!("{source} back at {end_s:.2} s");
+        if let Some(g) = self
+            .tally
+            .gaps
+            .iter_mut()
+            .rev()
+            .find(|g| g.source == source && g.end_s.is_none())
+        {
+            g.end_s = Some(end_s);
+        }
+        Ok(())
+    }
+}
+
+fn sensor_pose(name: &str, handle: u8, status: u8, pose: &Isometry3<f64>, rms: f64, port: u32) -> SensorPose {
+    SensorPose {
+        name: name.to_owned(),
+        port_handle: handle,
+        status,
+        pose: pose_of(pose),
+        rms_error_m: rms,
+        port_status: port,
+    }
+}
+
+/// A sensor of a real Aurora's frame as the log keeps it.
+pub(crate) fn from_device(name: &str, s: &cannula_devices::aurora::Sensor) -> SensorPose {
+    use cannula_devices::aurora::SensorState;
+    match s.state {
+        SensorState::Ok {
+            tracker_from_sensor,
+            rms_error_m,
+        } => sensor_pose(name, s.handle, 1, &tracker_from_sensor, rms_error_m, s.port_status),
+        SensorState::OutOfVolume => sensor_pose(name, s.handle, 3, &Isometry3::identity(), 0.0, s.port_status),
+        SensorState::Missing | SensorState::Disabled => {
+            sensor_pose(name, s.handle, 2, &Isometry3::identity(), 0.0, s.port_status)
+        }
+    }
+}
+
+/// A sensor of the twin's tracker as the log keeps it.
+pub(crate) fn from_twin(name: &str, handle: u8, r: &SensorReading) -> SensorPose {
+    sensor_pose(
+        name,
+        handle,
+        r.status,
+        &r.tracker_from_sensor,
+        r.rms_error_m,
+        r.port_status,
+    )
+}
