@@ -1,5 +1,6 @@
 //! `cannula demo`: the paper's experiments on the twin, replayed to `.rrd`,
-//! with tables laid out like the paper's Table I.
+//! with tables laid out like the paper's Table I and the paper's values beside
+//! the twin's.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -20,12 +21,70 @@ pub struct Args {
     /// Seed of the twin.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// A TOML file of twin parameters (SI, names as in docs/twin.md); the rest keep their defaults.
+    #[arg(long, value_name = "FILE")]
+    twin_config: Option<PathBuf>,
+    /// Print the table as one JSON object on stdout instead.
+    #[arg(long)]
+    json: bool,
+    /// Print the twin's parameters as TOML (the defaults, with --twin-config applied) and stop.
+    #[arg(long)]
+    show_twin_config: bool,
 }
 
 /// 2026-01-01T00:00:00Z: a fixed start so that the demo's files are reproducible.
 const DEMO_START_NS: i64 = 1_767_225_600_000_000_000;
 
-fn record(robot: &Robot, name: &str, dir: &Path, seed: u64) -> anyhow::Result<PathBuf> {
+/// One row of the paper's Table I (and Section IV's joint static models): where
+/// the twin's value comes from, and the paper's.
+#[derive(Debug, Clone, Copy)]
+pub struct PaperRow {
+    pub label: &'static str,
+    /// `tip` (Euclidean or per axis, mm) or `joint` (deg or mm).
+    pub kind: &'static str,
+    /// The protocol whose log gives the row.
+    pub protocol: &'static str,
+    /// `norm`, `x`, `y`, `z` for tips; the joint's name for joints.
+    pub axis: &'static str,
+    pub paper_rmse: f64,
+    pub paper_mae: f64,
+}
+
+const fn row(
+    label: &'static str,
+    kind: &'static str,
+    protocol: &'static str,
+    axis: &'static str,
+    paper_rmse: f64,
+    paper_mae: f64,
+) -> PaperRow {
+    PaperRow {
+        label,
+        kind,
+        protocol,
+        axis,
+        paper_rmse,
+        paper_mae,
+    }
+}
+
+/// The paper's rows: Table I (tip, mm; commanded joints) and the joint static
+/// models of Section IV (measured joints; deg, insertion in mm).
+pub const PAPER_ROWS: [PaperRow; 11] = [
+    row("Proximal", "tip", "fk-proximal", "norm", 1.43, 0.99),
+    row("Distal", "tip", "fk-distal", "norm", 1.09, 0.99),
+    row("Rotational", "tip", "fk-rotation", "norm", 0.22, 0.21),
+    row("Prismatic", "tip", "fk-insertion", "norm", 0.92, 0.82),
+    row("Combined X", "tip", "combined", "x", 1.15, 0.84),
+    row("Combined Y", "tip", "combined", "y", 3.15, 2.19),
+    row("Combined Z", "tip", "combined", "z", 1.29, 1.05),
+    row("Proximal", "joint", "proximal-sweep", "proximal", 1.10, 0.92),
+    row("Distal", "joint", "distal-sweep", "distal", 4.38, 3.66),
+    row("Rotational", "joint", "rotation-sweep", "rotation", 13.56, 10.27),
+    row("Prismatic", "joint", "insertion-sweep", "insertion", 0.92, 0.82),
+];
+
+fn record(robot: &Robot, name: &str, dir: &Path, seed: u64, twin: &TwinConfig) -> anyhow::Result<PathBuf> {
     let out = dir.join(format!("{name}.mcap"));
     let options = RecordOptions {
         protocol: protocol::resolve(name)?,
@@ -35,7 +94,7 @@ fn record(robot: &Robot, name: &str, dir: &Path, seed: u64) -> anyhow::Result<Pa
         realtime: false,
         out: out.clone(),
         overwrite: true,
-        twin: TwinConfig::default(),
+        twin: twin.clone(),
         tap: None,
     };
     cannula_recorder::record(robot, &options, &AtomicBool::new(false), |_, _| {})
@@ -48,84 +107,105 @@ fn find<'a>(rows: &'a [ErrorRow], kind: &str, axis: &str) -> Option<&'a ErrorRow
         .find(|r| r.segment == "all" && r.kind == kind && r.axis == axis)
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+/// Records every protocol the paper's rows need, replays each to `.rrd`, and
+/// returns each row's twin values (None where a log gave no such row).
+fn measure(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Option<ErrorRow>>, Vec<String>)> {
     let robot = Robot::three_arm_tool();
-    let commanded = ReadOptions {
-        joints: JointSource::Commanded,
-        ..Default::default()
-    };
-    let measured = ReadOptions {
-        joints: JointSource::Measured,
-        ..Default::default()
-    };
-    let mut table1: Vec<(String, Option<ErrorRow>)> = Vec::new();
     let mut notes = Vec::new();
-    for (label, name) in [
-        ("Proximal", "fk-proximal"),
-        ("Distal", "fk-distal"),
-        ("Rotational", "fk-rotation"),
-        ("Prismatic", "fk-insertion"),
-    ] {
-        let log = record(&robot, name, &args.out, args.seed)?;
-        let (rows, n) = replay(&log, &log.with_extension("rrd"), &commanded, Align::Home)?;
+    let mut out: Vec<Option<ErrorRow>> = vec![None; PAPER_ROWS.len()];
+    let mut protocols: Vec<&str> = PAPER_ROWS.iter().map(|r| r.protocol).collect();
+    protocols.dedup();
+    for name in protocols {
+        let joints = if PAPER_ROWS.iter().any(|r| r.protocol == name && r.kind == "joint") {
+            JointSource::Measured
+        } else {
+            JointSource::Commanded
+        };
+        let options = ReadOptions {
+            joints,
+            ..Default::default()
+        };
+        let log = record(&robot, name, &args.out, args.seed, twin)?;
+        let (rows, n) = replay(&log, &log.with_extension("rrd"), &options, Align::Home)?;
         notes.extend(n);
-        table1.push((label.to_owned(), find(&rows, "tip", "norm").cloned()));
+        for (i, r) in PAPER_ROWS.iter().enumerate() {
+            if r.protocol == name {
+                out[i] = find(&rows, r.kind, r.axis).cloned();
+            }
+        }
     }
-    let log = record(&robot, "combined", &args.out, args.seed)?;
-    let (rows, n) = replay(&log, &log.with_extension("rrd"), &commanded, Align::Home)?;
-    notes.extend(n);
-    for axis in ["x", "y", "z"] {
-        table1.push((
-            format!("Combined {}", axis.to_uppercase()),
-            find(&rows, "tip", axis).cloned(),
-        ));
+    Ok((out, notes))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let twin = match &args.twin_config {
+        Some(p) => TwinConfig::from_file(p)?,
+        None => TwinConfig::default(),
+    };
+    if args.show_twin_config {
+        print!("{}", twin.to_toml());
+        return Ok(());
     }
-    let mut joint_table: Vec<(String, String, Option<ErrorRow>)> = Vec::new();
-    for (label, name, joint) in [
-        ("Proximal", "proximal-sweep", "proximal"),
-        ("Distal", "distal-sweep", "distal"),
-        ("Rotational", "rotation-sweep", "rotation"),
-        ("Prismatic", "insertion-sweep", "insertion"),
-    ] {
-        let log = record(&robot, name, &args.out, args.seed)?;
-        let (rows, n) = replay(&log, &log.with_extension("rrd"), &measured, Align::Home)?;
-        notes.extend(n);
-        let row = find(&rows, "joint", joint).cloned();
-        let unit = row
-            .as_ref()
-            .map_or("", |r| if r.unit == "mm" { "mm" } else { "deg" })
-            .to_owned();
-        joint_table.push((label.to_owned(), unit, row));
-    }
-    let cell = |r: &Option<ErrorRow>, f: fn(&ErrorRow) -> f64| r.as_ref().map_or("–".to_owned(), |r| fixed(f(r), 2));
-    println!("Kinematic model (tip, mm)          Joint static models");
-    println!("align home, commanded joints       align home, measured joints");
-    println!();
-    println!(
-        "{:<12} {:>6} {:>6}           {:<11} {:>6} {:>6}  unit",
-        "Experiment", "RMSE", "MAE", "Joint", "RMSE", "MAE"
-    );
-    for (i, (label, row)) in table1.iter().enumerate() {
-        let right = joint_table
-            .get(i)
-            .map(|(l, unit, r)| format!("{:<11} {:>6} {:>6}  {unit}", l, cell(r, |r| r.rmse), cell(r, |r| r.mae)))
-            .unwrap_or_default();
-        let line = format!(
-            "{:<12} {:>6} {:>6}           {right}",
-            label,
-            cell(row, |r| r.rmse),
-            cell(row, |r| r.mae)
-        );
-        println!("{}", line.trim_end());
-    }
-    println!();
-    println!("Single-joint rows are the Euclidean tip error of the FK step runs; Combined rows per axis.");
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let (rows, notes) = measure(&args, &twin)?;
     for n in &notes {
         eprintln!("note: {n}");
     }
+    if args.json {
+        let json: Vec<serde_json::Value> = PAPER_ROWS
+            .iter()
+            .zip(&rows)
+            .map(|(p, r)| {
+                serde_json::json!({
+                    "row": p.label,
+                    "kind": p.kind,
+                    "protocol": p.protocol,
+                    "axis": p.axis,
+                    "unit": r.as_ref().map(|r| r.unit.clone()),
+                    "paper_rmse": p.paper_rmse,
+                    "paper_mae": p.paper_mae,
+                    "rmse": r.as_ref().map(|r| r.rmse),
+                    "mae": r.as_ref().map(|r| r.mae),
+                })
+            })
+            .collect();
+        println!("{}", serde_json::json!({ "seed": args.seed, "rows": json }));
+        return Ok(());
+    }
+    print_tables(&rows);
     println!("Logs and recordings are in {}/. Open one with:", args.out.display());
     println!("  rerun {}", args.out.join("combined.rrd").display());
     println!("Tables of any log: cannula errors {}", args.out.display());
     Ok(())
+}
+
+fn print_tables(rows: &[Option<ErrorRow>]) {
+    let cell = |r: &Option<ErrorRow>, f: fn(&ErrorRow) -> f64| r.as_ref().map_or("–".to_owned(), |r| fixed(f(r), 2));
+    let line = |p: &PaperRow, r: &Option<ErrorRow>, unit: &str| {
+        println!(
+            "{:<12} {:>6} {:>6}   {:>6} {:>6}  {unit}",
+            p.label,
+            fixed(p.paper_rmse, 2),
+            fixed(p.paper_mae, 2),
+            cell(r, |r| r.rmse),
+            cell(r, |r| r.mae),
+        );
+    };
+    println!("Kinematic model (tip error, mm): align home, commanded joints");
+    println!("{:<12} {:>13}   {:>13}", "", "paper", "twin");
+    println!("{:<12} {:>6} {:>6}   {:>6} {:>6}", "Experiment", "RMSE", "MAE", "RMSE", "MAE");
+    for (p, r) in PAPER_ROWS.iter().zip(rows).filter(|(p, _)| p.kind == "tip") {
+        line(p, r, "mm");
+    }
+    println!();
+    println!("Joint static models: align home, measured joints");
+    println!("{:<12} {:>13}   {:>13}", "", "paper", "twin");
+    println!("{:<12} {:>6} {:>6}   {:>6} {:>6}  unit", "Joint", "RMSE", "MAE", "RMSE", "MAE");
+    for (p, r) in PAPER_ROWS.iter().zip(rows).filter(|(p, _)| p.kind == "joint") {
+        let unit = r.as_ref().map_or("", |r| if r.unit == "mm" { "mm" } else { "deg" });
+        line(p, r, unit);
+    }
+    println!();
+    println!("Single-joint tip rows are the Euclidean tip error of the FK step runs; Combined rows per axis.");
+    println!("Paper: Table I and Section IV of the reference paper; twin: this seed's run.");
 }

@@ -46,6 +46,12 @@ pub struct Args {
     /// Seed of the twin's noise and deviations.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// A TOML file of twin parameters (SI, names as in docs/twin.md); the rest keep their defaults.
+    #[arg(long, value_name = "FILE")]
+    twin_config: Option<PathBuf>,
+    /// The twin's parameters, from `--twin-config` (set by `run`).
+    #[arg(skip)]
+    twin: TwinConfig,
     /// Start of the log: Unix seconds, or UTC as 2026-01-31T12:00:00Z (default: now).
     #[arg(long)]
     start_time: Option<String>,
@@ -60,8 +66,11 @@ pub struct Args {
     out: PathBuf,
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(mut args: Args) -> anyhow::Result<()> {
     let robot = load_robot(args.robot.as_deref())?;
+    if let Some(p) = &args.twin_config {
+        args.twin = TwinConfig::from_file(p)?;
+    }
     let start_time_ns = match &args.start_time {
         Some(s) => parse_start_time(s).with_context(|| format!("--start-time {s}"))?,
         None => now_ns(),
@@ -139,7 +148,7 @@ fn record_with(
                 realtime: args.realtime,
                 out: args.out.clone(),
                 overwrite: args.force,
-                twin: TwinConfig::default(),
+                twin: args.twin.clone(),
                 tap,
             };
             if let Some(d) = args.duration {
@@ -204,7 +213,7 @@ fn record_with(
                 duration_s: args.duration,
                 out: args.out.clone(),
                 overwrite: args.force,
-                twin: TwinConfig::default(),
+                twin: args.twin.clone(),
                 source_text,
                 tap,
             };

@@ -8,33 +8,11 @@ use std::sync::atomic::AtomicBool;
 use cannula_analyzer::{Align, JointSource, ReadOptions, analyze, read_log};
 use cannula_model::Robot;
 use cannula_recorder::{RecordOptions, TwinConfig, protocol};
-use nalgebra::Vector3;
 
 use crate::util::tempdir;
 
 fn ideal() -> TwinConfig {
-    TwinConfig {
-        insertion_gain_error: 0.0,
-        insertion_backlash_m: 0.0,
-        bend_backlash_m: 0.0,
-        bend_lever_error: 0.0,
-        bend_compliance: 0.0,
-        rotation_slack_m: 0.9e-3, // what the nominal model says
-        rotation_windup_m_per_rad: 0.0,
-        bend_coupling: 0.0,
-        sleeve_radius_error: 0.0,
-        l_s_offset_m: 0.0,
-        w0_offset_m: 0.0,
-        phi0_offset_rad: 0.0,
-        bend_length_scale: 1.0,
-        tip_length_offset_m: 0.0,
-        tip_sensor_offset_m: Vector3::zeros(),
-        jitter_m: 0.0,
-        orientation_jitter_rad: 0.0,
-        distortion_m: 0.0,
-        orientation_distortion_rad: 0.0,
-        ..TwinConfig::default()
-    }
+    TwinConfig::ideal()
 }
 
 fn norm_rmse_mm(twin: TwinConfig, joints: JointSource) -> f64 {
@@ -80,4 +58,116 @@ fn ideal_twin_gives_no_error() {
 fn default_twin_errors_are_of_the_papers_order() {
     let e = norm_rmse_mm(TwinConfig::default(), JointSource::Commanded);
     assert!((0.3..5.0).contains(&e), "{e} mm");
+}
+
+/// `cannula demo --json` for one seed: (rmse, mae, paper rmse, paper mae) per row.
+fn demo_rows(seed: u64) -> Vec<(String, f64, f64, f64, f64)> {
+    let dir = tempdir();
+    let o = crate::util::cannula(
+        dir.path(),
+        &["demo", "--json", "--seed", &seed.to_string(), "--out", "demo"],
+    );
+    crate::util::assert_code(&o, 0);
+    let v: serde_json::Value = serde_json::from_str(&crate::util::stdout(&o)).expect("demo --json is JSON");
+    v["rows"]
+        .as_array()
+        .expect("rows")
+        .iter()
+        .map(|r| {
+            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+            (
+                format!("{} {} {}", r["kind"], r["row"], r["axis"]),
+                f("rmse"),
+                f("mae"),
+                f("paper_rmse"),
+                f("paper_mae"),
+            )
+        })
+        .collect()
+}
+
+/// The twin reproduces the paper's Table I and the joint static models of
+/// Section IV: every row's RMSE and MAE within 25 % of the paper's as the mean
+/// of seeds 1–3, and within 40 % for each of seeds 1–5. The paper's numbers
+/// are typed into `demo` from the paper; this catches a change that moves the
+/// twin away from them.
+#[test]
+fn twin_reproduces_the_papers_table_one() {
+    let runs: Vec<_> = (1..=5).map(demo_rows).collect();
+    assert_eq!(runs[0].len(), 11);
+    let mut out_of_band = Vec::new();
+    for i in 0..runs[0].len() {
+        let (name, _, _, paper_rmse, paper_mae) = runs[0][i].clone();
+        let mean = |f: fn(&(String, f64, f64, f64, f64)) -> f64| runs[..3].iter().map(|r| f(&r[i])).sum::<f64>() / 3.0;
+        let (rmse, mae) = (mean(|r| r.1), mean(|r| r.2));
+        for (what, v, paper) in [("RMSE", rmse, paper_rmse), ("MAE", mae, paper_mae)] {
+            if !((v / paper - 1.0).abs() <= 0.25) {
+                out_of_band.push(format!("{name} {what}: mean {v:.2} vs paper {paper:.2}"));
+            }
+        }
+        for (k, r) in runs.iter().enumerate() {
+            for (what, v, paper) in [("RMSE", r[i].1, paper_rmse), ("MAE", r[i].2, paper_mae)] {
+                if !((v / paper - 1.0).abs() <= 0.40) {
+                    out_of_band.push(format!("{name} {what}: seed {} {v:.2} vs paper {paper:.2}", k + 1));
+                }
+            }
+        }
+    }
+    assert!(out_of_band.is_empty(), "outside the bands:\n{}", out_of_band.join("\n"));
+}
+
+/// Reads a log's tracked tip (reference frame) and how many tracker frames had none.
+fn tips(twin: TwinConfig, protocol_name: &str, seed: u64) -> (Vec<(i64, nalgebra::Vector3<f64>)>, u64, u64) {
+    let d = tempdir();
+    let out = d.path().join("t.mcap");
+    let options = RecordOptions {
+        protocol: protocol::resolve(protocol_name).unwrap(),
+        arm: None,
+        seed,
+        start_time_ns: 0,
+        realtime: false,
+        out: out.clone(),
+        overwrite: false,
+        tap: None,
+        twin,
+    };
+    let s = cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
+    let data = read_log(&out, &ReadOptions::default()).unwrap();
+    let tips = data
+        .tip_t_ns
+        .iter()
+        .zip(&data.reference_from_tip)
+        .map(|(&t, p)| (t, p.translation.vector))
+        .collect();
+    (tips, s.tracker_frames, s.frames_without_tip)
+}
+
+/// The default twin stays like a real Aurora where one is known: at rest the
+/// jitter is 0.01–0.04 mm (1σ per axis), 1–6 % of frames are missing, and
+/// the field distortion moves a tip by about half a millimetre.
+#[test]
+fn default_tracker_is_like_an_aurora() {
+    for seed in 1..=3 {
+        let (tips, frames, missing) = tips(TwinConfig::default(), "fk-rotation", seed);
+        // The first 10 s are rest (REST_S): the tip does not move.
+        let rest: Vec<_> = tips.iter().filter(|(t, _)| *t < 9_000_000_000).map(|(_, p)| *p).collect();
+        assert!(rest.len() > 100, "{} rest samples", rest.len());
+        let mean = rest.iter().sum::<nalgebra::Vector3<f64>>() / rest.len() as f64;
+        for axis in 0..3 {
+            let var = rest.iter().map(|p| (p[axis] - mean[axis]).powi(2)).sum::<f64>() / rest.len() as f64;
+            let sigma_mm = var.sqrt() * 1e3;
+            assert!((0.01..=0.04).contains(&sigma_mm), "seed {seed} axis {axis}: σ {sigma_mm} mm");
+        }
+        let fraction = missing as f64 / frames as f64;
+        assert!((0.01..=0.06).contains(&fraction), "seed {seed}: {fraction} of frames missing");
+    }
+    // Distortion alone (an ideal plant, no jitter): the tracked tip differs from
+    // the true one by the field's change over the workspace, a few tenths of a mm.
+    let distorted = TwinConfig {
+        distortion_m: TwinConfig::default().distortion_m,
+        orientation_distortion_rad: TwinConfig::default().orientation_distortion_rad,
+        ..ideal()
+    };
+    let with = norm_rmse_mm(distorted, JointSource::Measured);
+    assert!((0.05..=1.0).contains(&with), "distortion alone: {with} mm RMSE on combined");
 }
