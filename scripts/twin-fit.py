@@ -29,6 +29,7 @@ BIN = os.environ.get("CANNULA_BIN") or os.path.join(
 # name (vector components as name[i]), lower bound, upper bound, step for the Jacobian
 PARAMS = [
     ("insertion_gain_error", -0.15, 0.15, 0.01),
+    ("insertion_backlash_m", 0.0, 2e-3, 1e-4),
     ("axial_pullback_m_per_rad", 0.0, 4e-3, 2e-4),
     ("proximal_backlash_m", 0.0, 0.3e-3, 2e-5),
     ("proximal_lever_error", -0.15, 0.15, 0.01),
@@ -38,7 +39,7 @@ PARAMS = [
     ("distal_compliance", 0.0, 0.3, 0.01),
     ("coupling_rad_per_rad", 0.0, 0.3, 0.01),
     ("coupling_friction_rad", 0.0, 0.1, 0.005),
-    ("distal_twist_rad_per_rad", -1.0, 1.0, 0.05),
+    ("distal_twist_rad_per_rad", -1.5, 1.5, 0.05),
     ("rotation_slack_m", 0.9e-3, 3e-3, 1e-4),
     ("rotation_windup_m_per_rad", 0.0, 8e-3, 3e-4),
     ("tip_sensor_rotation_rad[0]", -0.09, 0.09, 0.005),

@@ -23,7 +23,7 @@ import tempfile
 import tomllib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BIN = os.path.join(
+BIN = os.environ.get("CANNULA_BIN") or os.path.join(
     os.environ.get("CARGO_TARGET_DIR", os.path.expanduser("~/.cache/cannula-target")), "release", "cannula"
 )
 
@@ -95,7 +95,7 @@ def main():
     params = defaults()
     if base_text:
         params.update(tomllib.loads(base_text))
-    names = [k for k, v in params.items() if isinstance(v, float) or isinstance(v, list)]
+    names = [k for k, v in params.items() if isinstance(v, (float, list)) and not isinstance(v, bool)]
     short = [f"{r['row'][:4]} {r['axis'][:4] if r['kind'] == 'tip' else 'j'}" for r in base]
     print("| parameter | × | " + " | ".join(short) + " |")
     print("|---|---|" + "---|" * len(base))

@@ -83,6 +83,16 @@ pub enum ActuationError {
 /// A play (backlash) operator of width `width_m` on the drive: the output
 /// stays in `[input − width, input]` and only moves when pushed by an edge.
 /// `y_k = min(s_k, max(s_k − δ, y_{k−1}))`.
+///
+/// **Initial state.** [`Play::new`] starts at rest at zero with the output
+/// equal to the input, at the top of its band: the slack is taken up as after
+/// a last move in the negative direction (toward home from above). A first
+/// positive move then waits the whole width δ (0.9 mm of the rotation's
+/// tendon), a first negative move none. The nominal model's compensation
+/// (commands add δ when the joint moves up, [`Play::input_for`]) is exact
+/// for a plant in that state; a real tool's state after homing is not known,
+/// so the twin's plant starts centred (`cannula_recorder::twin`,
+/// docs/twin.md) and the first move of either sign is then off by δ/2.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Play {
     /// δ, m.

@@ -3,10 +3,14 @@
 //!
 //! command protocol → per-joint motor position controller (gearmotor speed
 //! limits) → encoder counts → the plant (the static models plus deviations the
-//! nominal model does not know: backlash/hysteresis on the bends, a wider
-//! rotation slack, compliance, small geometric offsets) → true joints → FK →
-//! tracker frame through a fixed robot-to-tracker placement → Aurora-like
-//! measurement of the tip and reference sensors → tip relative to reference.
+//! nominal model does not know: backlash on every drive, starting centred; a
+//! wider rotation slack that widens further with bend; compliance; the distal
+//! tendon straightening the proximal bend through friction, twisting the tube
+//! inside its slack and pulling it back; geometric offsets; a sensor glued
+//! beside the tip and turned) → true joints → FK → tracker frame through a
+//! fixed robot-to-tracker placement → Aurora-like measurement of the tip and
+//! reference sensors → tip relative to reference. docs/twin.md lists every
+//! parameter with its cause, the paper's evidence and the rows it moves.
 
 use cannula_model::{ActuationChain, JointKind, Play, Robot, SegmentKind, Transmission};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -16,7 +20,7 @@ use rand_distr::StandardNormal;
 
 use crate::protocol::Protocol;
 
-/// Parameters of the twin. The defaults reproduce the paper's Table I
+/// Parameters of the twin. The defaults reproduce the paper's Table I within 25 %
 /// (docs/twin.md gives each one's cause, evidence and the rows it moves).
 ///
 /// A TOML file of overrides (`record --twin-config`, `demo --twin-config`)
@@ -56,15 +60,22 @@ pub struct TwinConfig {
     /// Tendon coupling: the tendons of the bends beyond a bend run through it,
     /// and their tension straightens it by this many rad per rad of those bends.
     pub coupling_rad_per_rad: f64,
-    /// Friction of that coupling: the straightening only moves once the
-    /// tension has changed by this much (rad of the coupled loss), so it
-    /// depends on direction (a play operator on the loss).
+    /// Friction of that coupling, rad of the coupled loss: the straightening
+    /// follows the tension up at once but lags it down by this much, so a
+    /// bend springs back only partly when the tendons beyond it are released
+    /// (it depends on direction: a play operator on the loss).
     pub coupling_friction_rad: f64,
     /// The distal tendon runs off the tube's axis: its tension twists the tube
-    /// about its axis inside the rotation's slack, rad of twist per rad of distal bend.
+    /// about its axis, rad of twist per rad of distal bend, but only as far as
+    /// the rotation's slack lets it (the tendons take up the rest).
     pub distal_twist_rad_per_rad: f64,
     /// True rotation tendon slack, m (the nominal model says 0.9 mm).
     pub rotation_slack_m: f64,
+    /// The plant's plays start in the middle of their band (the slack taken
+    /// up in neither direction, as after a homing nobody knows the last
+    /// direction of); `false` starts them as the nominal model's do, at the
+    /// top of the band.
+    pub plays_start_centred: bool,
     /// Extra rotation dead band per radian of bend in the arm, m of stroke: the
     /// bent tube's friction winds the rotation tendon up before the tip turns.
     pub rotation_windup_m_per_rad: f64,
@@ -81,7 +92,9 @@ pub struct TwinConfig {
     /// Offset of the tip length, m.
     pub tip_length_offset_m: f64,
     /// Where the tip sensor's coil sits in the tip frame, m: glued beside the
-    /// tube, a little behind the tip. The nominal model does not know it.
+    /// tube, its centre a little distal of the model's tip frame (the tip
+    /// segment with the coil's cap is longer than drawn). The nominal model
+    /// does not know it.
     #[serde(deserialize_with = "vector3", serialize_with = "vector3_out")]
     pub tip_sensor_offset_m: Vector3<f64>,
     /// How the tip sensor's frame is turned in the tip frame (a rotation
@@ -146,6 +159,7 @@ impl TwinConfig {
             coupling_friction_rad: 0.0,
             distal_twist_rad_per_rad: 0.0,
             rotation_slack_m: 0.9e-3,
+            plays_start_centred: false,
             rotation_windup_m_per_rad: 0.0,
             sleeve_radius_error: 0.0,
             l_s_offset_m: 0.0,
@@ -237,7 +251,10 @@ impl TwinConfig {
             ("tracker_rate_hz", self.tracker_rate_hz),
         ] {
             if v == 0 || v > self.sim_rate_hz {
-                return Err((key.into(), format!("must be in 1..=sim_rate_hz ({}), got {v}", self.sim_rate_hz)));
+                return Err((
+                    key.into(),
+                    format!("must be in 1..=sim_rate_hz ({}), got {v}", self.sim_rate_hz),
+                ));
             }
         }
         if self.missing_fraction < 0.0 || self.missing_fraction > 1.0 {
@@ -284,29 +301,30 @@ impl Default for TwinConfig {
             tracker_rate_hz: 40,
             motor_free_speed_rpm: 31_000.0,
             controller_gain_per_s: 25.0,
-            insertion_gain_error: 0.05,
-            insertion_backlash_m: 0.1e-3,
-            axial_pullback_m_per_rad: 0.0,
-            proximal_backlash_m: 0.08e-3,
-            proximal_lever_error: 0.06,
-            proximal_compliance: 0.10,
-            distal_backlash_m: 0.08e-3,
-            distal_lever_error: 0.06,
-            distal_compliance: 0.10,
-            coupling_rad_per_rad: 0.04,
-            coupling_friction_rad: 0.0,
-            distal_twist_rad_per_rad: 0.0,
-            rotation_slack_m: 1.5e-3,
-            rotation_windup_m_per_rad: 1.5e-3,
+            insertion_gain_error: 0.023,
+            insertion_backlash_m: 1.8e-3,
+            axial_pullback_m_per_rad: 1.5e-3,
+            proximal_backlash_m: 0.02e-3,
+            proximal_lever_error: 0.027,
+            proximal_compliance: 0.037,
+            distal_backlash_m: 0.20e-3,
+            distal_lever_error: 0.098,
+            distal_compliance: 0.13,
+            coupling_rad_per_rad: 0.217,
+            coupling_friction_rad: 0.028,
+            distal_twist_rad_per_rad: -1.5,
+            rotation_slack_m: 1.45e-3,
+            plays_start_centred: true,
+            rotation_windup_m_per_rad: 6.2e-3,
             sleeve_radius_error: 0.02,
             l_s_offset_m: 0.6e-3,
             w0_offset_m: 0.1e-3,
             phi0_offset_rad: 3f64.to_radians(),
-            bend_length_scale: 1.05,
+            bend_length_scale: 1.15,
             tip_length_offset_m: 0.3e-3,
-            tip_sensor_offset_m: Vector3::new(1.3e-3, 0.4e-3, -1.5e-3),
-            tip_sensor_rotation_rad: Vector3::zeros(),
-            jitter_m: 0.02e-3,
+            tip_sensor_offset_m: Vector3::new(0.63e-3, 0.47e-3, 0.99e-3),
+            tip_sensor_rotation_rad: Vector3::new(0.0243, 0.0168, -0.254),
+            jitter_m: 0.015e-3,
             orientation_jitter_rad: 0.05f64.to_radians(),
             distortion_m: 0.5e-3,
             orientation_distortion_rad: 0.3f64.to_radians(),
@@ -366,8 +384,10 @@ struct Motor {
     joint: usize,
     nominal: ActuationChain,
     actual: ActuationChain,
-    /// The plant's play state.
+    /// The plant's play state. It starts centred (see [`centred_play`]).
     plant_play: Play,
+    /// Drive added to the play's output so that the centred start reads as the joint's zero, m.
+    play_offset_m: f64,
     kind: JointKind,
     angle_rad: f64,
     target_rad: f64,
@@ -444,6 +464,8 @@ pub struct Plant {
     /// Total |bend| per arm at the last step, which widens the rotation's dead band.
     bend_load: Vec<f64>,
     bend_now: Vec<f64>,
+    /// How far the tracked arm's tube may turn each way inside its rotation slack, rad.
+    rotation_room: (f64, f64),
     q_true: [f64; 8],
     first_frame: u32,
     frames: u64,
@@ -488,7 +510,16 @@ impl Plant {
                     joint: k,
                     nominal: joint.actuation,
                     actual: actual_chain,
-                    plant_play: actual_chain.new_play(),
+                    plant_play: if config.plays_start_centred {
+                        centred_play(actual_chain.backlash_m)
+                    } else {
+                        actual_chain.new_play()
+                    },
+                    play_offset_m: if config.plays_start_centred {
+                        actual_chain.backlash_m / 2.0
+                    } else {
+                        0.0
+                    },
                     kind: joint.kind,
                     angle_rad: 0.0,
                     target_rad: 0.0,
@@ -527,6 +558,7 @@ impl Plant {
             coupling,
             bend_load: vec![0.0; robot.arms.len()],
             bend_now: vec![0.0; robot.arms.len()],
+            rotation_room: (0.0, 0.0),
             q_true: [0.0; 8],
             first_frame,
             frames: 0,
@@ -562,9 +594,17 @@ impl Plant {
                     m.actual.backlash_m + self.config.rotation_windup_m_per_rad * self.bend_load[m.arm - 1];
             }
             let drive = m.actual.drive_from_motor_angle(m.angle_rad);
-            let q = m.actual.joint_from_drive(m.plant_play.update(drive)) * (1.0 - m.compliance);
+            let out = m.plant_play.update(drive);
+            let q = m.actual.joint_from_drive(out + m.play_offset_m) * (1.0 - m.compliance);
             if m.arm == self.arm_index && m.joint < q_true.len() {
                 q_true[m.joint] = q;
+                if m.kind == JointKind::Rotation {
+                    // How far the tube may turn inside the slack before a tendon takes it up.
+                    let per_m = m.actual.joint_from_drive(1.0) - m.actual.joint_from_drive(0.0);
+                    let up = (m.plant_play.input_m - out) * per_m;
+                    let down = (out - (m.plant_play.input_m - m.plant_play.width_m)) * per_m;
+                    self.rotation_room = (-down.abs(), up.abs());
+                }
             }
             if m.kind == JointKind::Bend {
                 self.bend_now[m.arm - 1] += q.abs();
@@ -588,13 +628,19 @@ impl Plant {
         let total_bend: f64 = bends.iter().map(|&j| q[j].abs()).sum();
         for (k, &j) in bends.iter().enumerate() {
             let beyond: f64 = bends[k + 1..].iter().map(|&o| q[o]).sum();
-            let loss = self.coupling[k].update(c.coupling_rad_per_rad * beyond);
+            // The loss follows the tension up at once and lags it down by the
+            // friction: it stays in [input, input + friction] (a play on the
+            // negated input), so a bend straightened by the tendons beyond it
+            // springs back only partly when they are released.
+            let loss = -self.coupling[k].update(-c.coupling_rad_per_rad * beyond);
             q[j] -= loss;
         }
         let joints = &self.actual.arms[self.arm_index - 1].joints;
         let find = |kind: JointKind| joints.iter().take(8).position(|j| j.kind == kind);
         if let (Some(r), Some(&d)) = (find(JointKind::Rotation), bends.last()) {
-            q[r] += c.distal_twist_rad_per_rad * q[d];
+            // A torque turns the tube freely only inside the rotation's slack.
+            let (lo, hi) = self.rotation_room;
+            q[r] += (c.distal_twist_rad_per_rad * q[d]).clamp(lo, hi);
         }
         if let Some(i) = find(JointKind::Insertion) {
             q[i] -= c.axial_pullback_m_per_rad * total_bend;
@@ -692,6 +738,20 @@ impl Plant {
     /// A latency draw for the frame just measured, ns.
     pub fn latency_ns(&mut self) -> i64 {
         (self.config.latency_s * 1e9) as i64 + (self.rng.random::<f64>() * 2e6) as i64
+    }
+}
+
+/// A play of width `width_m` whose output sits in the middle of its band:
+/// the plant's slack is taken up in neither direction at the start, as after
+/// assembly or a homing whose last direction nobody knows. (The nominal
+/// model's compensation, [`JointCodec`], starts with the output at the top of
+/// the band instead; see `cannula_model::Play`.) A first move either way
+/// then waits half the band.
+fn centred_play(width_m: f64) -> Play {
+    Play {
+        width_m,
+        input_m: 0.0,
+        output_m: -width_m / 2.0,
     }
 }
 
@@ -847,4 +907,58 @@ pub fn run(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every deviation of the plant and the tracker is off in `ideal()`: a
+    /// field added later with a non-zero default must be named there too.
+    #[test]
+    fn ideal_turns_every_deviation_off() {
+        let not_deviations = [
+            "motor_free_speed_rpm",
+            "controller_gain_per_s",
+            "missing_fraction",
+            "latency_s",
+            "rotation_slack_m",
+        ];
+        for (name, v) in TwinConfig::ideal().scalars() {
+            if not_deviations.contains(&name.as_str()) {
+                continue;
+            }
+            let neutral = if name == "bend_length_scale" { 1.0 } else { 0.0 };
+            assert_eq!(v, neutral, "{name} is a deviation that ideal() leaves on");
+        }
+        assert_eq!(TwinConfig::ideal().rotation_slack_m, 0.9e-3);
+    }
+
+    /// A config file is read back as written, and bad ones are refused with
+    /// the key and its line.
+    #[test]
+    fn config_files_round_trip_and_refuse_with_the_line() {
+        let c = TwinConfig::default();
+        assert_eq!(TwinConfig::from_toml_str(&c.to_toml(), "t.toml").unwrap(), c);
+        let e = TwinConfig::from_toml_str("jitter_m = 0.0\nbend_lenght_scale = 1.0\n", "t.toml").unwrap_err();
+        assert!(e.to_string().starts_with("t.toml:2:"), "{e}");
+        assert!(e.to_string().contains("bend_lenght_scale"), "{e}");
+        let e = TwinConfig::from_toml_str("\n\ndistal_backlash_m = -1e-4\n", "t.toml").unwrap_err();
+        assert_eq!(e.to_string(), "t.toml:3:1: distal_backlash_m: must be ≥ 0, got -0.0001");
+        let e = TwinConfig::from_toml_str("missing_fraction = 2.0\n", "t.toml").unwrap_err();
+        assert!(e.to_string().contains("missing_fraction"), "{e}");
+        let e = TwinConfig::from_toml_str("tip_sensor_offset_m = [1.0, 2.0]\n", "t.toml").unwrap_err();
+        assert!(e.to_string().starts_with("t.toml:1:"), "{e}");
+    }
+
+    /// A centred play waits half its band for a first move either way.
+    #[test]
+    fn centred_play_waits_half_the_band_either_way() {
+        for sign in [1.0, -1.0] {
+            let mut p = centred_play(1e-3);
+            let offset = 0.5e-3;
+            assert_eq!(p.update(sign * 0.4e-3) + offset, 0.0);
+            assert!((p.update(sign * 0.9e-3) + offset - sign * 0.4e-3).abs() < 1e-15);
+        }
+    }
 }

@@ -193,14 +193,20 @@ fn print_tables(rows: &[Option<ErrorRow>]) {
     };
     println!("Kinematic model (tip error, mm): align home, commanded joints");
     println!("{:<12} {:>13}   {:>13}", "", "paper", "twin");
-    println!("{:<12} {:>6} {:>6}   {:>6} {:>6}", "Experiment", "RMSE", "MAE", "RMSE", "MAE");
+    println!(
+        "{:<12} {:>6} {:>6}   {:>6} {:>6}",
+        "Experiment", "RMSE", "MAE", "RMSE", "MAE"
+    );
     for (p, r) in PAPER_ROWS.iter().zip(rows).filter(|(p, _)| p.kind == "tip") {
         line(p, r, "mm");
     }
     println!();
     println!("Joint static models: align home, measured joints");
     println!("{:<12} {:>13}   {:>13}", "", "paper", "twin");
-    println!("{:<12} {:>6} {:>6}   {:>6} {:>6}  unit", "Joint", "RMSE", "MAE", "RMSE", "MAE");
+    println!(
+        "{:<12} {:>6} {:>6}   {:>6} {:>6}  unit",
+        "Joint", "RMSE", "MAE", "RMSE", "MAE"
+    );
     for (p, r) in PAPER_ROWS.iter().zip(rows).filter(|(p, _)| p.kind == "joint") {
         let unit = r.as_ref().map_or("", |r| if r.unit == "mm" { "mm" } else { "deg" });
         line(p, r, unit);

@@ -51,7 +51,7 @@ pub struct Args {
     twin_config: Option<PathBuf>,
     /// The twin's parameters, from `--twin-config` (set by `run`).
     #[arg(skip)]
-    twin: TwinConfig,
+    twin: Box<TwinConfig>,
     /// Start of the log: Unix seconds, or UTC as 2026-01-31T12:00:00Z (default: now).
     #[arg(long)]
     start_time: Option<String>,
@@ -69,7 +69,7 @@ pub struct Args {
 pub fn run(mut args: Args) -> anyhow::Result<()> {
     let robot = load_robot(args.robot.as_deref())?;
     if let Some(p) = &args.twin_config {
-        args.twin = TwinConfig::from_file(p)?;
+        args.twin = Box::new(TwinConfig::from_file(p)?);
     }
     let start_time_ns = match &args.start_time {
         Some(s) => parse_start_time(s).with_context(|| format!("--start-time {s}"))?,
@@ -148,7 +148,7 @@ fn record_with(
                 realtime: args.realtime,
                 out: args.out.clone(),
                 overwrite: args.force,
-                twin: args.twin.clone(),
+                twin: (*args.twin).clone(),
                 tap,
             };
             if let Some(d) = args.duration {
@@ -213,7 +213,7 @@ fn record_with(
                 duration_s: args.duration,
                 out: args.out.clone(),
                 overwrite: args.force,
-                twin: args.twin.clone(),
+                twin: (*args.twin).clone(),
                 source_text,
                 tap,
             };

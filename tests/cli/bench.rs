@@ -337,7 +337,10 @@ fn the_wait_for_devices_says_what_it_waits_for_and_ctrl_c_leaves_nothing() {
     // The first report comes after 3 s.
     loop {
         first.clear();
-        assert!(err.read_line(&mut first).expect("stderr line") > 0, "record ended early");
+        assert!(
+            err.read_line(&mut first).expect("stderr line") > 0,
+            "record ended early"
+        );
         if first.starts_with("waiting") {
             break;
         }
@@ -353,6 +356,9 @@ fn the_wait_for_devices_says_what_it_waits_for_and_ctrl_c_leaves_nothing() {
     std::io::Read::read_to_string(&mut err, &mut rest).expect("stderr");
     let status = child.wait().expect("record ends");
     assert_eq!(status.code(), Some(1), "{rest}");
-    assert!(rest.contains("nothing was recorded") && rest.contains("stopped after"), "{rest}");
+    assert!(
+        rest.contains("nothing was recorded") && rest.contains("stopped after"),
+        "{rest}"
+    );
     assert!(!log.exists(), "a log was left behind");
 }

@@ -113,6 +113,14 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             ("mismatch.mcap", buf.into_inner())
         }
         "CSV of commands with a cell that is not a number" => ("cmds.csv", b"t_s,distal\n0,0\n1,oops\n".to_vec()),
+        "twin config with a misspelt key" => ("twin.toml", b"jitter_m = 2e-5\ndistal_backlash = 1e-4\n".to_vec()),
+        "twin config with a negative backlash" => ("twin.toml", b"\ndistal_backlash_m = -1e-4\n".to_vec()),
+        "robot file whose proximal bend has no gear ratio" => (
+            "robot.toml",
+            cannula_model::DEFAULT_ROBOT_TOML
+                .replacen("gear_ratio = 986.41, ", "", 1)
+                .into_bytes(),
+        ),
         "encoder board URL without a port"
         | "Aurora URL with a baud rate the Aurora lacks"
         | "emulator fault that does not parse" => {

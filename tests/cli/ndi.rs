@@ -93,7 +93,14 @@ fn ndis_library_reads_the_emulated_aurora() {
     assert!(data.reference_from_tip.len() > 40);
     let n = data.reference_from_tip.len() as f64;
     let ours: Vec<f64> = (0..3)
-        .map(|i| data.reference_from_tip.iter().map(|p| p.translation.vector[i]).sum::<f64>() / n * 1e3)
+        .map(|i| {
+            data.reference_from_tip
+                .iter()
+                .map(|p| p.translation.vector[i])
+                .sum::<f64>()
+                / n
+                * 1e3
+        })
         .collect();
     for i in 0..3 {
         assert!(
@@ -109,7 +116,12 @@ fn ndis_library_sees_the_emulators_faults() {
     let emu = emulate(
         dir.path(),
         "aurora",
-        &["--fault", "aurora:crc@0.3+0.4", "--fault", "aurora:missing-tool@1.2+0.5"],
+        &[
+            "--fault",
+            "aurora:crc@0.3+0.4",
+            "--fault",
+            "aurora:missing-tool@1.2+0.5",
+        ],
     );
     let v = client(emu.aurora.as_deref().expect("aurora path"), 70);
     assert_eq!(v["errors"], serde_json::json!([]), "{v}");
@@ -123,7 +135,10 @@ fn ndis_library_sees_the_emulators_faults() {
         .map(|p| p["tools"]["0B"]["transform"].is_array())
         .collect();
     let first_missing = tip_states.iter().position(|ok| !ok).expect("the tip went missing");
-    assert!(tip_states[first_missing..].iter().any(|ok| *ok), "the tip never came back");
+    assert!(
+        tip_states[first_missing..].iter().any(|ok| *ok),
+        "the tip never came back"
+    );
     assert!(tip_states[..first_missing].iter().filter(|ok| **ok).count() > 3);
     // Frame numbers never go back, also across the faults.
     let f: Vec<i64> = frames(&v["bx"]).into_iter().filter(|&x| x >= 0).collect();

@@ -101,15 +101,18 @@ fn twin_reproduces_the_papers_table_one() {
         let mean = |f: fn(&(String, f64, f64, f64, f64)) -> f64| runs[..3].iter().map(|r| f(&r[i])).sum::<f64>() / 3.0;
         let (rmse, mae) = (mean(|r| r.1), mean(|r| r.2));
         for (what, v, paper) in [("RMSE", rmse, paper_rmse), ("MAE", mae, paper_mae)] {
-            if !((v / paper - 1.0).abs() <= 0.25) {
-                out_of_band.push(format!("{name} {what}: mean {v:.2} vs paper {paper:.2}"));
+            // NaN (a row the demo did not give) is outside too.
+            if (v / paper - 1.0).abs() <= 0.25 {
+                continue;
             }
+            out_of_band.push(format!("{name} {what}: mean {v:.2} vs paper {paper:.2}"));
         }
         for (k, r) in runs.iter().enumerate() {
             for (what, v, paper) in [("RMSE", r[i].1, paper_rmse), ("MAE", r[i].2, paper_mae)] {
-                if !((v / paper - 1.0).abs() <= 0.40) {
-                    out_of_band.push(format!("{name} {what}: seed {} {v:.2} vs paper {paper:.2}", k + 1));
+                if (v / paper - 1.0).abs() <= 0.40 {
+                    continue;
                 }
+                out_of_band.push(format!("{name} {what}: seed {} {v:.2} vs paper {paper:.2}", k + 1));
             }
         }
     }
@@ -150,24 +153,80 @@ fn default_tracker_is_like_an_aurora() {
     for seed in 1..=3 {
         let (tips, frames, missing) = tips(TwinConfig::default(), "fk-rotation", seed);
         // The first 10 s are rest (REST_S): the tip does not move.
-        let rest: Vec<_> = tips.iter().filter(|(t, _)| *t < 9_000_000_000).map(|(_, p)| *p).collect();
+        let rest: Vec<_> = tips
+            .iter()
+            .filter(|(t, _)| *t < 9_000_000_000)
+            .map(|(_, p)| *p)
+            .collect();
         assert!(rest.len() > 100, "{} rest samples", rest.len());
         let mean = rest.iter().sum::<nalgebra::Vector3<f64>>() / rest.len() as f64;
         for axis in 0..3 {
             let var = rest.iter().map(|p| (p[axis] - mean[axis]).powi(2)).sum::<f64>() / rest.len() as f64;
             let sigma_mm = var.sqrt() * 1e3;
-            assert!((0.01..=0.04).contains(&sigma_mm), "seed {seed} axis {axis}: σ {sigma_mm} mm");
+            assert!(
+                (0.01..=0.04).contains(&sigma_mm),
+                "seed {seed} axis {axis}: σ {sigma_mm} mm"
+            );
         }
         let fraction = missing as f64 / frames as f64;
-        assert!((0.01..=0.06).contains(&fraction), "seed {seed}: {fraction} of frames missing");
+        assert!(
+            (0.01..=0.06).contains(&fraction),
+            "seed {seed}: {fraction} of frames missing"
+        );
     }
-    // Distortion alone (an ideal plant, no jitter): the tracked tip differs from
-    // the true one by the field's change over the workspace, a few tenths of a mm.
+    // Distortion alone (an ideal plant, no jitter): over the workspace sweep
+    // the tracked tip strays from the true one by the field's change across
+    // the 35 mm it covers, about half a millimetre at most.
     let distorted = TwinConfig {
         distortion_m: TwinConfig::default().distortion_m,
         orientation_distortion_rad: TwinConfig::default().orientation_distortion_rad,
         ..ideal()
     };
-    let with = norm_rmse_mm(distorted, JointSource::Measured);
-    assert!((0.05..=1.0).contains(&with), "distortion alone: {with} mm RMSE on combined");
+    let worst: Vec<f64> = (1..=3)
+        .map(|seed| {
+            let (rows, _) = rows_of(distorted.clone(), "workspace-sweep", seed, JointSource::Measured);
+            rows.iter()
+                .find(|r| r.segment == "all" && r.axis == "norm")
+                .expect("norm row")
+                .max
+        })
+        .collect();
+    let most = worst.iter().cloned().fold(0.0, f64::max);
+    assert!(
+        (0.2..=1.0).contains(&most),
+        "distortion alone: max tip error {worst:?} mm"
+    );
+    assert!(worst.iter().all(|&w| w > 0.05), "{worst:?}");
+}
+
+/// The error rows of one protocol on a twin.
+fn rows_of(
+    twin: TwinConfig,
+    protocol_name: &str,
+    seed: u64,
+    joints: JointSource,
+) -> (Vec<cannula_analyzer::ErrorRow>, tempfile::TempDir) {
+    let d = tempdir();
+    let out = d.path().join("t.mcap");
+    let options = RecordOptions {
+        protocol: protocol::resolve(protocol_name).unwrap(),
+        arm: None,
+        seed,
+        start_time_ns: 0,
+        realtime: false,
+        out: out.clone(),
+        overwrite: false,
+        tap: None,
+        twin,
+    };
+    cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
+    let data = read_log(
+        &out,
+        &ReadOptions {
+            joints,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    (analyze(&data, Align::Home).unwrap().rows, d)
 }

@@ -381,8 +381,16 @@ pub fn format_phinf(info: &ToolInfo, options: u16) -> Option<String> {
             phinf_option::PART_NUMBER => s.push_str(&format!("{:<20.20}", info.part_number)),
             phinf_option::PORT_LOCATION => s.push_str(&format!(
                 "{:<8.8}{}{}{:02}{:02}",
-                if info.device.is_empty() { "00000000" } else { &info.device },
-                if info.system_type == '\0' { '1' } else { info.system_type },
+                if info.device.is_empty() {
+                    "00000000"
+                } else {
+                    &info.device
+                },
+                if info.system_type == '\0' {
+                    '1'
+                } else {
+                    info.system_type
+                },
                 if info.wired { '0' } else { '1' },
                 info.port,
                 info.channel
@@ -765,7 +773,10 @@ mod tests {
         let body = format_phinf(&info, all).unwrap();
         assert_eq!(body.len(), 33 + 8 + 20 + 2 + 2 + 14 + 2);
         let back = parse_phinf(&body, all).unwrap();
-        assert_eq!((back.port, back.serial_number.as_str(), back.port_status), (2, "3A1B2C4D", 0x31));
+        assert_eq!(
+            (back.port, back.serial_number.as_str(), back.port_status),
+            (2, "3A1B2C4D", 0x31)
+        );
         assert!(format_phinf(&info, 0x0100).is_none());
     }
 

@@ -28,10 +28,10 @@ use cannula_devices::board::BoardAddress;
 use cannula_model::Robot;
 use cannula_schema::{LogMetadata, LogWriter};
 
+use crate::RecordError;
 use crate::output::{Gap, Out};
 use crate::protocol::Protocol;
 use crate::twin::TwinConfig;
-use crate::RecordError;
 
 pub mod devices;
 mod gate;

@@ -22,7 +22,13 @@ use crate::twin::{self, JointCodec, Plant};
 
 /// A tracker frame to write: log time, stamp, frame number, the two sensors,
 /// and the tip in the reference when both are valid.
-type FrameOut = (i64, i64, u32, [cannula_schema::SensorPose; 2], Option<nalgebra::Isometry3<f64>>);
+type FrameOut = (
+    i64,
+    i64,
+    u32,
+    [cannula_schema::SensorPose; 2],
+    Option<nalgebra::Isometry3<f64>>,
+);
 
 /// An encoder sample to write: log time, stamp, counts (empty: the twin's motors now).
 type Sample = (i64, i64, Vec<i64>);
@@ -71,7 +77,13 @@ pub(super) fn bench_into(
         TrackerSource::Twin => None,
     };
     let board = match &options.encoders {
-        EncoderSource::Board(a) => Some(devices::spawn_board(a.clone(), codec.len(), joint_rate, stop, done.clone())),
+        EncoderSource::Board(a) => Some(devices::spawn_board(
+            a.clone(),
+            codec.len(),
+            joint_rate,
+            stop,
+            done.clone(),
+        )),
         EncoderSource::Twin => None,
     };
     let result = (|| {
