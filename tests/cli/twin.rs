@@ -16,12 +16,26 @@ fn ideal() -> TwinConfig {
 }
 
 fn norm_rmse_mm(twin: TwinConfig, joints: JointSource) -> f64 {
+    let (rows, _) = rows_of(twin, "combined", 1, joints);
+    rows.iter()
+        .find(|r| r.segment == "all" && r.axis == "norm")
+        .unwrap()
+        .rmse
+}
+
+/// Records `protocol_name` on a twin into a fresh temp dir: the log, the
+/// recording's summary, and the dir that holds it.
+fn record_twin(
+    twin: TwinConfig,
+    protocol_name: &str,
+    seed: u64,
+) -> (std::path::PathBuf, cannula_recorder::RecordSummary, tempfile::TempDir) {
     let d = tempdir();
     let out = d.path().join("t.mcap");
     let options = RecordOptions {
-        protocol: protocol::resolve("combined").unwrap(),
+        protocol: protocol::resolve(protocol_name).unwrap(),
         arm: None,
-        seed: 1,
+        seed,
         start_time_ns: 0,
         realtime: false,
         out: out.clone(),
@@ -29,21 +43,8 @@ fn norm_rmse_mm(twin: TwinConfig, joints: JointSource) -> f64 {
         tap: None,
         twin,
     };
-    cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
-    let data = read_log(
-        &out,
-        &ReadOptions {
-            joints,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let a = analyze(&data, Align::Home).unwrap();
-    a.rows
-        .iter()
-        .find(|r| r.segment == "all" && r.axis == "norm")
-        .unwrap()
-        .rmse
+    let s = cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
+    (out, s, d)
 }
 
 #[test]
@@ -121,20 +122,7 @@ fn twin_reproduces_the_papers_table_one() {
 
 /// Reads a log's tracked tip (reference frame) and how many tracker frames had none.
 fn tips(twin: TwinConfig, protocol_name: &str, seed: u64) -> (Vec<(i64, nalgebra::Vector3<f64>)>, u64, u64) {
-    let d = tempdir();
-    let out = d.path().join("t.mcap");
-    let options = RecordOptions {
-        protocol: protocol::resolve(protocol_name).unwrap(),
-        arm: None,
-        seed,
-        start_time_ns: 0,
-        realtime: false,
-        out: out.clone(),
-        overwrite: false,
-        tap: None,
-        twin,
-    };
-    let s = cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
+    let (out, s, _dir) = record_twin(twin, protocol_name, seed);
     let data = read_log(&out, &ReadOptions::default()).unwrap();
     let tips = data
         .tip_t_ns
@@ -206,20 +194,7 @@ fn rows_of(
     seed: u64,
     joints: JointSource,
 ) -> (Vec<cannula_analyzer::ErrorRow>, tempfile::TempDir) {
-    let d = tempdir();
-    let out = d.path().join("t.mcap");
-    let options = RecordOptions {
-        protocol: protocol::resolve(protocol_name).unwrap(),
-        arm: None,
-        seed,
-        start_time_ns: 0,
-        realtime: false,
-        out: out.clone(),
-        overwrite: false,
-        tap: None,
-        twin,
-    };
-    cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
+    let (out, _, d) = record_twin(twin, protocol_name, seed);
     let data = read_log(
         &out,
         &ReadOptions {

@@ -519,36 +519,16 @@ impl Aurora {
             let info = protocol::parse_phinf(&body, options).map_err(|e| self.reply_error(&cmd, e))?;
             self.tools.push((h, info));
         }
-        let find = |sel: &ToolSelector| {
-            self.tools.iter().find(|(h, info)| {
-                enabled.contains(h)
-                    && match sel {
-                        ToolSelector::Port(p) => info.port == *p,
-                        ToolSelector::Serial(s) => info.serial_number.eq_ignore_ascii_case(s),
-                    }
-            })
-        };
-        let available = || {
-            let list: Vec<String> = self
-                .tools
-                .iter()
-                .map(|(h, i)| format!("handle {h:02X} port {} serial {}", i.port, i.serial_number))
-                .collect();
-            if list.is_empty() {
-                "none".to_owned()
-            } else {
-                list.join(", ")
-            }
-        };
+        let find = |sel: &ToolSelector| select_tool(&self.tools, &enabled, sel);
         let no_tool = |role, selector: &ToolSelector| AuroraError::NoTool {
             path: self.config.path.clone(),
             role,
             selector: selector.clone(),
-            available: available(),
+            available: describe_tools(&self.tools),
         };
         let reference = find(&self.config.reference).ok_or_else(|| no_tool("reference", &self.config.reference))?;
         let tip = find(&self.config.tip).ok_or_else(|| no_tool("tip", &self.config.tip))?;
-        (self.reference_handle, self.tip_handle) = (reference.0, tip.0);
+        (self.reference_handle, self.tip_handle) = (reference, tip);
         Ok(())
     }
 
@@ -682,9 +662,66 @@ impl FrameClock {
     }
 }
 
+/// The handle of the enabled tool that `sel` names: by the port of its
+/// PHINF port location, or by its serial number (any case).
+pub fn select_tool(tools: &[(u8, ToolInfo)], enabled: &[u8], sel: &ToolSelector) -> Option<u8> {
+    tools
+        .iter()
+        .find(|(h, info)| {
+            enabled.contains(h)
+                && match sel {
+                    ToolSelector::Port(p) => info.port == *p,
+                    ToolSelector::Serial(s) => info.serial_number.eq_ignore_ascii_case(s),
+                }
+        })
+        .map(|(h, _)| *h)
+}
+
+/// The tools a device reported, for an error message.
+fn describe_tools(tools: &[(u8, ToolInfo)]) -> String {
+    let list: Vec<String> = tools
+        .iter()
+        .map(|(h, i)| format!("handle {h:02X} port {} serial {}", i.port, i.serial_number))
+        .collect();
+    if list.is_empty() {
+        "none".to_owned()
+    } else {
+        list.join(", ")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The driver picks its tools from PHINF 0021 replies typed by hand from
+    /// NDI's layout (33 characters of tool information with the port status,
+    /// then the 14-character port location), not made by `format_phinf`: by
+    /// port and by serial number. Read with 31 characters, as before, both
+    /// ports were 10 and `port:1` found nothing.
+    #[test]
+    fn tools_are_selected_from_replies_in_ndis_layout() {
+        let replies = [
+            (0x0A, "0A000000NDI         0013A8B1C0131000000001001".to_owned() + "00"),
+            (0x0B, "0A000000NDI         0013A8B1C0231000000001002".to_owned() + "00"),
+        ];
+        let tools: Vec<(u8, ToolInfo)> = replies
+            .iter()
+            .map(|(h, r)| (*h, protocol::parse_phinf(r, protocol::phinf_option::DRIVER).unwrap()))
+            .collect();
+        let enabled = [0x0A, 0x0B];
+        let by = |s: &str| select_tool(&tools, &enabled, &s.parse().unwrap());
+        assert_eq!(by("port:1"), Some(0x0A));
+        assert_eq!(by("port:2"), Some(0x0B));
+        assert_eq!(by("serial:3a8b1c02"), Some(0x0B));
+        assert_eq!(by("port:3"), None);
+        // A tool that is not enabled is not picked.
+        assert_eq!(select_tool(&tools, &[0x0B], &"port:1".parse().unwrap()), None);
+        assert_eq!(
+            describe_tools(&tools),
+            "handle 0A port 1 serial 3A8B1C01, handle 0B port 2 serial 3A8B1C02"
+        );
+    }
 
     #[test]
     fn selectors_parse() {
