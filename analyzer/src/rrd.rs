@@ -144,8 +144,13 @@ pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str
 /// Which part of a replay [`log_replay`] sends.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Window {
-    /// Rows whose log time is at least this, ns.
+    /// Joint-rate rows whose log time is at least this, ns.
     pub from_log_ns: i64,
+    /// Tracker-rate rows (associated tips) whose log time is at least this,
+    /// ns. Kept apart from `from_log_ns`: a tip received before the last joint
+    /// sample may be stamped after it, so it is only associated (and drawn)
+    /// by a later pass, which must not skip it.
+    pub tips_from_log_ns: i64,
     /// The static entities (major cannula, reference, styles).
     pub statics: bool,
     /// The whole tracked and modelled trajectories as static line strips.
@@ -156,6 +161,7 @@ impl Window {
     /// Everything: a whole replay.
     pub const ALL: Window = Window {
         from_log_ns: i64::MIN,
+        tips_from_log_ns: i64::MIN,
         statics: true,
         paths: true,
     };
@@ -274,7 +280,8 @@ pub fn log_replay(
         }
     }
 
-    // Tracker-rate entities.
+    // Tracker-rate entities, from their own point in the log (see `Window`).
+    let tips_from = window.tips_from_log_ns;
     let assoc = &analysis.association;
     let tl: Vec<i64> = assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i]).collect();
     let td = &assoc.t_ns;
@@ -327,7 +334,7 @@ pub fn log_replay(
                     .collect())
             },
             path,
-            from,
+            tips_from,
         )?;
     }
     if window.statics {
@@ -352,7 +359,7 @@ pub fn log_replay(
                 .collect())
         },
         path,
-        from,
+        tips_from,
     )?;
     // The modelled tip frame of the analyzed arm: three arrows per sample.
     let frame_entity = format!("world/arm{}/tip_frame", data.arm);
@@ -387,7 +394,7 @@ pub fn log_replay(
                 .collect())
         },
         path,
-        from,
+        tips_from,
     )?;
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
         send_rows(
@@ -398,7 +405,7 @@ pub fn log_replay(
             td,
             scalars(tracked.iter().map(|p| p[i] as f64).collect()),
             path,
-            from,
+            tips_from,
         )?;
         send_rows(
             rec,
@@ -408,7 +415,7 @@ pub fn log_replay(
             td,
             scalars(model.iter().map(|p| p[i] as f64).collect()),
             path,
-            from,
+            tips_from,
         )?;
         send_rows(
             rec,
@@ -418,7 +425,7 @@ pub fn log_replay(
             td,
             scalars(analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect()),
             path,
-            from,
+            tips_from,
         )?;
     }
     let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
@@ -430,7 +437,7 @@ pub fn log_replay(
         td,
         scalars(norms),
         path,
-        from,
+        tips_from,
     )?;
     Ok(())
 }

@@ -102,7 +102,8 @@ fn run(
 ) {
     let sizes: Vec<usize> = robot.arms.iter().map(|a| a.joints.len()).collect();
     let mut data = empty_data(robot, arm, start_ns);
-    let mut sent_from = i64::MIN;
+    // Where the next pass starts: joint rows, and tracked tips (see `Window`).
+    let mut sent_from = (i64::MIN, i64::MIN);
     let mut statics = true;
     let mut next = Instant::now() + PERIOD;
     let mut next_probe = Instant::now() + Duration::from_secs(2);
@@ -134,12 +135,13 @@ fn run(
             data.reference_from_tip.push(reference_from_tip);
         }
     };
-    let send = |data: &LogData, sent_from: &mut i64, statics: &mut bool| {
+    let send = |data: &LogData, sent_from: &mut (i64, i64), statics: &mut bool| {
         let Ok(analysis) = analyze(data, Align::Home) else {
             return; // Not enough yet (no overlap, or no rest to register on).
         };
         let window = Window {
-            from_log_ns: *sent_from,
+            from_log_ns: sent_from.0,
+            tips_from_log_ns: sent_from.1,
             statics: *statics,
             paths: false,
         };
@@ -147,8 +149,14 @@ fn run(
             Ok(()) => {
                 *statics = false;
                 let last = data.joint_log_t_ns.last().copied().unwrap_or(i64::MIN);
-                let last_tip = data.tip_log_t_ns.last().copied().unwrap_or(i64::MIN);
-                *sent_from = last.max(last_tip).saturating_add(1);
+                // Only the tips this pass associated were drawn; a later tip
+                // (stamped past the last joint sample) waits for the next pass.
+                let last_tip = analysis
+                    .association
+                    .tip_index
+                    .last()
+                    .map_or(sent_from.1, |&i| data.tip_log_t_ns[i]);
+                *sent_from = (last.saturating_add(1), last_tip.saturating_add(1));
             }
             Err(e) => eprintln!("warning: live view: {e}"),
         }
