@@ -117,8 +117,20 @@ fn emulated_bench_records_what_the_twin_records() {
         "/tracker/tip_in_reference",
     ] {
         let (nb, nt) = (b[topic] as f64, t[topic] as f64);
-        // The bench runs on the wall clock: a few samples either way.
-        assert!((nb - nt).abs() <= 0.03 * nt + 3.0, "{topic}: bench {nb}, twin {nt}");
+        // The bench runs on the wall clock: a few samples either way. The
+        // tracker's frames are the Aurora's, not the recorder's ticks: a
+        // poll that comes late (a loaded machine; seen at -15 % with a cold
+        // build beside the tests) gets the newest frame and the ones between
+        // are not seen, so only a fifth fewer is let through there.
+        let tolerance = if topic.starts_with("/tracker") {
+            0.20 * nt
+        } else {
+            0.03 * nt + 3.0
+        };
+        assert!(
+            nb - nt <= 0.03 * nt + 3.0 && nt - nb <= tolerance,
+            "{topic}: bench {nb}, twin {nt}"
+        );
     }
     assert!(!b.contains_key("/cannula/events"), "no events without faults: {b:?}");
     // It analyzes into the same kind of table, with errors of the twin's order.
