@@ -459,6 +459,9 @@ pub struct Plant {
     arm_index: usize,
     /// The tracked arm's bend joints, base first.
     bend_joints: Vec<usize>,
+    /// The tracked arm's rotation and insertion joints (among its first 8).
+    rotation_joint: Option<usize>,
+    insertion_joint: Option<usize>,
     /// The friction of each of those bends' coupling (rad of coupled loss).
     coupling: Vec<Play>,
     /// Total |bend| per arm at the last step, which widens the rotation's dead band.
@@ -546,6 +549,8 @@ impl Plant {
             })
             .unwrap_or_default();
         let coupling = vec![Play::new(config.coupling_friction_rad); bend_joints.len()];
+        let rotation_joint = tracked_joint(&actual, arm_index, JointKind::Rotation);
+        let insertion_joint = tracked_joint(&actual, arm_index, JointKind::Insertion);
         let first_frame: u32 = rng.random_range(1_000..100_000);
         Plant {
             config: config.clone(),
@@ -555,6 +560,8 @@ impl Plant {
             motors,
             arm_index,
             bend_joints,
+            rotation_joint,
+            insertion_joint,
             coupling,
             bend_load: vec![0.0; robot.arms.len()],
             bend_now: vec![0.0; robot.arms.len()],
@@ -635,14 +642,12 @@ impl Plant {
             let loss = -self.coupling[k].update(-c.coupling_rad_per_rad * beyond);
             q[j] -= loss;
         }
-        let joints = &self.actual.arms[self.arm_index - 1].joints;
-        let find = |kind: JointKind| joints.iter().take(8).position(|j| j.kind == kind);
-        if let (Some(r), Some(&d)) = (find(JointKind::Rotation), bends.last()) {
+        if let (Some(r), Some(&d)) = (self.rotation_joint, bends.last()) {
             // A torque turns the tube freely only inside the rotation's slack.
             let (lo, hi) = self.rotation_room;
             q[r] += (c.distal_twist_rad_per_rad * q[d]).clamp(lo, hi);
         }
-        if let Some(i) = find(JointKind::Insertion) {
+        if let Some(i) = self.insertion_joint {
             q[i] -= c.axial_pullback_m_per_rad * total_bend;
         }
     }
@@ -739,6 +744,17 @@ impl Plant {
     pub fn latency_ns(&mut self) -> i64 {
         (self.config.latency_s * 1e9) as i64 + (self.rng.random::<f64>() * 2e6) as i64
     }
+}
+
+/// The first joint of `kind` among the first 8 of arm `arm_index` (1-based).
+fn tracked_joint(robot: &Robot, arm_index: usize, kind: JointKind) -> Option<usize> {
+    robot
+        .arms
+        .get(arm_index - 1)?
+        .joints
+        .iter()
+        .take(8)
+        .position(|j| j.kind == kind)
 }
 
 /// A play of width `width_m` whose output sits in the middle of its band:
