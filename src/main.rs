@@ -32,6 +32,8 @@ enum Command {
     Replay(commands::replay::Args),
     /// Error tables (RMSE, MAE, max) of one log or an archive.
     Errors(commands::errors::Args),
+    /// Fit lag, static models, hysteresis, coupling and geometry to logs; write a calibration file.
+    Calibrate(commands::calibrate::Args),
     /// The paper's experiments on the twin, replayed, with a Table I.
     Demo(commands::demo::Args),
     /// Keep every complete chunk and message of a broken log, with new indexes and summary.
@@ -65,6 +67,7 @@ fn main() -> ExitCode {
         Command::Info(args) => commands::info::run(args),
         Command::Replay(args) => commands::replay::run(args),
         Command::Errors(args) => commands::errors::run(args),
+        Command::Calibrate(args) => commands::calibrate::run(args),
         Command::Demo(args) => commands::demo::run(args),
         Command::Recover(args) => commands::recover::run(args),
         Command::Emulate(args) => commands::emulate::run(args),

@@ -200,31 +200,42 @@ pub fn register(data: &LogData, assoc: &Association, align: Align) -> Result<Iso
                 path: path.clone(),
                 reason: "no joint samples".into(),
             })?;
-            // The joint stream first changes at the first sample that differs from the first.
-            let moved = data
-                .joint_q
-                .iter()
-                .position(|q| q.iter().zip(q0).any(|(a, b)| (a - b).abs() > 1e-7))
-                .map_or(i64::MAX, |k| data.joint_t_ns[k]);
-            let home: Vec<usize> = (0..data.tip_t_ns.len()).filter(|&i| data.tip_t_ns[i] < moved).collect();
-            if home.is_empty() {
-                return Err(AnalyzeError::Registration {
-                    path,
-                    reason: "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)".into(),
-                });
-            }
-            let n = home.len() as f64;
-            let p = home
-                .iter()
-                .map(|&i| data.reference_from_tip[i].translation.vector)
-                .sum::<Vector3<f64>>()
-                / n;
-            let r = mean_rotation(home.iter().map(|&i| data.reference_from_tip[i].rotation)).unwrap_or_default();
-            let reference_from_tip_home = Isometry3::from_parts(Translation3::from(p), r);
+            let reference_from_tip_home = home_reference_from_tip(data)?;
             let base_from_tip_home = data.robot.arms[data.arm - 1].kinematics().tip_pose(q0);
             Ok(base_from_tip_home * reference_from_tip_home.inverse())
         }
     }
+}
+
+/// The mean tracked pose (reference_from_tip) at rest, before the joint
+/// stream first changes: what `--align home` registers onto the model's home.
+pub fn home_reference_from_tip(data: &LogData) -> Result<Isometry3<f64>, AnalyzeError> {
+    let path = data.path.clone();
+    let q0 = data.joint_q.first().ok_or_else(|| AnalyzeError::Registration {
+        path: path.clone(),
+        reason: "no joint samples".into(),
+    })?;
+    // The joint stream first changes at the first sample that differs from the first.
+    let moved = data
+        .joint_q
+        .iter()
+        .position(|q| q.iter().zip(q0).any(|(a, b)| (a - b).abs() > 1e-7))
+        .map_or(i64::MAX, |k| data.joint_t_ns[k]);
+    let home: Vec<usize> = (0..data.tip_t_ns.len()).filter(|&i| data.tip_t_ns[i] < moved).collect();
+    if home.is_empty() {
+        return Err(AnalyzeError::Registration {
+            path,
+            reason: "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)".into(),
+        });
+    }
+    let n = home.len() as f64;
+    let p = home
+        .iter()
+        .map(|&i| data.reference_from_tip[i].translation.vector)
+        .sum::<Vector3<f64>>()
+        / n;
+    let r = mean_rotation(home.iter().map(|&i| data.reference_from_tip[i].rotation)).unwrap_or_default();
+    Ok(Isometry3::from_parts(Translation3::from(p), r))
 }
 
 /// Joint values recovered from the tracked tip pose (in the base frame): the

@@ -3,6 +3,7 @@
 //! registration, error metrics and tables (polars), and Rerun export.
 
 pub mod analysis;
+pub mod calibrate;
 pub mod frames;
 pub mod metrics;
 pub mod rrd;
@@ -13,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 pub use analysis::Align;
 pub use frames::{JointSource, LogData, ReadOptions, read_log, read_log_bytes};
-pub use metrics::{ErrorRow, LogAnalysis, Stats, analyze};
+pub use metrics::{ErrorRow, LogAnalysis, Stats, analyze, analyze_with};
 pub use table::Format;
 
 /// Errors of analysis, each naming the log.
@@ -57,6 +58,8 @@ pub enum AnalyzeError {
     NoOverlap { path: PathBuf },
     #[error("{path}: registration: {reason}")]
     Registration { path: PathBuf, reason: String },
+    #[error("{path}: calibration: {reason}")]
+    Calibration { path: PathBuf, reason: String },
     #[error("{0}")]
     Usage(String),
     #[error("{path}: cannot write: {reason}")]

@@ -6,6 +6,8 @@ use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 use crate::AnalyzeError;
+use cannula_model::calibration::CalibratedArm;
+
 use crate::analysis::{Align, Association, associate, recover_joints, register};
 use crate::frames::LogData;
 
@@ -78,16 +80,79 @@ pub struct LogAnalysis {
     pub rows: Vec<ErrorRow>,
 }
 
-/// Associates, registers and measures one log.
+/// Associates, registers and measures one log with the nominal model.
 pub fn analyze(data: &LogData, align: Align) -> Result<LogAnalysis, AnalyzeError> {
-    let association = associate(data);
+    analyze_with(data, align, None)
+}
+
+/// The association of `data` with a calibrated model: the effective joints
+/// at each tracker stamp (delayed), and the modelled tip sensor's frame.
+fn associate_calibrated(data: &LogData, cal: &CalibratedArm) -> Association {
+    let nominal = associate(data);
+    let effective = cal.effective_joints(&data.joint_q);
+    let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &nominal.t_ns);
+    let n = cal.joint_count().max(1);
+    Association {
+        base_from_tip_model: crate::calibrate::model::sensor_poses(cal, &q),
+        q: q.chunks_exact(n).map(<[f64]>::to_vec).collect(),
+        ..nominal
+    }
+}
+
+fn register_calibrated(
+    data: &LogData,
+    association: &Association,
+    align: Align,
+    cal: &CalibratedArm,
+) -> Result<Isometry3<f64>, AnalyzeError> {
+    use crate::calibrate::model::{Registration, base_from_reference};
+    let registration = match align {
+        Align::Home => Registration::Home {
+            reference_from_sensor: crate::analysis::home_reference_from_tip(data)?,
+        },
+        Align::Rigid => Registration::Rigid,
+        Align::Tf | Align::None => Registration::Fixed(register(data, association, align)?),
+    };
+    let first = data
+        .joint_q
+        .first()
+        .map(|q| cal.effective_joints(std::slice::from_ref(q)));
+    let home = cal.base_from_sensor(first.as_deref().unwrap_or(&[]));
+    let tracked: Vec<Vector3<f64>> = association
+        .tip_index
+        .iter()
+        .map(|&i| data.reference_from_tip[i].translation.vector)
+        .collect();
+    base_from_reference(cal, &registration, &home, &tracked, &association.base_from_tip_model).ok_or_else(|| {
+        AnalyzeError::Registration {
+            path: data.path.clone(),
+            reason: format!("a rigid fit needs at least 3 associated samples, got {}", tracked.len()),
+        }
+    })
+}
+
+/// Associates, registers and measures one log, with the calibrated model
+/// when `calibration` is given (then the model's tip is the tip sensor's
+/// frame, and joint errors are against the effective joints).
+pub fn analyze_with(
+    data: &LogData,
+    align: Align,
+    calibration: Option<&CalibratedArm>,
+) -> Result<LogAnalysis, AnalyzeError> {
+    let association = match calibration {
+        Some(cal) => associate_calibrated(data, cal),
+        None => associate(data),
+    };
     if association.t_ns.is_empty() {
         return Err(AnalyzeError::NoOverlap {
             path: data.path.clone(),
         });
     }
-    let base_from_reference = register(data, &association, align)?;
-    let arm = &data.robot.arms[data.arm - 1];
+    let base_from_reference = match calibration {
+        Some(cal) => register_calibrated(data, &association, align, cal)?,
+        None => register(data, &association, align)?,
+    };
+    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
     let mut tracked = Vec::with_capacity(association.t_ns.len());
     let mut tip_error_m = Vec::with_capacity(association.t_ns.len());
     let mut joint_error = Vec::with_capacity(association.t_ns.len());

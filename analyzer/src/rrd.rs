@@ -8,11 +8,14 @@
 //! - `world/tip/error` (segment from model to tracked), `world/arm{j}/tip_frame`
 //! - `plots/tip/{x,y,z}/{tracked,model}`, `plots/error/{x,y,z,norm}`, `plots/joints/arm{j}/{joint}`
 //! - `errors/table` (Markdown)
+//! - with a calibration: `world/tip/calibrated{,_path}`, `world/arm{j}/calibrated_backbone`,
+//!   `plots/tip/{x,y,z}/calibrated`, `plots/error/calibrated_{x,y,z,norm}`
 //!
 //! Timelines: `log_time` (recorder receive time) and `device_time` (message stamps).
 
 use std::path::Path;
 
+use cannula_model::calibration::CalibratedArm;
 use cannula_model::{Robot, WorkspaceSampling, for_each_sample};
 use nalgebra::{Isometry3, Point3, Vector3};
 pub use rerun::RecordingStream;
@@ -133,10 +136,21 @@ fn send_blueprint(rec: &RecordingStream, path: &Path) -> Result<(), RrdError> {
 }
 
 /// Writes the replay of one analyzed log; `table_markdown` goes in `errors/table`.
-pub fn write_replay(data: &LogData, analysis: &LogAnalysis, table_markdown: &str, path: &Path) -> Result<(), RrdError> {
+/// With `calibrated` (its analysis and model), the calibrated model's tip,
+/// backbone and errors go in beside the nominal model's.
+pub fn write_replay(
+    data: &LogData,
+    analysis: &LogAnalysis,
+    calibrated: Option<(&LogAnalysis, &CalibratedArm)>,
+    table_markdown: &str,
+    path: &Path,
+) -> Result<(), RrdError> {
     let rec = open(path, "cannula")?;
     send_blueprint(&rec, path)?;
     log_replay(&rec, data, analysis, Some(table_markdown), &Window::ALL, path)?;
+    if let Some((a, cal)) = calibrated {
+        log_calibrated(&rec, data, a, cal, path)?;
+    }
     rec.flush_blocking().map_err(|x| err(path)(x.to_string()))?;
     Ok(())
 }
@@ -438,6 +452,131 @@ pub fn log_replay(
         scalars(norms),
         path,
         tips_from,
+    )?;
+    Ok(())
+}
+
+/// The calibrated model of a replay: `world/tip/calibrated` (and `_path`),
+/// `world/arm{j}/calibrated_backbone`, `plots/tip/{x,y,z}/calibrated` and
+/// `plots/error/calibrated_{x,y,z,norm}`.
+fn log_calibrated(
+    rec: &RecordingStream,
+    data: &LogData,
+    analysis: &LogAnalysis,
+    cal: &CalibratedArm,
+    path: &Path,
+) -> Result<(), RrdError> {
+    let e = err(path);
+    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
+    let green = rerun::Color::from_rgb(120, 255, 120);
+    let assoc = &analysis.association;
+    let tl: Vec<i64> = assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i]).collect();
+    let td = &assoc.t_ns;
+    let model: Vec<[f32; 3]> = assoc
+        .base_from_tip_model
+        .iter()
+        .map(|g| mm(&g.translation.vector))
+        .collect();
+    re(rec.log_static(
+        "world/tip/calibrated_path",
+        &rerun::LineStrips3D::new([model.clone()])
+            .with_radii([0.05f32])
+            .with_colors([green]),
+    ))?;
+    re(rec.log_static(
+        "world/tip/calibrated",
+        &rerun::Points3D::update_fields()
+            .with_radii([0.25f32])
+            .with_colors([green]),
+    ))?;
+    send_rows(
+        rec,
+        "world/tip/calibrated",
+        ROWS_PER_CHUNK,
+        &tl,
+        td,
+        |r| {
+            Ok(rerun::Points3D::update_fields()
+                .with_positions(model[r].to_vec())
+                .columns_of_unit_batches()?
+                .collect())
+        },
+        path,
+        i64::MIN,
+    )?;
+    // The calibrated arm's shape at the joint samples (delayed, effective joints).
+    let effective = cal.effective_joints(&data.joint_q);
+    let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &data.joint_t_ns);
+    let kin = cal.arm.kinematics();
+    let strips: Vec<Vec<[f32; 3]>> = q
+        .chunks_exact(cal.joint_count().max(1))
+        .map(|q| {
+            kin.backbone(q, SAMPLES_PER_BEND)
+                .iter()
+                .map(|p| mm(&p.coords))
+                .collect()
+        })
+        .collect();
+    let entity = format!("world/arm{}/calibrated_backbone", data.arm);
+    re(rec.log_static(
+        entity.as_str(),
+        &rerun::LineStrips3D::update_fields()
+            .with_radii([0.5f32])
+            .with_colors([rerun::Color::from_unmultiplied_rgba(120, 255, 120, 160)]),
+    ))?;
+    send_rows(
+        rec,
+        &entity,
+        LIST_ROWS_PER_CHUNK,
+        &data.joint_log_t_ns,
+        &data.joint_t_ns,
+        |r| {
+            Ok(rerun::LineStrips3D::update_fields()
+                .with_strips(strips[r].to_vec())
+                .columns_of_unit_batches()?
+                .collect())
+        },
+        path,
+        i64::MIN,
+    )?;
+    let scalars = |values: Vec<f64>| {
+        move |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+            Ok(rerun::Scalars::new(values[r].iter().copied())
+                .columns_of_unit_batches()?
+                .collect())
+        }
+    };
+    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+        send_rows(
+            rec,
+            &format!("plots/tip/{axis}/calibrated"),
+            ROWS_PER_CHUNK,
+            &tl,
+            td,
+            scalars(model.iter().map(|p| p[i] as f64).collect()),
+            path,
+            i64::MIN,
+        )?;
+        send_rows(
+            rec,
+            &format!("plots/error/calibrated_{axis}"),
+            ROWS_PER_CHUNK,
+            &tl,
+            td,
+            scalars(analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect()),
+            path,
+            i64::MIN,
+        )?;
+    }
+    send_rows(
+        rec,
+        "plots/error/calibrated_norm",
+        ROWS_PER_CHUNK,
+        &tl,
+        td,
+        scalars(analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect()),
+        path,
+        i64::MIN,
     )?;
     Ok(())
 }

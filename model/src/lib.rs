@@ -11,6 +11,7 @@
 //! points radially outward and `y_j = z × x_j`.
 
 mod actuation;
+pub mod calibration;
 mod kinematics;
 mod robot;
 mod workspace;

@@ -107,6 +107,59 @@ fn find<'a>(rows: &'a [ErrorRow], kind: &str, axis: &str) -> Option<&'a ErrorRow
         .find(|r| r.segment == "all" && r.kind == kind && r.axis == axis)
 }
 
+/// Calibrates on the eight single-joint runs of the demo's seed (commanded
+/// joints), records the tip rows' runs again with the next seed, and returns
+/// each tip row of the calibrated model on those held-out runs.
+fn calibrated_held_out(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Option<ErrorRow>>, PathBuf)> {
+    let robot = Robot::three_arm_tool();
+    let options = ReadOptions::default();
+    let single: Vec<&str> = PAPER_ROWS
+        .iter()
+        .map(|r| r.protocol)
+        .filter(|p| *p != "combined")
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let train = single
+        .iter()
+        .map(|p| cannula_analyzer::read_log(&args.out.join(format!("{p}.mcap")), &options).map_err(anyhow::Error::from))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let held_dir = args.out.join(format!("held-out-seed{}", args.seed + 1));
+    std::fs::create_dir_all(&held_dir).with_context(|| format!("creating {}", held_dir.display()))?;
+    let mut tip_protocols: Vec<&str> = PAPER_ROWS
+        .iter()
+        .filter(|r| r.kind == "tip")
+        .map(|r| r.protocol)
+        .collect();
+    tip_protocols.dedup();
+    let held: Vec<PathBuf> = tip_protocols
+        .iter()
+        .map(|p| record(&robot, p, &held_dir, args.seed + 1, twin))
+        .collect::<anyhow::Result<_>>()?;
+    let combined = cannula_analyzer::read_log(&held_dir.join("combined.mcap"), &options)?;
+    let cal_options = cannula_analyzer::calibrate::CalibrateOptions {
+        groups: cannula_analyzer::calibrate::CalibrateOptions::default_groups(Align::Home),
+        align: Align::Home,
+        hysteresis: None,
+        orientation: true,
+    };
+    let result = cannula_analyzer::calibrate::calibrate(&train, &[combined], &cal_options, &|_| {})?;
+    let cal_path = args.out.join("calibration.toml");
+    std::fs::write(&cal_path, result.calibration.to_toml()?)
+        .with_context(|| format!("writing {}", cal_path.display()))?;
+    let mut out: Vec<Option<ErrorRow>> = vec![None; PAPER_ROWS.len()];
+    for (log, name) in held.iter().zip(&tip_protocols) {
+        let data = cannula_analyzer::read_log(log, &options)?;
+        let a = cannula_analyzer::analyze_with(&data, Align::Home, Some(&result.model))?;
+        for (i, r) in PAPER_ROWS.iter().enumerate() {
+            if r.protocol == *name && r.kind == "tip" {
+                out[i] = find(&a.rows, r.kind, r.axis).cloned();
+            }
+        }
+    }
+    Ok((out, cal_path))
+}
+
 /// Records every protocol the paper's rows need, replays each to `.rrd`, and
 /// returns each row's twin values (None where a log gave no such row).
 fn measure(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Option<ErrorRow>>, Vec<String>)> {
@@ -126,7 +179,7 @@ fn measure(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Option<ErrorRo
             ..Default::default()
         };
         let log = record(&robot, name, &args.out, args.seed, twin)?;
-        let (rows, n) = replay(&log, &log.with_extension("rrd"), &options, Align::Home)?;
+        let (rows, n) = replay(&log, &log.with_extension("rrd"), &options, Align::Home, None)?;
         notes.extend(n);
         for (i, r) in PAPER_ROWS.iter().enumerate() {
             if r.protocol == name {
@@ -151,6 +204,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for n in &notes {
         eprintln!("note: {n}");
     }
+    let (calibrated, cal_path) = calibrated_held_out(&args, &twin)?;
     if args.json {
         let json: Vec<serde_json::Value> = PAPER_ROWS
             .iter()
@@ -169,17 +223,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 })
             })
             .collect();
+        let mut json = json;
+        for (v, c) in json.iter_mut().zip(&calibrated) {
+            v["calibrated_held_out_rmse"] = serde_json::json!(c.as_ref().map(|r| r.rmse));
+            v["calibrated_held_out_mae"] = serde_json::json!(c.as_ref().map(|r| r.mae));
+        }
         println!("{}", serde_json::json!({ "seed": args.seed, "rows": json }));
         return Ok(());
     }
-    print_tables(&rows);
+    print_tables(&rows, &calibrated, args.seed + 1);
+    println!(
+        "Calibration (fitted on this seed's single-joint runs): {}",
+        cal_path.display()
+    );
     println!("Logs and recordings are in {}/. Open one with:", args.out.display());
     println!("  rerun {}", args.out.join("combined.rrd").display());
     println!("Tables of any log: cannula errors {}", args.out.display());
     Ok(())
 }
 
-fn print_tables(rows: &[Option<ErrorRow>]) {
+fn print_tables(rows: &[Option<ErrorRow>], calibrated: &[Option<ErrorRow>], held_out_seed: u64) {
     let cell = |r: &Option<ErrorRow>, f: fn(&ErrorRow) -> f64| r.as_ref().map_or("–".to_owned(), |r| fixed(f(r), 2));
     let line = |p: &PaperRow, r: &Option<ErrorRow>, unit: &str| {
         println!(
@@ -192,13 +255,34 @@ fn print_tables(rows: &[Option<ErrorRow>]) {
         );
     };
     println!("Kinematic model (tip error, mm): align home, commanded joints");
-    println!("{:<12} {:>13}   {:>13}", "", "paper", "twin");
+    println!("{:<12} {:>13}   {:>13}   {:>17}", "", "paper", "twin", "calibrated,");
     println!(
-        "{:<12} {:>6} {:>6}   {:>6} {:>6}",
-        "Experiment", "RMSE", "MAE", "RMSE", "MAE"
+        "{:<12} {:>13}   {:>13}   {:>17}",
+        "",
+        "",
+        "",
+        format!("held out (seed {held_out_seed})")
     );
-    for (p, r) in PAPER_ROWS.iter().zip(rows).filter(|(p, _)| p.kind == "tip") {
-        line(p, r, "mm");
+    println!(
+        "{:<12} {:>6} {:>6}   {:>6} {:>6}   {:>8} {:>8}",
+        "Experiment", "RMSE", "MAE", "RMSE", "MAE", "RMSE", "MAE"
+    );
+    for ((p, r), c) in PAPER_ROWS
+        .iter()
+        .zip(rows)
+        .zip(calibrated)
+        .filter(|((p, _), _)| p.kind == "tip")
+    {
+        println!(
+            "{:<12} {:>6} {:>6}   {:>6} {:>6}   {:>8} {:>8}  mm",
+            p.label,
+            fixed(p.paper_rmse, 2),
+            fixed(p.paper_mae, 2),
+            cell(r, |r| r.rmse),
+            cell(r, |r| r.mae),
+            cell(c, |r| r.rmse),
+            cell(c, |r| r.mae),
+        );
     }
     println!();
     println!("Joint static models: align home, measured joints");
@@ -214,4 +298,7 @@ fn print_tables(rows: &[Option<ErrorRow>]) {
     println!();
     println!("Single-joint tip rows are the Euclidean tip error of the FK step runs; Combined rows per axis.");
     println!("Paper: Table I and Section IV of the reference paper; twin: this seed's run.");
+    println!(
+        "Calibrated: `cannula calibrate` on this seed's eight single-joint runs (sweeps and FK steps), evaluated on runs recorded with seed {held_out_seed}."
+    );
 }

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, bail};
-use cannula_analyzer::{ErrorRow, Format, analyze, collect_logs, read_log, stream, table};
+use cannula_analyzer::{ErrorRow, Format, analyze_with, collect_logs, read_log, stream, table};
+use cannula_model::calibration::Calibration;
 use rayon::prelude::*;
 
 use super::DataSkipped;
@@ -44,6 +45,9 @@ pub struct Args {
     out: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "segment")]
     by: ByArg,
+    /// A calibration file (`cannula calibrate --out`): the tables are of the calibrated model.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
     #[command(flatten)]
     analysis: AnalysisArgs,
 }
@@ -52,6 +56,7 @@ pub struct Args {
 pub fn rows_for(
     paths: &[PathBuf],
     analysis: &AnalysisArgs,
+    calibration: Option<(&Calibration, &std::path::Path)>,
     progress: bool,
 ) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
     let options = analysis.read_options()?;
@@ -74,10 +79,19 @@ pub fn rows_for(
             // be sorted). Memory per log is so bounded whatever its length.
             let in_memory = || -> Result<_, cannula_analyzer::AnalyzeError> {
                 let data = read_log(path, &options)?;
-                let a = analyze(&data, align)?;
+                let model = match calibration {
+                    Some((c, source)) => Some(
+                        c.model_for(&data.robot, data.arm, &source.display().to_string())
+                            .map_err(|e| cannula_analyzer::AnalyzeError::Usage(format!("{}: {e}", path.display())))?,
+                    ),
+                    None => None,
+                };
+                let a = analyze_with(&data, align, model.as_ref())?;
                 Ok((data, a.rows))
             };
-            let big = std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES);
+            // The streamed passes know only the nominal model: with a
+            // calibration every log is read whole.
+            let big = calibration.is_none() && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES);
             let result = if big {
                 stream::error_rows(path, &options, align).and_then(|r| match r {
                     Some(done) => Ok(done),
@@ -150,7 +164,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if matches!(format, Format::Parquet) && args.out.is_none() && std::io::stdout().is_terminal() {
         bail!("Parquet is binary: give --out FILE.parquet");
     }
-    let (mut rows, problems) = rows_for(&paths, &args.analysis, true)?;
+    let calibration = match &args.calibration {
+        Some(p) => Some((super::calibrate::load(p)?, p.clone())),
+        None => None,
+    };
+    let (mut rows, problems) = rows_for(
+        &paths,
+        &args.analysis,
+        calibration.as_ref().map(|(c, p)| (c, p.as_path())),
+        true,
+    )?;
     if matches!(args.by, ByArg::Log) {
         rows.retain(|r| r.segment == "all");
     }

@@ -6,6 +6,7 @@ use anyhow::Context;
 use cannula_model::Robot;
 
 pub mod analysis_args;
+pub mod calibrate;
 pub mod demo;
 pub mod emulate;
 pub mod errors;

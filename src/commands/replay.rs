@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cannula_analyzer::{Align, ErrorRow, Format, ReadOptions, analyze, read_log, rrd, table};
+use cannula_analyzer::{Align, ErrorRow, Format, ReadOptions, analyze, analyze_with, read_log, rrd, table};
+use cannula_model::calibration::Calibration;
 
 use super::DataSkipped;
 use super::analysis_args::AnalysisArgs;
@@ -15,6 +16,9 @@ pub struct Args {
     /// Output Rerun recording.
     #[arg(long)]
     rrd: PathBuf,
+    /// A calibration file: the calibrated model's tip, backbone and errors go in beside the nominal's.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
     #[command(flatten)]
     analysis: AnalysisArgs,
 }
@@ -25,6 +29,7 @@ pub fn replay(
     rrd_path: &std::path::Path,
     options: &ReadOptions,
     align: Align,
+    calibration: Option<(&Calibration, &std::path::Path)>,
 ) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
     // The replay draws every arm, so it keeps every arm's joints.
     let options = ReadOptions {
@@ -33,9 +38,27 @@ pub fn replay(
     };
     let data = read_log(log, &options)?;
     let a = analyze(&data, align)?;
+    let calibrated = match calibration {
+        Some((c, source)) => {
+            let model = c.model_for(&data.robot, data.arm, &source.display().to_string())?;
+            let analysis = analyze_with(&data, align, Some(&model))?;
+            Some((analysis, model))
+        }
+        None => None,
+    };
     let mut md = Vec::new();
     table::write(&a.rows, Format::Markdown, &mut md).context("formatting the error table")?;
-    rrd::write_replay(&data, &a, &String::from_utf8_lossy(&md), rrd_path)?;
+    if let Some((c, _)) = &calibrated {
+        md.extend_from_slice(b"\n\n**Calibrated model**\n\n");
+        table::write(&c.rows, Format::Markdown, &mut md).context("formatting the error table")?;
+    }
+    rrd::write_replay(
+        &data,
+        &a,
+        calibrated.as_ref().map(|(a, m)| (a, m)),
+        &String::from_utf8_lossy(&md),
+        rrd_path,
+    )?;
     let mut notes = data.warnings.clone();
     if !data.report.complete {
         notes.push(format!(
@@ -58,11 +81,16 @@ pub fn replay(
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let calibration = match &args.calibration {
+        Some(p) => Some((super::calibrate::load(p)?, p.clone())),
+        None => None,
+    };
     let (_, notes) = replay(
         &args.log,
         &args.rrd,
         &args.analysis.read_options()?,
         args.analysis.align(),
+        calibration.as_ref().map(|(c, p)| (c, p.as_path())),
     )?;
     eprintln!(
         "wrote {} (open it with: rerun {})",

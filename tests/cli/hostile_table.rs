@@ -121,6 +121,45 @@ fn make(input: &str, dir: &Path) -> PathBuf {
                 .replacen("gear_ratio = 986.41, ", "", 1)
                 .into_bytes(),
         ),
+        "log whose joints never move" | "log of a 1.5 s protocol" => {
+            let protocol = if input.contains("never") {
+                "name = \"still\"\narm = 1\n[joints]\nproximal_deg = [[0, 0], [20, 0]]\n"
+            } else {
+                "name = \"short\"\narm = 1\n[joints]\ndistal_deg = [[0, 0], [0.5, 0], [1.5, 10]]\n"
+            };
+            std::fs::write(path("p.toml"), protocol).unwrap();
+            let log = path("p.mcap");
+            let o = cannula(dir, &["record", "--protocol", "p.toml", "--out", log.to_str().unwrap()]);
+            assert_code(&o, 0);
+            return log;
+        }
+        "calibration file made for arm 1" | "calibration file made for another robot" => {
+            let cal = path("cal.toml");
+            let good = shared_log("fk-distal");
+            let o = cannula(
+                dir,
+                &[
+                    "calibrate",
+                    good.to_str().unwrap(),
+                    "--out",
+                    cal.to_str().unwrap(),
+                    "--fit",
+                    "lag,static",
+                ],
+            );
+            assert_code(&o, 0);
+            if input.contains("another robot") {
+                let text = std::fs::read_to_string(&cal).unwrap();
+                std::fs::write(&cal, text.replace("robot = \"three-arm-tool\"", "robot = \"two-dof\"")).unwrap();
+            }
+            return cal;
+        }
+        "malformed calibration file" => (
+            "cal.toml",
+            b"format = \"cannula-calibration\"\nversion = \"one\"\n".to_vec(),
+        ),
+        "existing calibration file" => ("cal.toml", b"precious".to_vec()),
+        "good log (fk-distal: only the distal moves)" => return PathBuf::new(),
         "encoder board URL without a port"
         | "Aurora URL with a baud rate the Aurora lacks"
         | "emulator fault that does not parse" => {
@@ -173,7 +212,7 @@ fn every_row_of_the_hostile_inputs_table() {
             "{input} / {command}: expected `{message}` in:\n{text}"
         );
         assert!(!text.contains("panicked"), "{input}: {text}");
-        if input == "existing output file" {
+        if input == "existing output file" || input == "existing calibration file" {
             assert_eq!(std::fs::read(&f).unwrap(), b"precious");
         }
     }

@@ -5,6 +5,7 @@
 
 mod analyze;
 mod bench;
+mod calibrate;
 mod hostile;
 mod hostile_table;
 mod interop;

@@ -1,0 +1,489 @@
+//! `cannula calibrate`: fits the calibrated model (delay, static models,
+//! hysteresis, coupling, geometry, registration) to the tracked tip of one or
+//! more logs by Levenberg–Marquardt, and says how well it fits held-out logs.
+
+mod fit;
+mod lag;
+pub mod model;
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+
+use cannula_model::calibration::{
+    BeforeAfter, CALIBRATION_FORMAT, CALIBRATION_VERSION, CalibratedArm, Calibration, Group, HysteresisModel,
+    LogDigest, ParamSpec, ParameterValue, TipRmse, parameters, sha256_hex,
+};
+use cannula_model::{JointKind, Robot};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+use crate::AnalyzeError;
+use crate::analysis::{Align, associate, home_reference_from_tip};
+use crate::frames::LogData;
+use model::Registration;
+
+/// The most tracked samples the fit itself uses (see [`thin`]).
+pub const MAX_FIT_SAMPLES: usize = 5000;
+/// The fewest associated tracker samples a training log must have.
+pub const MIN_SAMPLES: usize = 100;
+/// A parameter whose typical change moves the tip by less than this (RMS, mm)
+/// is not excited by the logs, and stays nominal.
+pub const EXCITATION_MM: f64 = 1e-3;
+/// Parameters whose estimates correlate more than this are reported as not separable.
+pub const CORRELATED: f64 = 0.95;
+/// The orientation residuals' lever: 1° of tracked-vs-model rotation weighs
+/// as much as this many mm × π/180 of position (about the 10–20 mm from the
+/// bends to the tip).
+pub const ORIENTATION_MM_PER_RAD: f64 = 10.0;
+
+/// What to fit and how.
+#[derive(Debug, Clone)]
+pub struct CalibrateOptions {
+    pub groups: BTreeSet<Group>,
+    pub align: Align,
+    /// The hysteresis model, or `None` to choose between play and PI.
+    pub hysteresis: Option<HysteresisModel>,
+    /// Fit the tracked orientation too (6-DoF sensors), not only positions.
+    pub orientation: bool,
+}
+
+impl CalibrateOptions {
+    /// Lag, static, hysteresis, coupling and geometry; the registration only
+    /// when the logs do not register themselves (`tf`, `none`).
+    pub fn default_groups(align: Align) -> BTreeSet<Group> {
+        let mut g: BTreeSet<Group> = [
+            Group::Lag,
+            Group::Static,
+            Group::Hysteresis,
+            Group::Coupling,
+            Group::Geometry,
+        ]
+        .into_iter()
+        .collect();
+        if matches!(align, Align::Tf | Align::None) {
+            g.insert(Group::Registration);
+        }
+        g
+    }
+}
+
+/// One log, ready for the fit: its joint stream, and its tracked samples inside it.
+#[derive(Debug, Clone)]
+pub struct PreparedLog {
+    pub path: PathBuf,
+    pub name: String,
+    pub sha256: String,
+    pub joint_t_ns: Vec<i64>,
+    pub joint_q: Vec<Vec<f64>>,
+    pub tip_t_ns: Vec<i64>,
+    /// Tracked tip sensor positions in the reference frame, m.
+    pub tracked_ref: Vec<Vector3<f64>>,
+    /// Tracked tip sensor orientations in the reference frame.
+    pub tracked_rot: Vec<UnitQuaternion<f64>>,
+    /// Weight of the orientation residuals, mm per rad (0: positions only).
+    pub orientation_mm_per_rad: f64,
+    pub registration: Registration,
+}
+
+fn digest_of(path: &std::path::Path) -> String {
+    std::fs::read(path).map(|b| sha256_hex(&b)).unwrap_or_default()
+}
+
+/// Checks a log is fit for training or validation and keeps what the fit uses.
+pub fn prepare(data: &LogData, align: Align, orientation: bool, training: bool) -> Result<PreparedLog, AnalyzeError> {
+    let too = |reason: String| AnalyzeError::Calibration {
+        path: data.path.clone(),
+        reason,
+    };
+    let assoc = associate(data);
+    if assoc.t_ns.len() < MIN_SAMPLES {
+        return Err(too(format!(
+            "too short: {} tracked samples lie within the joint stream, a calibration needs at least {MIN_SAMPLES}",
+            assoc.t_ns.len()
+        )));
+    }
+    let arm = &data.robot.arms[data.arm - 1];
+    if training {
+        let moved = arm.joints.iter().enumerate().any(|(j, joint)| {
+            let (lo, hi) = data
+                .joint_q
+                .iter()
+                .map(|q| q[j])
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+            hi - lo > if joint.kind == JointKind::Insertion { 1e-4 } else { 1e-3 }
+        });
+        if !moved {
+            return Err(too(
+                "no motion: no joint moves by more than 0.1 mm or 0.06°, so there is nothing to calibrate".into(),
+            ));
+        }
+    }
+    let registration = match align {
+        Align::Home => Registration::Home {
+            reference_from_sensor: home_reference_from_tip(data)?,
+        },
+        Align::Rigid => Registration::Rigid,
+        Align::None => Registration::Fixed(Isometry3::identity()),
+        Align::Tf => Registration::Fixed(data.base_from_reference_tf.ok_or_else(|| {
+            too("the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)".into())
+        })?),
+    };
+    Ok(PreparedLog {
+        path: data.path.clone(),
+        name: crate::metrics::log_label(data),
+        sha256: digest_of(&data.path),
+        joint_t_ns: data.joint_t_ns.clone(),
+        joint_q: data.joint_q.clone(),
+        tracked_ref: assoc
+            .tip_index
+            .iter()
+            .map(|&i| data.reference_from_tip[i].translation.vector)
+            .collect(),
+        tracked_rot: assoc
+            .tip_index
+            .iter()
+            .map(|&i| data.reference_from_tip[i].rotation)
+            .collect(),
+        orientation_mm_per_rad: if orientation { ORIENTATION_MM_PER_RAD } else { 0.0 },
+        tip_t_ns: assoc.t_ns,
+        registration,
+    })
+}
+
+/// The residuals (mm, [`model::PER_SAMPLE`] per tracked sample) of `cal`
+/// on `logs`, or `None` when a registration cannot be computed.
+pub fn residuals(cal: &CalibratedArm, logs: &[PreparedLog]) -> Option<Vec<f64>> {
+    let effective: Vec<Vec<f64>> = logs.iter().map(|l| cal.effective_joints(&l.joint_q)).collect();
+    residuals_with(cal, logs, &effective)
+}
+
+/// [`residuals`] with each log's effective joint stream already computed.
+fn residuals_with(cal: &CalibratedArm, logs: &[PreparedLog], effective: &[Vec<f64>]) -> Option<Vec<f64>> {
+    let mut out = Vec::with_capacity(logs.iter().map(|l| model::PER_SAMPLE * l.tip_t_ns.len()).sum());
+    for (log, effective) in logs.iter().zip(effective) {
+        let q = model::delayed_joints(cal, &log.joint_t_ns, effective, &log.tip_t_ns);
+        let poses = model::sensor_poses(cal, &q);
+        let home = cal.base_from_sensor(&effective[..cal.joint_count()]);
+        let b = model::base_from_reference(cal, &log.registration, &home, &log.tracked_ref, &poses)?;
+        model::push_residuals_mm(
+            &b,
+            &log.tracked_ref,
+            &log.tracked_rot,
+            &poses,
+            log.orientation_mm_per_rad,
+            &mut out,
+        );
+    }
+    Some(out)
+}
+
+/// RMSE per axis and of the norm of the position residuals laid out as [`residuals`].
+pub fn tip_rmse(r: &[f64]) -> TipRmse {
+    let n = r.len() / model::PER_SAMPLE;
+    if n == 0 {
+        return TipRmse::default();
+    }
+    let mut sq = [0.0; 4];
+    for e in r.chunks_exact(model::PER_SAMPLE) {
+        for a in 0..3 {
+            sq[a] += e[a] * e[a];
+        }
+        sq[3] += e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+    }
+    let rms = |s: f64| (s / n as f64).sqrt();
+    TipRmse {
+        x_mm: rms(sq[0]),
+        y_mm: rms(sq[1]),
+        z_mm: rms(sq[2]),
+        norm_mm: rms(sq[3]),
+        samples: n as u64,
+    }
+}
+
+/// A fitted parameter as reported.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fitted {
+    pub spec: ParamSpec,
+    pub value: f64,
+    pub std: Option<f64>,
+    pub status: String,
+}
+
+/// What `calibrate` found.
+#[derive(Debug, Clone)]
+pub struct CalibrationResult {
+    pub calibration: Calibration,
+    pub model: CalibratedArm,
+    pub parameters: Vec<Fitted>,
+    /// Pairs of fitted parameters the data cannot separate, with their correlation.
+    pub correlated: Vec<(String, String, f64)>,
+    /// The lag the cross-correlation seeded, s.
+    pub lag_seed_s: f64,
+    /// Held-out (or training) norm RMSE of each hysteresis model tried.
+    pub candidates: Vec<(HysteresisModel, f64)>,
+    pub iterations: usize,
+    pub notes: Vec<String>,
+}
+
+/// Everything the fit needs about the robot.
+#[derive(Debug)]
+pub(crate) struct Context<'a> {
+    pub robot: &'a Robot,
+    pub arm: usize,
+    pub model: HysteresisModel,
+    pub specs: Vec<ParamSpec>,
+    /// The logs the fit sees: every log's tracked samples, thinned to at most
+    /// [`MAX_FIT_SAMPLES`] in all (the joint streams stay whole).
+    pub logs: &'a [PreparedLog],
+    /// The logs whole, for the errors reported.
+    pub report_logs: &'a [PreparedLog],
+    /// The joint stream fitted on (`commanded`, `measured`).
+    pub joints: &'static str,
+    /// The effective joint streams of the last point remembered.
+    pub effective: EffectiveCache,
+}
+
+type EffectiveCache = std::sync::Mutex<Option<(Vec<f64>, std::sync::Arc<Vec<Vec<f64>>>)>>;
+
+impl Context<'_> {
+    pub fn arm_model(&self, values: &[f64]) -> CalibratedArm {
+        CalibratedArm::new(self.robot, self.arm, self.model, &self.specs, values)
+    }
+
+    /// The values of the parameters that shape the effective joint stream.
+    fn joint_key(&self, values: &[f64]) -> Vec<f64> {
+        self.specs
+            .iter()
+            .zip(values)
+            .filter(|(s, _)| matches!(s.group, Group::Static | Group::Hysteresis | Group::Coupling))
+            .map(|(_, v)| *v)
+            .collect()
+    }
+
+    pub fn residuals(&self, values: &[f64]) -> Option<Vec<f64>> {
+        let cal = self.arm_model(values);
+        let key = self.joint_key(values);
+        let cached = self
+            .effective
+            .lock()
+            .ok()
+            .and_then(|c| c.as_ref().filter(|(k, _)| *k == key).map(|(_, e)| e.clone()));
+        let effective = match cached {
+            Some(e) => e,
+            None => std::sync::Arc::new(self.logs.iter().map(|l| cal.effective_joints(&l.joint_q)).collect()),
+        };
+        residuals_with(&cal, self.logs, &effective)
+    }
+
+    /// Keeps the effective joints of `values` for the calls that differ from
+    /// it only in the delay, geometry or registration (most Jacobian columns).
+    pub fn remember(&self, values: &[f64]) {
+        let cal = self.arm_model(values);
+        let effective: Vec<Vec<f64>> = self.logs.iter().map(|l| cal.effective_joints(&l.joint_q)).collect();
+        if let Ok(mut c) = self.effective.lock() {
+            *c = Some((self.joint_key(values), std::sync::Arc::new(effective)));
+        }
+    }
+}
+
+/// Fits the calibrated model on `train` and checks it on `validate`.
+/// `progress` hears what the fit is doing (for a terminal).
+pub fn calibrate(
+    train: &[LogData],
+    validate: &[LogData],
+    options: &CalibrateOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<CalibrationResult, AnalyzeError> {
+    let Some(first) = train.first() else {
+        return Err(AnalyzeError::Usage("calibrate needs at least one training log".into()));
+    };
+    let robot = &first.robot;
+    let arm = first.arm;
+    for d in train.iter().chain(validate) {
+        if d.robot.name != robot.name || d.robot.source_toml != robot.source_toml || d.arm != arm {
+            return Err(AnalyzeError::Calibration {
+                path: d.path.clone(),
+                reason: format!(
+                    "robot `{}` arm {}, but {} is robot `{}` arm {}: calibrate one arm of one robot at a time",
+                    d.robot.name,
+                    d.arm,
+                    first.path.display(),
+                    robot.name,
+                    arm
+                ),
+            });
+        }
+    }
+    let train_logs = train
+        .iter()
+        .map(|d| prepare(d, options.align, options.orientation, true))
+        .collect::<Result<Vec<_>, _>>()?;
+    let validate_logs = validate
+        .iter()
+        .map(|d| prepare(d, options.align, options.orientation, false))
+        .collect::<Result<Vec<_>, _>>()?;
+    let fit_logs = thin(&train_logs, MAX_FIT_SAMPLES);
+    let candidates: Vec<HysteresisModel> = match (options.hysteresis, options.groups.contains(&Group::Hysteresis)) {
+        (_, false) => vec![HysteresisModel::None],
+        (Some(m), true) => vec![m],
+        (None, true) => vec![HysteresisModel::Play, HysteresisModel::Pi],
+    };
+    let mut best: Option<(f64, CalibrationResult)> = None;
+    let mut tried = Vec::new();
+    let by_validation = !validate_logs.is_empty();
+    for model in candidates.iter().copied() {
+        let ctx = Context {
+            robot,
+            arm,
+            model,
+            specs: parameters(robot, &robot.arms[arm - 1], model),
+            logs: &fit_logs,
+            report_logs: &train_logs,
+            joints: first.joint_source.as_str(),
+            effective: std::sync::Mutex::new(None),
+        };
+        progress(&format!("fitting with hysteresis `{}`", model.as_str()));
+        // PI starts from the play's fit: one play of the same width, carrying
+        // most of the weight.
+        let warm: Option<Vec<(String, f64)>> =
+            (model == HysteresisModel::Pi)
+                .then_some(best.as_ref())
+                .flatten()
+                .map(|(_, r)| {
+                    let mut w: Vec<(String, f64)> =
+                        r.parameters.iter().map(|p| (p.spec.name.clone(), p.value)).collect();
+                    for p in ctx.specs.iter().filter(|p| p.name.contains(".pi_weight_")) {
+                        w.push((p.name.clone(), if p.name.ends_with("_3") { 0.9 } else { 0.05 }));
+                    }
+                    w
+                });
+        let mut result = fit::fit(&ctx, options, warm.as_deref(), progress)?;
+        let after_train = result.calibration.errors.train.after;
+        let score = if by_validation {
+            let before = residuals(&ctx.arm_model(&nominal(&ctx.specs)), &validate_logs);
+            let after = residuals(&result.model, &validate_logs);
+            let (Some(before), Some(after)) = (before, after) else {
+                return Err(AnalyzeError::Calibration {
+                    path: validate_logs[0].path.clone(),
+                    reason: "the validation logs cannot be registered".into(),
+                });
+            };
+            let v = BeforeAfter {
+                before: tip_rmse(&before),
+                after: tip_rmse(&after),
+            };
+            result.calibration.errors.validate = Some(v);
+            v.after.norm_mm
+        } else {
+            // Bayesian information criterion on the training residuals.
+            let m = 3.0 * after_train.samples as f64;
+            let k = result.parameters.iter().filter(|p| p.std.is_some()).count() as f64;
+            m * (after_train.norm_mm.powi(2) / 3.0).max(1e-300).ln() + k * m.ln()
+        };
+        tried.push((model, score));
+        if best.as_ref().is_none_or(|(s, _)| score < *s) {
+            best = Some((score, result));
+        }
+    }
+    let Some((_, mut result)) = best else {
+        return Err(AnalyzeError::Usage("no hysteresis model to fit".into()));
+    };
+    result.calibration.hysteresis_chosen_by = if candidates.len() == 1 {
+        "asked for".into()
+    } else if by_validation {
+        format!(
+            "lowest held-out norm RMSE ({})",
+            tried
+                .iter()
+                .map(|(m, s)| format!("{} {s:.3} mm", m.as_str()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    } else {
+        format!(
+            "lowest BIC on the training logs ({})",
+            tried
+                .iter()
+                .map(|(m, s)| format!("{} {s:.0}", m.as_str()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    };
+    result.candidates = tried;
+    result.calibration.validation = validate_logs
+        .iter()
+        .map(|l| LogDigest {
+            name: l.name.clone(),
+            sha256: l.sha256.clone(),
+        })
+        .collect();
+    Ok(result)
+}
+
+/// Every `k`-th tracked sample of each log, `k` chosen so that at most
+/// `max` samples remain in all. The tracker's 40 Hz is far more than the
+/// motions' bandwidth; the fit's cost (a QR of the Jacobian) grows with the
+/// samples.
+fn thin(logs: &[PreparedLog], max: usize) -> Vec<PreparedLog> {
+    let total: usize = logs.iter().map(|l| l.tip_t_ns.len()).sum();
+    let k = total.div_ceil(max.max(1)).max(1);
+    logs.iter()
+        .map(|l| {
+            let pick = |n: usize| (0..n).step_by(k);
+            PreparedLog {
+                tip_t_ns: pick(l.tip_t_ns.len()).map(|i| l.tip_t_ns[i]).collect(),
+                tracked_ref: pick(l.tracked_ref.len()).map(|i| l.tracked_ref[i]).collect(),
+                tracked_rot: pick(l.tracked_rot.len()).map(|i| l.tracked_rot[i]).collect(),
+                ..l.clone()
+            }
+        })
+        .collect()
+}
+
+pub(crate) fn nominal(specs: &[ParamSpec]) -> Vec<f64> {
+    specs.iter().map(|s| s.nominal).collect()
+}
+
+/// The calibration file of a fit.
+pub(crate) fn calibration_file(
+    ctx: &Context<'_>,
+    joints: &str,
+    align: Align,
+    fitted: &[Fitted],
+    train: BeforeAfter,
+) -> Calibration {
+    let lag = fitted.iter().find(|f| f.spec.name == "lag_s").map_or(0.0, |f| f.value);
+    Calibration {
+        format: CALIBRATION_FORMAT.into(),
+        version: CALIBRATION_VERSION,
+        robot: ctx.robot.name.clone(),
+        robot_sha256: sha256_hex(ctx.robot.source_toml.as_bytes()),
+        arm: ctx.arm,
+        joints: joints.into(),
+        align: align.as_str().into(),
+        hysteresis: ctx.model,
+        hysteresis_chosen_by: String::new(),
+        lag_s: lag,
+        errors: cannula_model::calibration::ErrorSummary { train, validate: None },
+        training: ctx
+            .logs
+            .iter()
+            .map(|l| LogDigest {
+                name: l.name.clone(),
+                sha256: l.sha256.clone(),
+            })
+            .collect(),
+        validation: Vec::new(),
+        parameters: fitted
+            .iter()
+            .map(|f| ParameterValue {
+                name: f.spec.name.clone(),
+                unit: f.spec.unit.into(),
+                group: f.spec.group,
+                nominal: f.spec.nominal,
+                value: f.value,
+                std: f.std,
+                status: f.status.clone(),
+            })
+            .collect(),
+    }
+}

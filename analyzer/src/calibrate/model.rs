@@ -1,0 +1,129 @@
+//! The calibrated model on one log: effective joints at the tracker stamps
+//! (delayed), the modelled tip sensor, and the registration. `analyze` (with
+//! `--calibration`) and the fit share these, so what the fit minimises is
+//! what the tables report.
+
+use cannula_model::calibration::CalibratedArm;
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+
+use crate::analysis::{Align, RigidSums};
+
+/// The effective joints at `t_ns − lag` for each stamp, flat (`n` per stamp),
+/// interpolated linearly in the effective joint stream and held at its ends.
+pub fn delayed_joints(cal: &CalibratedArm, joint_t_ns: &[i64], effective: &[f64], stamps_ns: &[i64]) -> Vec<f64> {
+    let n = cal.joint_count();
+    let lag_ns = (cal.lag_s * 1e9).round() as i64;
+    let mut out = Vec::with_capacity(stamps_ns.len() * n);
+    let mut i = 0usize;
+    let last = joint_t_ns.len().saturating_sub(1);
+    for &t in stamps_ns {
+        let s = t - lag_ns;
+        if joint_t_ns.is_empty() {
+            out.extend(std::iter::repeat_n(0.0, n));
+            continue;
+        }
+        if s <= joint_t_ns[0] {
+            out.extend_from_slice(&effective[..n]);
+            continue;
+        }
+        if s >= joint_t_ns[last] {
+            out.extend_from_slice(&effective[last * n..(last + 1) * n]);
+            continue;
+        }
+        while i + 1 < joint_t_ns.len() && joint_t_ns[i + 1] <= s {
+            i += 1;
+        }
+        while i > 0 && joint_t_ns[i] > s {
+            i -= 1;
+        }
+        let (t0, t1) = (joint_t_ns[i], joint_t_ns[i + 1]);
+        let w = if t1 > t0 {
+            (s - t0) as f64 / (t1 - t0) as f64
+        } else {
+            0.0
+        };
+        let (a, b) = (&effective[i * n..(i + 1) * n], &effective[(i + 1) * n..(i + 2) * n]);
+        out.extend(a.iter().zip(b).map(|(a, b)| a + (b - a) * w));
+    }
+    out
+}
+
+/// The modelled tip sensor frames for flat joints.
+pub fn sensor_poses(cal: &CalibratedArm, q_flat: &[f64]) -> Vec<Isometry3<f64>> {
+    q_flat
+        .chunks_exact(cal.joint_count().max(1))
+        .map(|q| cal.base_from_sensor(q))
+        .collect()
+}
+
+/// What registers a log, fixed for the log whatever the parameters.
+#[derive(Debug, Clone)]
+pub enum Registration {
+    /// The mean tracked pose at rest before the joints move, registered onto
+    /// the model's pose at the first joint sample.
+    Home { reference_from_sensor: Isometry3<f64> },
+    /// Least-squares SE(3) of tracked onto model positions.
+    Rigid,
+    /// A fixed base_from_reference (`tf`, or identity for `none`).
+    Fixed(Isometry3<f64>),
+}
+
+impl Registration {
+    pub fn align(&self) -> Align {
+        match self {
+            Registration::Home { .. } => Align::Home,
+            Registration::Rigid => Align::Rigid,
+            Registration::Fixed(_) => Align::Tf,
+        }
+    }
+}
+
+/// base_from_reference for the model `model_poses` (and `home_model`, the
+/// model at the first joint sample), with the calibration's correction.
+pub fn base_from_reference(
+    cal: &CalibratedArm,
+    registration: &Registration,
+    home_model: &Isometry3<f64>,
+    tracked_ref: &[Vector3<f64>],
+    model_poses: &[Isometry3<f64>],
+) -> Option<Isometry3<f64>> {
+    let base = match registration {
+        Registration::Home { reference_from_sensor } => home_model * reference_from_sensor.inverse(),
+        Registration::Rigid => {
+            let mut sums = RigidSums::default();
+            for (a, b) in tracked_ref.iter().zip(model_poses) {
+                sums.add(a, &b.translation.vector);
+            }
+            sums.fit()?
+        }
+        Registration::Fixed(iso) => *iso,
+    };
+    Some(cal.registration_correction * base)
+}
+
+/// Residuals per tracked sample: the position error (mm) and the
+/// orientation error (rad, times a lever in mm per rad).
+pub const PER_SAMPLE: usize = 6;
+
+/// Tracked − model, [`PER_SAMPLE`] per sample, appended to `out`: the
+/// position (mm), then the rotation vector of model⁻¹·tracked times
+/// `mm_per_rad` (0 leaves orientation out of the fit).
+pub fn push_residuals_mm(
+    base_from_reference: &Isometry3<f64>,
+    tracked_ref: &[Vector3<f64>],
+    tracked_rot: &[UnitQuaternion<f64>],
+    model_poses: &[Isometry3<f64>],
+    mm_per_rad: f64,
+    out: &mut Vec<f64>,
+) {
+    for ((p, r), m) in tracked_ref.iter().zip(tracked_rot).zip(model_poses) {
+        let t = base_from_reference * Point3::from(*p);
+        let e = (t.coords - m.translation.vector) * 1e3;
+        let w = if mm_per_rad > 0.0 {
+            (m.rotation.inverse() * base_from_reference.rotation * r).scaled_axis() * mm_per_rad
+        } else {
+            Vector3::zeros()
+        };
+        out.extend_from_slice(&[e.x, e.y, e.z, w.x, w.y, w.z]);
+    }
+}

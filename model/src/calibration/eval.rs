@@ -1,0 +1,292 @@
+//! The calibrated model of one arm, evaluated: joint stream → delay → static
+//! correction → hysteresis → coupling → FK of the corrected geometry → tip
+//! sensor → registration correction.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use super::params::{HysteresisModel, ParamSpec, Role, bend_joints};
+use crate::robot::{Arm, JointKind, Robot, SegmentKind};
+
+/// A play (backlash) centred on its input: the output stays within ± half the
+/// width of the input and moves only when pushed. It starts at rest with its
+/// output equal to its input, so at rest the model is the nominal one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CentredPlay {
+    pub half_width: f64,
+    pub output: Option<f64>,
+}
+
+impl CentredPlay {
+    pub fn new(width: f64) -> CentredPlay {
+        CentredPlay {
+            half_width: 0.5 * width.max(0.0),
+            output: None,
+        }
+    }
+
+    /// The output for input `x` (the first call sets the rest state).
+    #[inline]
+    pub fn update(&mut self, x: f64) -> f64 {
+        let y = match self.output {
+            None => x,
+            Some(y) => y.clamp(x - self.half_width, x + self.half_width),
+        };
+        self.output = Some(y);
+        y
+    }
+
+    /// As [`CentredPlay::update`], with a width that changes with time.
+    #[inline]
+    pub fn update_with_width(&mut self, x: f64, width: f64) -> f64 {
+        self.half_width = 0.5 * width.max(0.0);
+        self.update(x)
+    }
+}
+
+#[derive(Debug, Clone)]
+struct JointCorrection {
+    gain: f64,
+    offset: f64,
+    /// (width, weight) of each play; the input's own weight is 1 − Σ weights.
+    plays: Vec<(f64, f64)>,
+}
+
+/// The calibrated model of one arm for one set of parameter values.
+#[derive(Debug, Clone)]
+pub struct CalibratedArm {
+    /// The arm with the corrected geometry.
+    pub arm: Arm,
+    pub lag_s: f64,
+    joints: Vec<JointCorrection>,
+    model: HysteresisModel,
+    bends: Vec<usize>,
+    rotation: Option<usize>,
+    insertion: Option<usize>,
+    rotation_play_per_bend: f64,
+    /// Per bend but the last: (loss per rad of the bends beyond, friction).
+    from_beyond: Vec<(f64, f64)>,
+    twist_per_last_bend: f64,
+    twist_room: f64,
+    pullback_per_bend: f64,
+    /// The tip sensor's frame in the tip frame.
+    pub tip_from_sensor: Isometry3<f64>,
+    /// Applied after the log's registration: base_from_reference ← this · base_from_reference.
+    pub registration_correction: Isometry3<f64>,
+}
+
+impl CalibratedArm {
+    /// The model of arm `arm_index` (1-based) of `robot` with `values` for `specs`.
+    pub fn new(
+        robot: &Robot,
+        arm_index: usize,
+        model: HysteresisModel,
+        specs: &[ParamSpec],
+        values: &[f64],
+    ) -> CalibratedArm {
+        let mut robot = robot.clone();
+        let nominal_arm = &robot.arms[arm_index - 1];
+        let n = nominal_arm.joints.len();
+        let bends = bend_joints(nominal_arm);
+        let mut out = CalibratedArm {
+            arm: nominal_arm.clone(),
+            lag_s: 0.0,
+            joints: vec![
+                JointCorrection {
+                    gain: 1.0,
+                    offset: 0.0,
+                    plays: Vec::new(),
+                };
+                n
+            ],
+            model,
+            rotation: nominal_arm.joints.iter().position(|j| j.kind == JointKind::Rotation),
+            insertion: nominal_arm.joints.iter().position(|j| j.kind == JointKind::Insertion),
+            from_beyond: vec![(0.0, 0.0); bends.len().saturating_sub(1)],
+            bends,
+            rotation_play_per_bend: 0.0,
+            twist_per_last_bend: 0.0,
+            twist_room: 0.0,
+            pullback_per_bend: 0.0,
+            tip_from_sensor: Isometry3::identity(),
+            registration_correction: Isometry3::identity(),
+        };
+        let extra = model.extra_plays();
+        let mut widths = vec![0.0; n];
+        let mut weights = vec![vec![0.0; extra]; n];
+        let (mut sensor_p, mut sensor_r) = (Vector3::zeros(), Vector3::zeros());
+        let (mut reg_p, mut reg_r) = (Vector3::zeros(), Vector3::zeros());
+        let mut geometry_changed = false;
+        let mut bend_lengths: Vec<(usize, f64)> = Vec::new();
+        let mut tip_length = None;
+        for (spec, &v) in specs.iter().zip(values) {
+            match spec.role {
+                Role::Lag => out.lag_s = v,
+                Role::Gain(j) => out.joints[j].gain = v,
+                Role::Offset(j) => out.joints[j].offset = v,
+                Role::PlayWidth(j) => widths[j] = v,
+                Role::PiWeight(j, k) => weights[j][k - 1] = v,
+                Role::RotationPlayPerBend => out.rotation_play_per_bend = v,
+                Role::BendFromBeyond(k) => out.from_beyond[k].0 = v,
+                Role::BendFromBeyondFriction(k) => out.from_beyond[k].1 = v,
+                Role::TwistPerLastBend => out.twist_per_last_bend = v,
+                Role::TwistRoom => out.twist_room = v,
+                Role::PullbackPerBend => out.pullback_per_bend = v,
+                Role::LS => {
+                    geometry_changed |= robot.tool.l_s_m != v;
+                    robot.tool.l_s_m = v;
+                }
+                Role::W0 => {
+                    geometry_changed |= robot.tool.w0_m != v;
+                    robot.tool.w0_m = v;
+                }
+                Role::BendLength(j) => bend_lengths.push((j, v)),
+                Role::TipLength => tip_length = Some(v),
+                Role::SensorOffset(i) => sensor_p[i] = v,
+                Role::SensorRotation(i) => sensor_r[i] = v,
+                Role::RegistrationTranslation(i) => reg_p[i] = v,
+                Role::RegistrationRotation(i) => reg_r[i] = v,
+            }
+        }
+        for (j, c) in out.joints.iter_mut().enumerate() {
+            c.plays = match model {
+                HysteresisModel::None => Vec::new(),
+                HysteresisModel::Play => vec![(widths[j], 1.0)],
+                HysteresisModel::Pi => (1..=extra)
+                    .map(|k| (widths[j] * k as f64 / extra as f64, weights[j][k - 1]))
+                    .collect(),
+            };
+        }
+        let arm = &mut robot.arms[arm_index - 1];
+        for seg in &mut arm.segments {
+            match &mut seg.kind {
+                SegmentKind::Bend(b) => {
+                    if let Some(&(_, l)) = bend_lengths.iter().find(|(j, _)| *j == b.joint) {
+                        geometry_changed |= b.length_m != l;
+                        b.length_m = l;
+                    }
+                }
+                SegmentKind::Tip { length_m } => {
+                    if let Some(l) = tip_length {
+                        geometry_changed |= *length_m != l;
+                        *length_m = l;
+                    }
+                }
+                _ => {}
+            }
+        }
+        if geometry_changed {
+            robot.rebuild();
+        }
+        out.arm = robot.arms[arm_index - 1].clone();
+        out.tip_from_sensor =
+            Isometry3::from_parts(Translation3::from(sensor_p), UnitQuaternion::from_scaled_axis(sensor_r));
+        out.registration_correction =
+            Isometry3::from_parts(Translation3::from(reg_p), UnitQuaternion::from_scaled_axis(reg_r));
+        out
+    }
+
+    /// The hysteresis model in use.
+    pub fn hysteresis(&self) -> HysteresisModel {
+        self.model
+    }
+
+    /// The effective joints at every sample of a joint stream (in time order,
+    /// starting from rest at its first sample): static correction, hysteresis
+    /// and coupling, flat (`joint_count` values per sample). The delay is not
+    /// applied here (plays are rate-independent, so the delay commutes with
+    /// them): evaluate at `t − lag`.
+    pub fn effective_joints(&self, q: &[Vec<f64>]) -> Vec<f64> {
+        let n = self.joints.len();
+        let mut plays: Vec<Vec<CentredPlay>> = self
+            .joints
+            .iter()
+            .map(|c| c.plays.iter().map(|&(w, _)| CentredPlay::new(w)).collect())
+            .collect();
+        let mut friction: Vec<Option<f64>> = vec![None; self.from_beyond.len()];
+        let mut out = Vec::with_capacity(q.len() * n);
+        let mut e = vec![0.0; n];
+        // Play: the play alone; PI: the input weighted by what the plays leave.
+        let input_weight: Vec<f64> = self
+            .joints
+            .iter()
+            .map(|c| match self.model {
+                HysteresisModel::Pi => 1.0 - c.plays.iter().map(|p| p.1).sum::<f64>(),
+                _ => 0.0,
+            })
+            .collect();
+        for sample in q {
+            for (j, c) in self.joints.iter().enumerate() {
+                e[j] = c.gain * sample.get(j).copied().unwrap_or(0.0) + c.offset;
+            }
+            let total_bend: f64 = self.bends.iter().map(|&b| e[b].abs()).sum();
+            for (j, c) in self.joints.iter().enumerate() {
+                if c.plays.is_empty() {
+                    continue;
+                }
+                let x = e[j];
+                let mut y = x * input_weight[j];
+                let extra = if Some(j) == self.rotation {
+                    self.rotation_play_per_bend * total_bend
+                } else {
+                    0.0
+                };
+                for (play, &(w, weight)) in plays[j].iter_mut().zip(&c.plays) {
+                    y += weight * play.update_with_width(x, w + extra);
+                }
+                e[j] = y;
+            }
+            self.couple(&mut e, &mut friction);
+            out.extend_from_slice(&e);
+        }
+        out
+    }
+
+    /// Number of joints per sample of [`CalibratedArm::effective_joints`].
+    pub fn joint_count(&self) -> usize {
+        self.joints.len()
+    }
+
+    fn couple(&self, e: &mut [f64], friction: &mut [Option<f64>]) {
+        let total_bend: f64 = self.bends.iter().map(|&b| e[b].abs()).sum();
+        for (k, &(gain, _)) in self.from_beyond.iter().enumerate() {
+            let beyond: f64 = self.bends[k + 1..].iter().map(|&o| e[o]).sum();
+            let j = self.bends[k];
+            // The loss follows the tension up at once and lags its release by
+            // the friction: it stays within [x, x + f] of its input x.
+            let x = gain * beyond;
+            let f = self.from_beyond[k].1;
+            let (lo, hi) = (x.min(x + f), x.max(x + f));
+            let loss = friction[k].map_or(x, |y| y.clamp(lo, hi));
+            friction[k] = Some(loss);
+            e[j] -= loss;
+        }
+        if let (Some(r), Some(&d)) = (self.rotation, self.bends.last()) {
+            let room = self.twist_room.max(0.0);
+            e[r] += (self.twist_per_last_bend * e[d]).clamp(-room, room);
+        }
+        if let Some(i) = self.insertion {
+            e[i] -= self.pullback_per_bend * total_bend;
+        }
+    }
+
+    /// The tip sensor's frame in the base frame for effective joints `q`.
+    #[inline]
+    pub fn base_from_sensor(&self, q: &[f64]) -> Isometry3<f64> {
+        self.arm.kinematics().tip_pose(q) * self.tip_from_sensor
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_centred_play_lags_by_half_its_width_and_rests_where_it_started() {
+        let mut p = CentredPlay::new(2.0);
+        assert_eq!(p.update(5.0), 5.0);
+        assert_eq!(p.update(5.5), 5.0);
+        assert_eq!(p.update(7.0), 6.0);
+        assert_eq!(p.update(6.5), 6.0);
+        assert_eq!(p.update(3.0), 4.0);
+    }
+}

@@ -1,0 +1,280 @@
+//! `cannula calibrate`: fits lag, static models, hysteresis, coupling and
+//! geometry to training logs, checks them on held-out logs, and writes the
+//! calibration file that `errors` and `replay` take with `--calibration`.
+
+use std::collections::BTreeSet;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use cannula_analyzer::calibrate::{CalibrateOptions, CalibrationResult, calibrate};
+use cannula_analyzer::{LogData, ReadOptions, collect_logs, read_log};
+use cannula_model::calibration::{Calibration, Group, HysteresisModel, TipRmse};
+use rayon::prelude::*;
+
+use super::analysis_args::AnalysisArgs;
+use super::fixed;
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum HysteresisArg {
+    /// Fit both, keep the one with the lower held-out error (or BIC without held-out logs).
+    Auto,
+    /// One centred play (backlash) per joint.
+    Play,
+    /// Prandtl–Ishlinskii: the input and three weighted plays per joint.
+    Pi,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Training logs, or directories: every .mcap under them.
+    #[arg(required = true)]
+    logs: Vec<PathBuf>,
+    /// The calibration file to write (TOML).
+    #[arg(long)]
+    out: PathBuf,
+    /// Held-out logs to validate on (not fitted).
+    #[arg(long, num_args = 1..)]
+    validate: Vec<PathBuf>,
+    /// What to fit: lag, static, hysteresis, coupling, geometry, registration
+    /// (default: all but registration; registration too with --align tf|none).
+    #[arg(long, value_delimiter = ',')]
+    fit: Vec<String>,
+    /// The hysteresis model.
+    #[arg(long, value_enum, default_value = "auto")]
+    hysteresis: HysteresisArg,
+    /// Fit the tracked positions only (a 5-DoF sensor, or orientations not to be trusted).
+    #[arg(long)]
+    positions_only: bool,
+    /// Print one JSON object on standard output.
+    #[arg(long)]
+    json: bool,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    force: bool,
+    #[command(flatten)]
+    analysis: AnalysisArgs,
+}
+
+fn paths_of(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        let found = collect_logs(p).with_context(|| format!("listing {}", p.display()))?;
+        if found.is_empty() {
+            bail!("{} holds no .mcap logs", p.display());
+        }
+        out.extend(found);
+    }
+    Ok(out)
+}
+
+fn read_all(paths: &[PathBuf], options: &ReadOptions) -> anyhow::Result<Vec<LogData>> {
+    paths
+        .par_iter()
+        .map(|p| read_log(p, options).map_err(anyhow::Error::from))
+        .collect()
+}
+
+/// A parameter in the unit people read: m → mm, rad → deg.
+fn shown(unit: &str, si: f64) -> (String, f64) {
+    match unit {
+        "m" => ("mm".into(), si * 1e3),
+        "rad" => ("deg".into(), si.to_degrees()),
+        "m/rad" => ("mm/rad".into(), si * 1e3),
+        "s" => ("ms".into(), si * 1e3),
+        u => (u.to_owned(), si),
+    }
+}
+
+fn rmse_json(r: &TipRmse) -> serde_json::Value {
+    serde_json::json!({"x_mm": r.x_mm, "y_mm": r.y_mm, "z_mm": r.z_mm, "norm_mm": r.norm_mm, "samples": r.samples})
+}
+
+fn to_json(result: &CalibrationResult, out: &Path) -> serde_json::Value {
+    let c = &result.calibration;
+    let before_after = |b: &cannula_model::calibration::BeforeAfter| serde_json::json!({"before": rmse_json(&b.before), "after": rmse_json(&b.after)});
+    serde_json::json!({
+        "out": out.display().to_string(),
+        "robot": c.robot,
+        "arm": c.arm,
+        "joints": c.joints,
+        "align": c.align,
+        "lag_s": c.lag_s,
+        "lag_seed_s": result.lag_seed_s,
+        "hysteresis": c.hysteresis.as_str(),
+        "hysteresis_chosen_by": c.hysteresis_chosen_by,
+        "parameters": result.parameters.iter().map(|p| serde_json::json!({
+            "name": p.spec.name, "value": p.value, "unit": p.spec.unit, "std": p.std,
+            "nominal": p.spec.nominal, "group": p.spec.group.as_str(), "status": p.status,
+        })).collect::<Vec<_>>(),
+        "train": before_after(&c.errors.train),
+        "validate": c.errors.validate.as_ref().map(before_after),
+        "correlated": result.correlated.iter().map(|(a, b, r)| serde_json::json!({"a": a, "b": b, "correlation": r})).collect::<Vec<_>>(),
+        "not_excited": result.parameters.iter().filter(|p| p.status == "not excited").map(|p| p.spec.name.clone()).collect::<Vec<_>>(),
+        "evaluations": result.iterations,
+        "notes": result.notes,
+    })
+}
+
+fn print_table(result: &CalibrationResult, out: &Path) {
+    let c = &result.calibration;
+    println!(
+        "calibration of {} arm {} ({} joints, --align {}), hysteresis `{}` ({})",
+        c.robot,
+        c.arm,
+        c.joints,
+        c.align,
+        c.hysteresis.as_str(),
+        c.hysteresis_chosen_by
+    );
+    println!(
+        "lag {} ms (cross-correlation seed {} ms)",
+        fixed(c.lag_s * 1e3, 1),
+        fixed(result.lag_seed_s * 1e3, 0)
+    );
+    println!();
+    println!(
+        "| {:<42} | {:<7} | {:>10} | {:>10} | {:>9} | {:<11} |",
+        "parameter", "unit", "nominal", "fitted", "± std", "status"
+    );
+    println!(
+        "|{:-<44}|{:-<9}|{:->12}|{:->12}|{:->11}|{:-<13}|",
+        "", "", "", "", "", ""
+    );
+    for p in result.parameters.iter().filter(|p| p.status != "not fitted") {
+        let (unit, nominal) = shown(p.spec.unit, p.spec.nominal);
+        let (_, value) = shown(p.spec.unit, p.value);
+        let std = p.std.map_or("–".to_owned(), |s| fixed(shown(p.spec.unit, s).1, 4));
+        println!(
+            "| {:<42} | {:<7} | {:>10} | {:>10} | {:>9} | {:<11} |",
+            p.spec.name,
+            unit,
+            fixed(nominal, 4),
+            fixed(value, 4),
+            std,
+            p.status
+        );
+    }
+    println!();
+    println!("tip RMSE (mm)            |      x |      y |      z |   norm | samples");
+    println!("-------------------------|--------|--------|--------|--------|--------");
+    let row = |label: &str, r: &TipRmse| {
+        println!(
+            "{label:<24} | {:>6} | {:>6} | {:>6} | {:>6} | {}",
+            fixed(r.x_mm, 3),
+            fixed(r.y_mm, 3),
+            fixed(r.z_mm, 3),
+            fixed(r.norm_mm, 3),
+            r.samples
+        )
+    };
+    row("train, nominal", &c.errors.train.before);
+    row("train, calibrated", &c.errors.train.after);
+    if let Some(v) = &c.errors.validate {
+        row("held out, nominal", &v.before);
+        row("held out, calibrated", &v.after);
+    }
+    let not_excited: Vec<&str> = result
+        .parameters
+        .iter()
+        .filter(|p| p.status == "not excited")
+        .map(|p| p.spec.name.as_str())
+        .collect();
+    if !not_excited.is_empty() {
+        println!();
+        println!("not excited by these logs, left nominal: {}", not_excited.join(", "));
+    }
+    if !result.correlated.is_empty() {
+        println!();
+        println!("not separable by these logs (|correlation| > 0.95):");
+        for (a, b, r) in &result.correlated {
+            println!("  {a} ~ {b} ({r:+.3})");
+        }
+    }
+    for n in &result.notes {
+        println!("note: {n}");
+    }
+    println!();
+    println!("wrote {}", out.display());
+}
+
+fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut tmp = tempfile::NamedTempFile::new_in(dir).with_context(|| format!("writing {}", path.display()))?;
+    std::io::Write::write_all(&mut tmp, text.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    tmp.persist(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.out.exists() && !args.force {
+        bail!("{} exists; give --force to replace it", args.out.display());
+    }
+    let align = args.analysis.align();
+    let groups: BTreeSet<Group> = if args.fit.is_empty() {
+        CalibrateOptions::default_groups(align)
+    } else {
+        args.fit
+            .iter()
+            .map(|g| {
+                Group::parse(g.trim()).with_context(|| {
+                    format!(
+                        "--fit {g}: expected some of {}",
+                        Group::ALL.map(Group::as_str).join(", ")
+                    )
+                })
+            })
+            .collect::<anyhow::Result<_>>()?
+    };
+    let options = args.analysis.read_options()?;
+    let train_paths = paths_of(&args.logs)?;
+    let validate_paths = paths_of(&args.validate)?;
+    let train = read_all(&train_paths, &options)?;
+    let validate = read_all(&validate_paths, &options)?;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let bar = indicatif::ProgressBar::new_spinner();
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} calibrating: {msg} ({elapsed})")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+        );
+        bar.enable_steady_tick(std::time::Duration::from_millis(120));
+        bar
+    });
+    let progress = |msg: &str| {
+        if let Some(b) = &bar {
+            b.set_message(msg.to_owned());
+        }
+    };
+    let calibrate_options = CalibrateOptions {
+        groups,
+        align,
+        hysteresis: match args.hysteresis {
+            HysteresisArg::Auto => None,
+            HysteresisArg::Play => Some(HysteresisModel::Play),
+            HysteresisArg::Pi => Some(HysteresisModel::Pi),
+        },
+        orientation: !args.positions_only,
+    };
+    let result = calibrate(&train, &validate, &calibrate_options, &progress);
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let result = result?;
+    write_atomically(&args.out, &result.calibration.to_toml()?)?;
+    if args.json {
+        println!("{}", to_json(&result, &args.out));
+    } else {
+        print_table(&result, &args.out);
+    }
+    Ok(())
+}
+
+/// Loads a calibration file (for `errors`, `replay` and `demo`).
+pub fn load(path: &Path) -> anyhow::Result<Calibration> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading calibration {}", path.display()))?;
+    Ok(Calibration::from_toml_str(&text, &path.display().to_string())?)
+}

@@ -1,0 +1,356 @@
+//! `cannula calibrate` on the twin (the must-hold: held-out combined
+//! run under 1 mm per axis), on a plant that is not the twin (logs written by
+//! mcap-ros2-support from an independent FK with a known delay, gain and
+//! backlash), and on bad inputs.
+
+use std::path::{Path, PathBuf};
+
+use crate::util::{assert_code, cannula, run_py, stderr, stdout, tempdir};
+
+fn record(dir: &Path, protocol: &str, seed: u64) -> PathBuf {
+    let out = dir.join(format!("{protocol}-seed{seed}.mcap"));
+    let o = cannula(
+        dir,
+        &[
+            "record",
+            "--protocol",
+            protocol,
+            "--seed",
+            &seed.to_string(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    out
+}
+
+fn json(o: &std::process::Output) -> serde_json::Value {
+    serde_json::from_str(&stdout(o)).unwrap_or_else(|e| panic!("{e}: {}\n{}", stdout(o), stderr(o)))
+}
+
+fn param<'a>(j: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    j["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == name)
+        .unwrap_or_else(|| panic!("no parameter {name}"))
+}
+
+const SINGLE_JOINT_RUNS: [&str; 8] = [
+    "proximal-sweep",
+    "distal-sweep",
+    "rotation-sweep",
+    "insertion-sweep",
+    "fk-proximal",
+    "fk-distal",
+    "fk-rotation",
+    "fk-insertion",
+];
+
+fn calibrate_json(dir: &Path, train: &[PathBuf], held_out: &Path, out: &Path) -> serde_json::Value {
+    let mut args: Vec<&str> = vec!["calibrate"];
+    args.extend(train.iter().map(|p| p.to_str().unwrap()));
+    args.extend([
+        "--validate",
+        held_out.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    let o = cannula(dir, &args);
+    assert_code(&o, 0);
+    json(&o)
+}
+
+/// The protocol: the eight single-joint runs of seed 1, held-out
+/// `combined` of seed 2. The twin's rotation dead band grows with the bend
+/// (`rotation_windup_m_per_rad`, docs/twin.md): only a rotation while the arm
+/// is bent shows it, and no single-joint run does. The calibration says so,
+/// fixes what the runs do excite (Z, the insertion path), and cannot fix the
+/// Y that the windup makes.
+#[test]
+fn calibrating_the_twin_on_single_joint_runs_fixes_what_they_excite_and_says_what_they_do_not() {
+    let d = tempdir();
+    let train: Vec<PathBuf> = SINGLE_JOINT_RUNS.iter().map(|p| record(d.path(), p, 1)).collect();
+    let held_out = record(d.path(), "combined", 2);
+    let j = calibrate_json(d.path(), &train, &held_out, &d.path().join("cal.toml"));
+    let not_excited = j["not_excited"].as_array().unwrap();
+    assert!(
+        not_excited.iter().any(|n| n == "rotation.play_per_bend_rad_per_rad"),
+        "{not_excited:?}"
+    );
+    let v = &j["validate"];
+    assert!(
+        v["after"]["z_mm"].as_f64().unwrap() < 0.5 * v["before"]["z_mm"].as_f64().unwrap(),
+        "{v}"
+    );
+    assert!(v["after"]["z_mm"].as_f64().unwrap() < 1.0, "{v}");
+    // What the fit found for the insertion path, against the twin's own
+    // parameters (docs/twin.md): +2.3 % lead-screw gain, a 1.8 mm dead band
+    // and 1.5 mm of pull-back per rad of bend.
+    let near = |name: &str, want: f64, tol: f64| {
+        let got = param(&j, name)["value"].as_f64().unwrap();
+        assert!((got - want).abs() <= tol, "{name} = {got}, the twin's {want}");
+    };
+    near("insertion.gain", 1.023, 0.005);
+    near("insertion.play_m", 1.8e-3, 0.2e-3);
+    near("insertion.pullback_m_per_rad", 1.5e-3, 0.3e-3);
+}
+
+/// With a combined run of another seed in the training set, the windup is
+/// excited: the held-out combined run (seed 2) is then under 1 mm per axis
+/// and its norm at most half the nominal model's, `errors --calibration`
+/// reports the same, and the replay holds both models.
+#[test]
+fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
+    let d = tempdir();
+    let mut train: Vec<PathBuf> = SINGLE_JOINT_RUNS.iter().map(|p| record(d.path(), p, 1)).collect();
+    train.push(record(d.path(), "combined", 1));
+    let held_out = record(d.path(), "combined", 2);
+    let cal = d.path().join("cal.toml");
+    let j = calibrate_json(d.path(), &train, &held_out, &cal);
+    let v = &j["validate"];
+    let (before, after) = (&v["before"], &v["after"]);
+    for axis in ["x_mm", "y_mm", "z_mm"] {
+        assert!(after[axis].as_f64().unwrap() < 1.0, "held-out {axis}: {after}");
+    }
+    let (nb, na) = (before["norm_mm"].as_f64().unwrap(), after["norm_mm"].as_f64().unwrap());
+    assert!(na <= 0.5 * nb, "held-out norm {na} mm against nominal {nb} mm");
+    // The same numbers come back from `errors --calibration` on the held-out log.
+    let o = cannula(
+        d.path(),
+        &[
+            "errors",
+            held_out.to_str().unwrap(),
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--format",
+            "json",
+            "--by",
+            "log",
+        ],
+    );
+    assert_code(&o, 0);
+    let rows: serde_json::Value = json(&o);
+    let norm = rows
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["kind"] == "tip" && r["axis"] == "norm")
+        .unwrap();
+    assert!((norm["rmse"].as_f64().unwrap() - na).abs() < 1e-6, "{norm} vs {na}");
+    // And the replay holds both models.
+    let rrd = d.path().join("combined.rrd");
+    let o = cannula(
+        d.path(),
+        &[
+            "replay",
+            held_out.to_str().unwrap(),
+            "--rrd",
+            rrd.to_str().unwrap(),
+            "--calibration",
+            cal.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let e: serde_json::Value = serde_json::from_str(&run_py("rrd_entities.py", &[rrd.to_str().unwrap()])).unwrap();
+    let entities = e["entities"].as_object().unwrap();
+    for name in [
+        "/world/tip/model",
+        "/world/tip/calibrated",
+        "/world/arm1/calibrated_backbone",
+        "/plots/error/calibrated_norm",
+    ] {
+        assert!(entities.contains_key(name), "{name} missing from {:?}", entities.keys());
+    }
+}
+
+#[test]
+fn calibrating_a_plant_that_is_not_the_twin_finds_its_delay_gain_and_backlash() {
+    let d = tempdir();
+    run_py("calibration_plant.py", &[d.path().to_str().unwrap()]);
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.path().join("truth.json")).unwrap()).unwrap();
+    let cal = d.path().join("cal.toml");
+    let names = [
+        "insertion=arm1_insertion_joint",
+        "rotation=arm1_rotation_joint",
+        "proximal=arm1_proximal_joint",
+        "distal=arm1_distal_joint",
+    ];
+    let mut args = vec![
+        "calibrate",
+        "train.mcap",
+        "--validate",
+        "heldout.mcap",
+        "--out",
+        cal.to_str().unwrap(),
+        "--json",
+        "--joints-topic",
+        "/robot/joint_states",
+        "--tip-topic",
+        "/em/tip",
+        "--arm",
+        "1",
+        "--fit",
+        "lag,static,hysteresis",
+        "--hysteresis",
+        "play",
+    ];
+    for n in &names {
+        args.extend(["--joint-name", n]);
+    }
+    let o = cannula(d.path(), &args);
+    assert_code(&o, 0);
+    let j = json(&o);
+    let delay = truth["delay_s"].as_f64().unwrap();
+    let lag = j["lag_s"].as_f64().unwrap();
+    assert!((lag - delay).abs() < 0.005, "lag {lag} s, truth {delay} s");
+    for joint in ["proximal", "distal"] {
+        let gain = param(&j, &format!("{joint}.gain"))["value"].as_f64().unwrap();
+        let want = truth["gain"][joint].as_f64().unwrap();
+        assert!((gain / want - 1.0).abs() < 0.01, "{joint} gain {gain}, truth {want}");
+        let play = param(&j, &format!("{joint}.play_rad"))["value"].as_f64().unwrap();
+        let want = truth["play_rad"][joint].as_f64().unwrap();
+        // The fitted play is applied after the gain, as the plant's is.
+        assert!(
+            (play / want - 1.0).abs() < 0.15,
+            "{joint} play {play} rad, truth {want}"
+        );
+    }
+    let floor = truth["heldout_floor_norm_mm"].as_f64().unwrap();
+    let held_out = j["validate"]["after"]["norm_mm"].as_f64().unwrap();
+    assert!(
+        held_out <= 1.25 * floor,
+        "held-out {held_out} mm, noise floor {floor} mm"
+    );
+    // Nominal is far from it: the check is not trivial.
+    assert!(j["validate"]["before"]["norm_mm"].as_f64().unwrap() > 5.0 * floor);
+}
+
+#[test]
+fn calibrate_refuses_bad_inputs_clearly() {
+    let d = tempdir();
+    let fk = record(d.path(), "fk-distal", 1);
+    let cal = d.path().join("cal.toml");
+    // --out over an existing file without --force.
+    std::fs::write(&cal, "keep me").unwrap();
+    let o = cannula(
+        d.path(),
+        &["calibrate", fk.to_str().unwrap(), "--out", cal.to_str().unwrap()],
+    );
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("exists; give --force"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&cal).unwrap(), "keep me");
+    // A malformed calibration file.
+    let o = cannula(
+        d.path(),
+        &["errors", fk.to_str().unwrap(), "--calibration", cal.to_str().unwrap()],
+    );
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("not a calibration file"), "{}", stderr(&o));
+    // A log without motion: a protocol that holds still.
+    let still = d.path().join("still.toml");
+    std::fs::write(
+        &still,
+        "name = \"still\"\narm = 1\n[joints]\nproximal_deg = [[0, 0], [20, 0]]\n",
+    )
+    .unwrap();
+    let still_log = d.path().join("still.mcap");
+    let o = cannula(
+        d.path(),
+        &[
+            "record",
+            "--protocol",
+            still.to_str().unwrap(),
+            "--out",
+            still_log.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let o = cannula(
+        d.path(),
+        &["calibrate", still_log.to_str().unwrap(), "--out", "c2.toml"],
+    );
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("no motion"), "{}", stderr(&o));
+    assert!(!d.path().join("c2.toml").exists());
+    // A log too short to calibrate on.
+    let short = d.path().join("short.toml");
+    std::fs::write(
+        &short,
+        "name = \"short\"\narm = 1\n[joints]\ndistal_deg = [[0, 0], [0.5, 0], [1.5, 10]]\n",
+    )
+    .unwrap();
+    let short_log = d.path().join("short.mcap");
+    let o = cannula(
+        d.path(),
+        &[
+            "record",
+            "--protocol",
+            short.to_str().unwrap(),
+            "--out",
+            short_log.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let o = cannula(
+        d.path(),
+        &["calibrate", short_log.to_str().unwrap(), "--out", "c3.toml"],
+    );
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("too short"), "{}", stderr(&o));
+    // A joint with no excitation: fk-distal never moves the insertion, so its
+    // gain is left nominal and said so.
+    let o = cannula(
+        d.path(),
+        &["calibrate", fk.to_str().unwrap(), "--out", "c4.toml", "--json"],
+    );
+    assert_code(&o, 0);
+    let j = json(&o);
+    let ins = param(&j, "insertion.gain");
+    assert_eq!(ins["status"], "not excited", "{ins}");
+    assert_eq!(ins["value"].as_f64().unwrap(), 1.0);
+    assert!(
+        j["not_excited"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|n| n == "insertion.gain")
+    );
+    // A calibration for another arm (and another robot) is refused, naming both.
+    let c4 = d.path().join("c4.toml");
+    let o = cannula(
+        d.path(),
+        &[
+            "errors",
+            fk.to_str().unwrap(),
+            "--calibration",
+            c4.to_str().unwrap(),
+            "--arm",
+            "2",
+        ],
+    );
+    assert_code(&o, 1);
+    assert!(
+        stderr(&o).contains("is for robot `three-arm-tool` arm 1, but the log is robot `three-arm-tool` arm 2"),
+        "{}",
+        stderr(&o)
+    );
+    let other = std::fs::read_to_string(c4)
+        .unwrap()
+        .replace("robot = \"three-arm-tool\"", "robot = \"two-dof\"");
+    std::fs::write(d.path().join("other.toml"), other).unwrap();
+    let o = cannula(
+        d.path(),
+        &["errors", fk.to_str().unwrap(), "--calibration", "other.toml"],
+    );
+    assert_code(&o, 1);
+    assert!(
+        stderr(&o).contains("is for robot `two-dof` arm 1, but the log is robot `three-arm-tool` arm 1"),
+        "{}",
+        stderr(&o)
+    );
+}
