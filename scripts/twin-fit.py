@@ -77,7 +77,7 @@ def rows(seed, text):
         with open(path, "w") as f:
             f.write(text)
         out = subprocess.run(
-            [BIN, "demo", "--json", "--seed", str(seed), "--out", d, "--twin-config", path],
+            [BIN, "demo", "--json", "--no-calibration", "--seed", str(seed), "--out", d, "--twin-config", path],
             check=True,
             capture_output=True,
             text=True,

@@ -30,7 +30,7 @@ BIN = os.environ.get("CANNULA_BIN") or os.path.join(
 
 def demo(seed, config_text):
     with tempfile.TemporaryDirectory() as d:
-        cmd = [BIN, "demo", "--json", "--seed", str(seed), "--out", d]
+        cmd = [BIN, "demo", "--json", "--no-calibration", "--seed", str(seed), "--out", d]
         if config_text is not None:
             path = os.path.join(d, "twin.toml")
             with open(path, "w") as f:

@@ -30,6 +30,9 @@ pub struct Args {
     /// Print the twin's parameters as TOML (the defaults, with --twin-config applied) and stop.
     #[arg(long)]
     show_twin_config: bool,
+    /// Skip the calibration column (the twin's own rows only, in a third of the time).
+    #[arg(long)]
+    no_calibration: bool,
 }
 
 /// 2026-01-01T00:00:00Z: a fixed start so that the demo's files are reproducible.
@@ -140,7 +143,8 @@ fn calibrated_held_out(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Op
     let cal_options = cannula_analyzer::calibrate::CalibrateOptions {
         groups: cannula_analyzer::calibrate::CalibrateOptions::default_groups(Align::Home),
         align: Align::Home,
-        hysteresis: None,
+        // `auto` chooses `play` on the twin; fitting only that keeps the demo quick.
+        hysteresis: Some(cannula_model::calibration::HysteresisModel::Play),
         orientation: true,
     };
     let result = cannula_analyzer::calibrate::calibrate(&train, &[combined], &cal_options, &|_| {})?;
@@ -204,7 +208,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for n in &notes {
         eprintln!("note: {n}");
     }
-    let (calibrated, cal_path) = calibrated_held_out(&args, &twin)?;
+    let (calibrated, cal_path) = if args.no_calibration {
+        (vec![None; PAPER_ROWS.len()], None)
+    } else {
+        let (rows, path) = calibrated_held_out(&args, &twin)?;
+        (rows, Some(path))
+    };
     if args.json {
         let json: Vec<serde_json::Value> = PAPER_ROWS
             .iter()
@@ -232,10 +241,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     print_tables(&rows, &calibrated, args.seed + 1);
-    println!(
-        "Calibration (fitted on this seed's single-joint runs): {}",
-        cal_path.display()
-    );
+    if let Some(p) = &cal_path {
+        println!("Calibration (fitted on this seed's single-joint runs): {}", p.display());
+    }
     println!("Logs and recordings are in {}/. Open one with:", args.out.display());
     println!("  rerun {}", args.out.join("combined.rrd").display());
     println!("Tables of any log: cannula errors {}", args.out.display());
@@ -298,7 +306,12 @@ fn print_tables(rows: &[Option<ErrorRow>], calibrated: &[Option<ErrorRow>], held
     println!();
     println!("Single-joint tip rows are the Euclidean tip error of the FK step runs; Combined rows per axis.");
     println!("Paper: Table I and Section IV of the reference paper; twin: this seed's run.");
-    println!(
-        "Calibrated: `cannula calibrate` on this seed's eight single-joint runs (sweeps and FK steps), evaluated on runs recorded with seed {held_out_seed}."
-    );
+    if calibrated.iter().any(Option::is_some) {
+        println!(
+            "Calibrated: `cannula calibrate` on this seed's eight single-joint runs (sweeps and FK steps), evaluated on runs recorded with seed {held_out_seed}."
+        );
+        println!(
+            "No single-joint run rotates the arm while it is bent, so the rotation dead band that grows with the bend (most of Combined Y) stays unfitted; see docs/calibration.md."
+        );
+    }
 }

@@ -49,8 +49,9 @@ const SINGLE_JOINT_RUNS: [&str; 8] = [
     "fk-insertion",
 ];
 
-fn calibrate_json(dir: &Path, train: &[PathBuf], held_out: &Path, out: &Path) -> serde_json::Value {
+fn calibrate_json(dir: &Path, train: &[PathBuf], held_out: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args: Vec<&str> = vec!["calibrate"];
+    args.extend(extra);
     args.extend(train.iter().map(|p| p.to_str().unwrap()));
     args.extend([
         "--validate",
@@ -70,12 +71,27 @@ fn calibrate_json(dir: &Path, train: &[PathBuf], held_out: &Path, out: &Path) ->
 /// is bent shows it, and no single-joint run does. The calibration says so,
 /// fixes what the runs do excite (Z, the insertion path), and cannot fix the
 /// Y that the windup makes.
+/// The twin's runs both twin tests use, recorded once: the eight single-joint
+/// runs and `combined` of seed 1, and `combined` of seed 2.
+fn twin_runs() -> &'static (Vec<PathBuf>, PathBuf, PathBuf) {
+    static RUNS: std::sync::OnceLock<(tempfile::TempDir, (Vec<PathBuf>, PathBuf, PathBuf))> =
+        std::sync::OnceLock::new();
+    &RUNS
+        .get_or_init(|| {
+            let d = tempdir();
+            let single = SINGLE_JOINT_RUNS.iter().map(|p| record(d.path(), p, 1)).collect();
+            let combined1 = record(d.path(), "combined", 1);
+            let combined2 = record(d.path(), "combined", 2);
+            (d, (single, combined1, combined2))
+        })
+        .1
+}
+
 #[test]
 fn calibrating_the_twin_on_single_joint_runs_fixes_what_they_excite_and_says_what_they_do_not() {
     let d = tempdir();
-    let train: Vec<PathBuf> = SINGLE_JOINT_RUNS.iter().map(|p| record(d.path(), p, 1)).collect();
-    let held_out = record(d.path(), "combined", 2);
-    let j = calibrate_json(d.path(), &train, &held_out, &d.path().join("cal.toml"));
+    let (train, _, held_out) = twin_runs();
+    let j = calibrate_json(d.path(), train, held_out, &d.path().join("cal.toml"), &[]);
     let not_excited = j["not_excited"].as_array().unwrap();
     assert!(
         not_excited.iter().any(|n| n == "rotation.play_per_bend_rad_per_rad"),
@@ -106,11 +122,12 @@ fn calibrating_the_twin_on_single_joint_runs_fixes_what_they_excite_and_says_wha
 #[test]
 fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
     let d = tempdir();
-    let mut train: Vec<PathBuf> = SINGLE_JOINT_RUNS.iter().map(|p| record(d.path(), p, 1)).collect();
-    train.push(record(d.path(), "combined", 1));
-    let held_out = record(d.path(), "combined", 2);
+    let (single, combined1, held_out) = twin_runs();
+    let mut train = single.clone();
+    train.push(combined1.clone());
     let cal = d.path().join("cal.toml");
-    let j = calibrate_json(d.path(), &train, &held_out, &cal);
+    // `play`, which `auto` chooses here, to halve the test's time.
+    let j = calibrate_json(d.path(), &train, held_out, &cal, &["--hysteresis", "play"]);
     let v = &j["validate"];
     let (before, after) = (&v["before"], &v["after"]);
     for axis in ["x_mm", "y_mm", "z_mm"] {
@@ -353,4 +370,29 @@ fn calibrate_refuses_bad_inputs_clearly() {
         "{}",
         stderr(&o)
     );
+}
+
+/// At nominal values the calibrated model is the nominal one: `errors` with
+/// a calibration whose every parameter is nominal gives the nominal table.
+#[test]
+fn a_nominal_calibration_gives_the_nominal_tables() {
+    use cannula_analyzer::{Align, ReadOptions, analyze, analyze_with, read_log};
+    use cannula_model::calibration::{CalibratedArm, HysteresisModel, parameters};
+    let (single, _, _) = twin_runs();
+    for log in &single[4..6] {
+        let data = read_log(log, &ReadOptions::default()).unwrap();
+        let arm = &data.robot.arms[data.arm - 1];
+        for model in [HysteresisModel::None, HysteresisModel::Play, HysteresisModel::Pi] {
+            let specs = parameters(&data.robot, arm, model);
+            let values: Vec<f64> = specs.iter().map(|s| s.nominal).collect();
+            let cal = CalibratedArm::new(&data.robot, data.arm, model, &specs, &values);
+            let a = analyze(&data, Align::Home).unwrap();
+            let b = analyze_with(&data, Align::Home, Some(&cal)).unwrap();
+            assert_eq!(a.rows.len(), b.rows.len());
+            for (x, y) in a.rows.iter().zip(&b.rows) {
+                assert_eq!((&x.segment, &x.kind, &x.axis), (&y.segment, &y.kind, &y.axis));
+                assert!((x.rmse - y.rmse).abs() < 1e-9, "{x:?} vs {y:?}");
+            }
+        }
+    }
 }
