@@ -65,32 +65,39 @@ fn calibrate_json(dir: &Path, train: &[PathBuf], held_out: &Path, out: &Path, ex
     json(&o)
 }
 
+/// The twin's runs both twin tests use, recorded once: the eight single-joint
+/// runs and `combined` of seed 1, and `combined` of seed 2.
+struct TwinRuns {
+    _dir: tempfile::TempDir,
+    single: Vec<PathBuf>,
+    combined1: PathBuf,
+    combined2: PathBuf,
+}
+
+fn twin_runs() -> &'static TwinRuns {
+    static RUNS: std::sync::OnceLock<TwinRuns> = std::sync::OnceLock::new();
+    RUNS.get_or_init(|| {
+        let d = tempdir();
+        TwinRuns {
+            single: SINGLE_JOINT_RUNS.iter().map(|p| record(d.path(), p, 1)).collect(),
+            combined1: record(d.path(), "combined", 1),
+            combined2: record(d.path(), "combined", 2),
+            _dir: d,
+        }
+    })
+}
+
 /// The protocol: the eight single-joint runs of seed 1, held-out
 /// `combined` of seed 2. The twin's rotation dead band grows with the bend
 /// (`rotation_windup_m_per_rad`, docs/twin.md): only a rotation while the arm
 /// is bent shows it, and no single-joint run does. The calibration says so,
 /// fixes what the runs do excite (Z, the insertion path), and cannot fix the
 /// Y that the windup makes.
-/// The twin's runs both twin tests use, recorded once: the eight single-joint
-/// runs and `combined` of seed 1, and `combined` of seed 2.
-fn twin_runs() -> &'static (Vec<PathBuf>, PathBuf, PathBuf) {
-    static RUNS: std::sync::OnceLock<(tempfile::TempDir, (Vec<PathBuf>, PathBuf, PathBuf))> =
-        std::sync::OnceLock::new();
-    &RUNS
-        .get_or_init(|| {
-            let d = tempdir();
-            let single = SINGLE_JOINT_RUNS.iter().map(|p| record(d.path(), p, 1)).collect();
-            let combined1 = record(d.path(), "combined", 1);
-            let combined2 = record(d.path(), "combined", 2);
-            (d, (single, combined1, combined2))
-        })
-        .1
-}
-
 #[test]
 fn calibrating_the_twin_on_single_joint_runs_fixes_what_they_excite_and_says_what_they_do_not() {
     let d = tempdir();
-    let (train, _, held_out) = twin_runs();
+    let runs = twin_runs();
+    let (train, held_out) = (&runs.single, &runs.combined2);
     let j = calibrate_json(d.path(), train, held_out, &d.path().join("cal.toml"), &[]);
     let not_excited = j["not_excited"].as_array().unwrap();
     assert!(
@@ -122,9 +129,10 @@ fn calibrating_the_twin_on_single_joint_runs_fixes_what_they_excite_and_says_wha
 #[test]
 fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
     let d = tempdir();
-    let (single, combined1, held_out) = twin_runs();
-    let mut train = single.clone();
-    train.push(combined1.clone());
+    let runs = twin_runs();
+    let held_out = &runs.combined2;
+    let mut train = runs.single.clone();
+    train.push(runs.combined1.clone());
     let cal = d.path().join("cal.toml");
     // `play`, which `auto` chooses here, to halve the test's time.
     let j = calibrate_json(d.path(), &train, held_out, &cal, &["--hysteresis", "play"]);
@@ -378,8 +386,7 @@ fn calibrate_refuses_bad_inputs_clearly() {
 fn a_nominal_calibration_gives_the_nominal_tables() {
     use cannula_analyzer::{Align, ReadOptions, analyze, analyze_with, read_log};
     use cannula_model::calibration::{CalibratedArm, HysteresisModel, parameters};
-    let (single, _, _) = twin_runs();
-    for log in &single[4..6] {
+    for log in &twin_runs().single[4..6] {
         let data = read_log(log, &ReadOptions::default()).unwrap();
         let arm = &data.robot.arms[data.arm - 1];
         for model in [HysteresisModel::None, HysteresisModel::Play, HysteresisModel::Pi] {
