@@ -301,6 +301,25 @@ pub(crate) fn fit(
         after: tip_rmse(&after_r),
     };
     let mut notes = Vec::new();
+    if train.after.norm_mm > 10.0 {
+        notes.push(format!(
+            "the calibrated model still misses the tracked tip by {:.1} mm RMS: the registration (--align {}) is probably wrong for these logs; try --align rigid or home",
+            train.after.norm_mm,
+            options.align.as_str()
+        ));
+    }
+    let at_bound: Vec<&str> = parameters
+        .iter()
+        .filter(|p| p.status == "at bound")
+        .map(|p| p.spec.name.as_str())
+        .collect();
+    if at_bound.len() > 3 {
+        notes.push(format!(
+            "{} parameters ended at a bound ({}): the model may be missing a mechanism these logs show",
+            at_bound.len(),
+            at_bound.join(", ")
+        ));
+    }
     if !report.termination.was_successful() {
         notes.push(format!("the fit stopped: {:?}", report.termination));
     }
