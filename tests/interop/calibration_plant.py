@@ -24,50 +24,15 @@ from mcap_ros2.writer import Writer as Ros2Writer
 sys.path.insert(0, os.path.dirname(__file__))
 out_dir = sys.argv[1]
 
-JOINT_STATE = """std_msgs/Header header
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
-POSE_STAMPED = """std_msgs/Header header
-geometry_msgs/Pose pose
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geometry_msgs/Pose
-geometry_msgs/Point position
-geometry_msgs/Quaternion orientation
-================================================================================
-MSG: geometry_msgs/Point
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x
-float64 y
-float64 z
-float64 w
-"""
+from arcs import JOINT_STATE, POSE_STAMPED, arm_angle, quat  # noqa: E402
+from arcs import tip as arm_tip  # noqa: E402
 
-# Arm 1 of the three-arm tool (m, rad).
-PHI = np.radians(60.0)
-W0, LS, LP, LPD, LD, LT = 2.3e-3, 330e-3, 5.6e-3, 8.8e-3, 5.6e-3, 3.8e-3
+PHI = arm_angle(1)
+
+
+def tip(ins, rot, prox, dist):
+    return arm_tip(PHI, ins, rot, prox, dist)
+
 
 DELAY_S = 0.120
 GAIN = {"insertion": 1.0, "rotation": 1.0, "proximal": 0.95, "distal": 1.08}
@@ -83,34 +48,6 @@ RANGES = {
     "proximal": (0.0, np.radians(25)),
     "distal": (np.radians(-45), np.radians(45)),
 }
-
-
-def rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-
-
-def tr(x, y, z):
-    m = np.eye(4)
-    m[:3, 3] = [x, y, z]
-    return m
-
-
-def arc(l, th, toward):
-    """Constant-curvature arc bending toward `toward` (angle about z from local x)."""
-    if abs(th) < 1e-12:
-        u, z = 0.0, l
-    else:
-        u, z = l / th * (1 - np.cos(th)), l / th * np.sin(th)
-    c, s = np.cos(th), np.sin(th)
-    planar = np.array([[c, 0, s, u], [0, 1, 0, 0], [-s, 0, c, z], [0, 0, 0, 1.0]])
-    return rz(toward) @ planar @ rz(-toward)
-
-
-def tip(ins, rot, prox, dist):
-    t = tr(W0 * np.cos(PHI), W0 * np.sin(PHI), LS + ins) @ rz(PHI + rot)
-    t = t @ arc(LP, prox, np.pi / 2) @ tr(0, 0, LPD) @ arc(LD, dist, -np.pi / 2) @ tr(0, 0, LT)
-    return t @ rz(-PHI)
 
 
 def waypoints(seed):
@@ -155,11 +92,6 @@ def plant(times, values):
                 y = min(max(y, q[i, k] - half), q[i, k] + half)
                 q[i, k] = y
     return grid, q
-
-
-def quat(m):
-    w = np.sqrt(max(1e-12, 1 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
-    return np.array([(m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w), w])
 
 
 def rot_from_quat(q):

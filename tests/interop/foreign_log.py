@@ -12,8 +12,12 @@ usage: foreign_log.py OUT.mcap EXPECTED.json [--no-tip] [--lz4]
 import json
 import sys
 
+import os
+
 import numpy as np
 from mcap_ros2.writer import Writer as Ros2Writer
+
+sys.path.insert(0, os.path.dirname(__file__))
 
 out, expected_path = sys.argv[1], sys.argv[2]
 no_tip = "--no-tip" in sys.argv
@@ -21,78 +25,14 @@ from mcap.writer import CompressionType
 
 compression = CompressionType.LZ4 if "--lz4" in sys.argv else CompressionType.ZSTD
 
-JOINT_STATE = """std_msgs/Header header
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
-POSE_STAMPED = """std_msgs/Header header
-geometry_msgs/Pose pose
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geometry_msgs/Pose
-geometry_msgs/Point position
-geometry_msgs/Quaternion orientation
-================================================================================
-MSG: geometry_msgs/Point
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x
-float64 y
-float64 z
-float64 w
-"""
+from arcs import JOINT_STATE, POSE_STAMPED, arm_angle, quat
+from arcs import tip as arm_tip
 
-# Arm 2 of the three-arm tool (m, rad).
-PHI = np.radians(60.0) + 2 * np.pi / 3
-W0, LS, LP, LPD, LD, LT = 2.3e-3, 330e-3, 5.6e-3, 8.8e-3, 5.6e-3, 3.8e-3
-
-
-def rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-
-
-def tr(x, y, z):
-    m = np.eye(4)
-    m[:3, 3] = [x, y, z]
-    return m
-
-
-def arc(l, th, toward):
-    """Constant-curvature arc bending toward `toward` (angle about z from local x)."""
-    if abs(th) < 1e-12:
-        u, z = 0.0, l
-    else:
-        u, z = l / th * (1 - np.cos(th)), l / th * np.sin(th)
-    c, s = np.cos(th), np.sin(th)
-    planar = np.array([[c, 0, s, u], [0, 1, 0, 0], [-s, 0, c, z], [0, 0, 0, 1.0]])
-    return rz(toward) @ planar @ rz(-toward)
+PHI = arm_angle(2)
 
 
 def tip(ins, rot, prox, dist):
-    t = tr(W0 * np.cos(PHI), W0 * np.sin(PHI), LS + ins) @ rz(PHI + rot)
-    t = t @ arc(LP, prox, np.pi / 2) @ tr(0, 0, LPD) @ arc(LD, dist, -np.pi / 2) @ tr(0, 0, LT)
-    return t @ rz(-PHI)
+    return arm_tip(PHI, ins, rot, prox, dist)
 
 
 def commanded(t):
@@ -117,11 +57,6 @@ ref_from_base[:3, :3] = R
 ref_from_base[:3, 3] = [0.05, -0.02, -0.31]
 
 names = ["other_joint", "arm2_insertion_joint", "arm2_rotation_joint", "arm2_proximal_joint", "arm2_distal_joint"]
-
-
-def quat(m):
-    w = np.sqrt(max(1e-12, 1 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
-    return [(m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w), w]
 
 
 def stamp(t):
