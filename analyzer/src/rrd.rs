@@ -104,6 +104,71 @@ fn send_rows(
     Ok(())
 }
 
+/// Scalars to `entity`, one row per value.
+fn send_scalars(
+    rec: &RecordingStream,
+    entity: &str,
+    log_t: &[i64],
+    device_t: &[i64],
+    values: &[f64],
+    path: &Path,
+    from_log_ns: i64,
+) -> Result<(), RrdError> {
+    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+        Ok(rerun::Scalars::new(values[r].iter().copied())
+            .columns_of_unit_batches()?
+            .collect())
+    };
+    send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
+}
+
+/// One point per row to `entity`.
+fn send_points(
+    rec: &RecordingStream,
+    entity: &str,
+    log_t: &[i64],
+    device_t: &[i64],
+    points: &[[f32; 3]],
+    path: &Path,
+    from_log_ns: i64,
+) -> Result<(), RrdError> {
+    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+        Ok(rerun::Points3D::update_fields()
+            .with_positions(points[r].to_vec())
+            .columns_of_unit_batches()?
+            .collect())
+    };
+    send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
+}
+
+/// One line strip per row to `entity` (a backbone).
+fn send_strips(
+    rec: &RecordingStream,
+    entity: &str,
+    log_t: &[i64],
+    device_t: &[i64],
+    strips: &[Vec<[f32; 3]>],
+    path: &Path,
+    from_log_ns: i64,
+) -> Result<(), RrdError> {
+    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+        Ok(rerun::LineStrips3D::update_fields()
+            .with_strips(strips[r].to_vec())
+            .columns_of_unit_batches()?
+            .collect())
+    };
+    send_rows(
+        rec,
+        entity,
+        LIST_ROWS_PER_CHUNK,
+        log_t,
+        device_t,
+        make,
+        path,
+        from_log_ns,
+    )
+}
+
 fn blueprint() -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
         Blueprint, ContainerLike, Horizontal, Spatial3DView, TextDocumentView, TimeSeriesView, Vertical,
@@ -230,14 +295,6 @@ pub fn log_replay(
         rerun::Color::from_rgb(60, 200, 60),
         rerun::Color::from_rgb(60, 90, 230),
     ];
-    let scalars = |values: Vec<f64>| {
-        move |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
-            Ok(rerun::Scalars::new(values[r].iter().copied())
-                .columns_of_unit_batches()?
-                .collect())
-        }
-    };
-
     // Joint-rate entities: every arm's backbone and every joint's value.
     let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
     for arm in &robot.arms {
@@ -263,21 +320,7 @@ pub fn log_replay(
                     .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
             ))?;
         }
-        send_rows(
-            rec,
-            &entity,
-            LIST_ROWS_PER_CHUNK,
-            jl,
-            jd,
-            |r| {
-                Ok(rerun::LineStrips3D::update_fields()
-                    .with_strips(strips[r].to_vec())
-                    .columns_of_unit_batches()?
-                    .collect())
-            },
-            path,
-            from,
-        )?;
+        send_strips(rec, &entity, jl, jd, &strips, path, from)?;
         for (k, joint) in arm.joints.iter().enumerate() {
             let values: Vec<f64> = data
                 .all_arms_q
@@ -290,7 +333,7 @@ pub fn log_replay(
                 joint.name,
                 joint.kind.display_unit()
             );
-            send_rows(rec, &entity, ROWS_PER_CHUNK, jl, jd, scalars(values), path, from)?;
+            send_scalars(rec, &entity, jl, jd, &values, path, from)?;
         }
     }
 
@@ -335,21 +378,7 @@ pub fn log_replay(
                     .with_colors([color]),
             ))?;
         }
-        send_rows(
-            rec,
-            &entity,
-            ROWS_PER_CHUNK,
-            &tl,
-            td,
-            |r| {
-                Ok(rerun::Points3D::update_fields()
-                    .with_positions(points[r].to_vec())
-                    .columns_of_unit_batches()?
-                    .collect())
-            },
-            path,
-            tips_from,
-        )?;
+        send_points(rec, &entity, &tl, td, points, path, tips_from)?;
     }
     if window.statics {
         re(rec.log_static(
@@ -411,48 +440,31 @@ pub fn log_replay(
         tips_from,
     )?;
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-        send_rows(
+        let tracked_i: Vec<f64> = tracked.iter().map(|p| p[i] as f64).collect();
+        let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
+        let error_i: Vec<f64> = analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect();
+        send_scalars(
             rec,
             &format!("plots/tip/{axis}/tracked"),
-            ROWS_PER_CHUNK,
             &tl,
             td,
-            scalars(tracked.iter().map(|p| p[i] as f64).collect()),
+            &tracked_i,
             path,
             tips_from,
         )?;
-        send_rows(
+        send_scalars(
             rec,
             &format!("plots/tip/{axis}/model"),
-            ROWS_PER_CHUNK,
             &tl,
             td,
-            scalars(model.iter().map(|p| p[i] as f64).collect()),
+            &model_i,
             path,
             tips_from,
         )?;
-        send_rows(
-            rec,
-            &format!("plots/error/{axis}"),
-            ROWS_PER_CHUNK,
-            &tl,
-            td,
-            scalars(analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect()),
-            path,
-            tips_from,
-        )?;
+        send_scalars(rec, &format!("plots/error/{axis}"), &tl, td, &error_i, path, tips_from)?;
     }
     let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
-    send_rows(
-        rec,
-        "plots/error/norm",
-        ROWS_PER_CHUNK,
-        &tl,
-        td,
-        scalars(norms),
-        path,
-        tips_from,
-    )?;
+    send_scalars(rec, "plots/error/norm", &tl, td, &norms, path, tips_from)?;
     Ok(())
 }
 
@@ -489,21 +501,7 @@ fn log_calibrated(
             .with_radii([0.25f32])
             .with_colors([green]),
     ))?;
-    send_rows(
-        rec,
-        "world/tip/calibrated",
-        ROWS_PER_CHUNK,
-        &tl,
-        td,
-        |r| {
-            Ok(rerun::Points3D::update_fields()
-                .with_positions(model[r].to_vec())
-                .columns_of_unit_batches()?
-                .collect())
-        },
-        path,
-        i64::MIN,
-    )?;
+    send_points(rec, "world/tip/calibrated", &tl, td, &model, path, i64::MIN)?;
     // The calibrated arm's shape at the joint samples (delayed, effective joints).
     let effective = cal.effective_joints(&data.joint_q);
     let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &data.joint_t_ns);
@@ -524,60 +522,32 @@ fn log_calibrated(
             .with_radii([0.5f32])
             .with_colors([rerun::Color::from_unmultiplied_rgba(120, 255, 120, 160)]),
     ))?;
-    send_rows(
-        rec,
-        &entity,
-        LIST_ROWS_PER_CHUNK,
-        &data.joint_log_t_ns,
-        &data.joint_t_ns,
-        |r| {
-            Ok(rerun::LineStrips3D::update_fields()
-                .with_strips(strips[r].to_vec())
-                .columns_of_unit_batches()?
-                .collect())
-        },
-        path,
-        i64::MIN,
-    )?;
-    let scalars = |values: Vec<f64>| {
-        move |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
-            Ok(rerun::Scalars::new(values[r].iter().copied())
-                .columns_of_unit_batches()?
-                .collect())
-        }
-    };
+    let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
+    send_strips(rec, &entity, jl, jd, &strips, path, i64::MIN)?;
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-        send_rows(
+        let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
+        let error_i: Vec<f64> = analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect();
+        send_scalars(
             rec,
             &format!("plots/tip/{axis}/calibrated"),
-            ROWS_PER_CHUNK,
             &tl,
             td,
-            scalars(model.iter().map(|p| p[i] as f64).collect()),
+            &model_i,
             path,
             i64::MIN,
         )?;
-        send_rows(
+        send_scalars(
             rec,
             &format!("plots/error/calibrated_{axis}"),
-            ROWS_PER_CHUNK,
             &tl,
             td,
-            scalars(analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect()),
+            &error_i,
             path,
             i64::MIN,
         )?;
     }
-    send_rows(
-        rec,
-        "plots/error/calibrated_norm",
-        ROWS_PER_CHUNK,
-        &tl,
-        td,
-        scalars(analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect()),
-        path,
-        i64::MIN,
-    )?;
+    let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
+    send_scalars(rec, "plots/error/calibrated_norm", &tl, td, &norms, path, i64::MIN)?;
     Ok(())
 }
 
