@@ -169,16 +169,51 @@ fn send_strips(
     )
 }
 
-fn blueprint() -> rerun::blueprint::Blueprint {
+/// The replay's layout: the 3D view beside the plots; the tip in one plot per
+/// axis (tracked, model and, with a calibration, calibrated), the errors, and
+/// each arm's joints in two plots (mm and degrees), one tab per arm.
+fn blueprint(robot: &Robot) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
-        Blueprint, ContainerLike, Horizontal, Spatial3DView, TextDocumentView, TimeSeriesView, Vertical,
+        Blueprint, ContainerLike, Horizontal, Spatial3DView, Tabs, TextDocumentView, TimeSeriesView, Vertical,
     };
+    let tip: Vec<ContainerLike> = ["x", "y", "z"]
+        .into_iter()
+        .map(|axis| {
+            TimeSeriesView::new(format!("tip {axis} (mm)"))
+                .with_origin(format!("plots/tip/{axis}"))
+                .into()
+        })
+        .collect();
+    let arms: Vec<ContainerLike> = robot
+        .arms
+        .iter()
+        .map(|arm| {
+            let entities = |mm: bool| -> Vec<String> {
+                arm.joints
+                    .iter()
+                    .filter(|j| (j.kind.display_unit() == "mm") == mm)
+                    .map(|j| format!("+ /plots/joints/arm{}/{}_{}", arm.index, j.name, j.kind.display_unit()))
+                    .collect()
+            };
+            let mut plots: Vec<ContainerLike> = Vec::new();
+            for (mm, unit) in [(true, "mm"), (false, "deg")] {
+                let contents = entities(mm);
+                if !contents.is_empty() {
+                    plots.push(
+                        TimeSeriesView::new(format!("arm {} joints ({unit})", arm.index))
+                            .with_origin("/")
+                            .with_contents(contents)
+                            .into(),
+                    );
+                }
+            }
+            Horizontal::new(plots).with_name(format!("arm {}", arm.index)).into()
+        })
+        .collect();
     let plots: Vec<ContainerLike> = vec![
-        TimeSeriesView::new("tip (mm)").with_origin("plots/tip").into(),
+        Horizontal::new(tip).into(),
         TimeSeriesView::new("error (mm)").with_origin("plots/error").into(),
-        TimeSeriesView::new("joints (mm, deg)")
-            .with_origin("plots/joints")
-            .into(),
+        Tabs::new(arms).into(),
         TextDocumentView::new("error table").with_origin("errors/table").into(),
     ];
     Blueprint::new(Horizontal::new([
@@ -188,8 +223,8 @@ fn blueprint() -> rerun::blueprint::Blueprint {
     .with_auto_views(false)
 }
 
-fn send_blueprint(rec: &RecordingStream, path: &Path) -> Result<(), RrdError> {
-    blueprint()
+fn send_blueprint(rec: &RecordingStream, robot: &Robot, path: &Path) -> Result<(), RrdError> {
+    blueprint(robot)
         .send(
             rec,
             rerun::blueprint::BlueprintActivation {
@@ -211,7 +246,7 @@ pub fn write_replay(
     path: &Path,
 ) -> Result<(), RrdError> {
     let rec = open(path, "cannula")?;
-    send_blueprint(&rec, path)?;
+    send_blueprint(&rec, &data.robot, path)?;
     log_replay(&rec, data, analysis, Some(table_markdown), &Window::ALL, path)?;
     if let Some((a, cal)) = calibrated {
         log_calibrated(&rec, data, a, cal, path)?;
@@ -248,12 +283,12 @@ impl Window {
 
 /// A live stream to a running viewer over gRPC (`rerun+http://HOST:PORT/proxy`),
 /// with the replay's blueprint. The same [`log_replay`] then sends to it.
-pub fn connect_live(url: &str) -> Result<RecordingStream, RrdError> {
+pub fn connect_live(url: &str, robot: &Robot) -> Result<RecordingStream, RrdError> {
     let label = Path::new(url);
     let rec = RecordingStreamBuilder::new("cannula")
         .connect_grpc_opts(url.to_owned())
         .map_err(|e| err(label)(e.to_string()))?;
-    send_blueprint(&rec, label)?;
+    send_blueprint(&rec, robot, label)?;
     Ok(rec)
 }
 

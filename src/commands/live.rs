@@ -62,7 +62,7 @@ impl Live {
             );
             return Ok(None);
         }
-        let rec = match rrd::connect_live(url) {
+        let rec = match rrd::connect_live(url, robot) {
             Ok(r) => r,
             Err(e) => {
                 eprintln!("warning: live view: {e}; recording without it");
