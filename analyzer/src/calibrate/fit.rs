@@ -206,36 +206,7 @@ pub(crate) fn fit(
             "the logs excite none of the parameters asked for (the joints barely move the tip)".into(),
         ));
     }
-    // Start: nominal, the delay from the cross-correlation, plays a little
-    // open (a play's width has no gradient at exactly zero from the inside
-    // of its bound).
-    let mut start = nominal_values.clone();
-    let nominal_arm = ctx.arm_model(&nominal_values);
-    let model_positions: Vec<Vec<nalgebra::Vector3<f64>>> = ctx
-        .logs
-        .iter()
-        .map(|log| {
-            let eff = nominal_arm.effective_joints(&log.joint_q);
-            let q = super::model::delayed_joints(&nominal_arm, &log.joint_t_ns, &eff, &log.tip_t_ns);
-            super::model::sensor_poses(&nominal_arm, &q)
-                .iter()
-                .map(|p| p.translation.vector)
-                .collect()
-        })
-        .collect();
-    progress("seeding the delay by cross-correlation");
-    let lag_seed = lag::seed_lag(ctx.logs, &model_positions).unwrap_or(0.0);
-    for &i in &free {
-        let s = &ctx.specs[i];
-        if s.name == "lag_s" {
-            start[i] = lag_seed.clamp(s.min, s.max);
-        }
-        if let Some(&(_, v)) = warm.and_then(|w| w.iter().find(|(n, _)| *n == s.name)) {
-            start[i] = v;
-        }
-        let margin = 0.02 * (s.max - s.min);
-        start[i] = start[i].clamp(s.min + margin, s.max - margin);
-    }
+    let (start, lag_seed) = start_values(ctx, &free, warm, progress);
     let problem = Problem {
         ctx,
         u: LmVector::from_iterator(free.len(), free.iter().map(|&i| to_u(&ctx.specs[i], start[i]))),
@@ -259,6 +230,77 @@ pub(crate) fn fit(
         .ok_or_else(|| calibration_error(format!("the fit failed: {:?}", report.termination)))?;
     let fit_r = ctx.residuals(&values).unwrap_or_default();
     let cov = covariance(ctx, &free, &values, &fit_r);
+    let parameters = fitted_parameters(ctx, &asked, &free, &values, cov.as_ref());
+    let correlated = correlated_pairs(ctx, &free, cov.as_ref());
+    let train = BeforeAfter {
+        before: tip_rmse(&before_r),
+        after: tip_rmse(&after_r),
+    };
+    let notes = fit_notes(&train, &parameters, options.align, &report.termination);
+    let model = ctx.arm_model(&values);
+    let calibration = calibration_file(ctx, ctx.joints, options.align, &parameters, train);
+    Ok(super::CalibrationResult {
+        calibration,
+        model,
+        parameters,
+        correlated,
+        lag_seed_s: lag_seed,
+        candidates: Vec::new(),
+        iterations: report.number_of_evaluations,
+        notes,
+    })
+}
+
+/// Where the fit starts: nominal, the delay from the cross-correlation (or a
+/// previous fit's values, `warm`), every free parameter a little inside its
+/// bounds (a play's width has no gradient at exactly zero from the inside).
+/// Returns the start and the delay's seed.
+fn start_values(
+    ctx: &Context<'_>,
+    free: &[usize],
+    warm: Option<&[(String, f64)]>,
+    progress: &(dyn Fn(&str) + Sync),
+) -> (Vec<f64>, f64) {
+    let nominal_values = nominal(&ctx.specs);
+    let mut start = nominal_values.clone();
+    let nominal_arm = ctx.arm_model(&nominal_values);
+    let model_positions: Vec<Vec<nalgebra::Vector3<f64>>> = ctx
+        .logs
+        .iter()
+        .map(|log| {
+            let eff = nominal_arm.effective_joints(&log.joint_q);
+            let q = super::model::delayed_joints(&nominal_arm, &log.joint_t_ns, &eff, &log.tip_t_ns);
+            super::model::sensor_poses(&nominal_arm, &q)
+                .iter()
+                .map(|p| p.translation.vector)
+                .collect()
+        })
+        .collect();
+    progress("seeding the delay by cross-correlation");
+    let lag_seed = lag::seed_lag(ctx.logs, &model_positions).unwrap_or(0.0);
+    for &i in free {
+        let s = &ctx.specs[i];
+        if s.name == "lag_s" {
+            start[i] = lag_seed.clamp(s.min, s.max);
+        }
+        if let Some(&(_, v)) = warm.and_then(|w| w.iter().find(|(n, _)| *n == s.name)) {
+            start[i] = v;
+        }
+        let margin = 0.02 * (s.max - s.min);
+        start[i] = start[i].clamp(s.min + margin, s.max - margin);
+    }
+    (start, lag_seed)
+}
+
+/// Every parameter as reported: fitted (or at a bound) with its standard
+/// error, not excited, or not fitted.
+fn fitted_parameters(
+    ctx: &Context<'_>,
+    asked: &[usize],
+    free: &[usize],
+    values: &[f64],
+    cov: Option<&DMatrix<f64>>,
+) -> Vec<Fitted> {
     let mut parameters = Vec::with_capacity(ctx.specs.len());
     for (i, spec) in ctx.specs.iter().enumerate() {
         let k = free.iter().position(|&f| f == i);
@@ -268,7 +310,7 @@ pub(crate) fn fit(
                     let span = spec.max - spec.min;
                     values[i] - spec.min < 1e-3 * span || spec.max - values[i] < 1e-3 * span
                 };
-                let std = cov.as_ref().map(|c| c[(k, k)].max(0.0).sqrt());
+                let std = cov.map(|c| c[(k, k)].max(0.0).sqrt());
                 (values[i], std, if at_bound { "at bound" } else { "fitted" })
             }
             None if asked.contains(&i) => (spec.nominal, None, "not excited"),
@@ -281,8 +323,13 @@ pub(crate) fn fit(
             status: status.to_owned(),
         });
     }
+    parameters
+}
+
+/// Pairs of free parameters whose estimates correlate beyond [`CORRELATED`].
+fn correlated_pairs(ctx: &Context<'_>, free: &[usize], cov: Option<&DMatrix<f64>>) -> Vec<(String, String, f64)> {
     let mut correlated = Vec::new();
-    if let Some(c) = &cov {
+    if let Some(c) = cov {
         for a in 0..free.len() {
             for b in a + 1..free.len() {
                 let d = (c[(a, a)] * c[(b, b)]).sqrt();
@@ -296,16 +343,22 @@ pub(crate) fn fit(
             }
         }
     }
-    let train = BeforeAfter {
-        before: tip_rmse(&before_r),
-        after: tip_rmse(&after_r),
-    };
+    correlated
+}
+
+/// What a person should know about a fit.
+fn fit_notes(
+    train: &BeforeAfter,
+    parameters: &[Fitted],
+    align: crate::analysis::Align,
+    termination: &levenberg_marquardt::TerminationReason,
+) -> Vec<String> {
     let mut notes = Vec::new();
     if train.after.norm_mm > 10.0 {
         notes.push(format!(
             "the calibrated model still misses the tracked tip by {:.1} mm RMS: the registration (--align {}) is probably wrong for these logs; try --align rigid or home",
             train.after.norm_mm,
-            options.align.as_str()
+            align.as_str()
         ));
     }
     let at_bound: Vec<&str> = parameters
@@ -320,19 +373,8 @@ pub(crate) fn fit(
             at_bound.join(", ")
         ));
     }
-    if !report.termination.was_successful() {
-        notes.push(format!("the fit stopped: {:?}", report.termination));
+    if !termination.was_successful() {
+        notes.push(format!("the fit stopped: {termination:?}"));
     }
-    let model = ctx.arm_model(&values);
-    let calibration = calibration_file(ctx, ctx.joints, options.align, &parameters, train);
-    Ok(super::CalibrationResult {
-        calibration,
-        model,
-        parameters,
-        correlated,
-        lag_seed_s: lag_seed,
-        candidates: Vec::new(),
-        iterations: report.number_of_evaluations,
-        notes,
-    })
+    notes
 }

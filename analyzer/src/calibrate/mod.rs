@@ -387,27 +387,7 @@ pub fn calibrate(
     let Some((_, mut result)) = best else {
         return Err(AnalyzeError::Usage("no hysteresis model to fit".into()));
     };
-    result.calibration.hysteresis_chosen_by = if candidates.len() == 1 {
-        "asked for".into()
-    } else if by_validation {
-        format!(
-            "lowest held-out norm RMSE ({})",
-            tried
-                .iter()
-                .map(|(m, s)| format!("{} {s:.3} mm", m.as_str()))
-                .collect::<Vec<_>>()
-                .join(", ")
-        )
-    } else {
-        format!(
-            "lowest BIC on the training logs ({})",
-            tried
-                .iter()
-                .map(|(m, s)| format!("{} {s:.0}", m.as_str()))
-                .collect::<Vec<_>>()
-                .join(", ")
-        )
-    };
+    result.calibration.hysteresis_chosen_by = chosen_by(candidates.len(), by_validation, &tried);
     result.candidates = tried;
     result.calibration.validation = validate_logs
         .iter()
@@ -437,6 +417,31 @@ fn thin(logs: &[PreparedLog], max: usize) -> Vec<PreparedLog> {
             }
         })
         .collect()
+}
+
+/// How the hysteresis model was chosen, for the file and the output.
+fn chosen_by(candidates: usize, by_validation: bool, tried: &[(HysteresisModel, f64)]) -> String {
+    if candidates == 1 {
+        "asked for".into()
+    } else if by_validation {
+        format!(
+            "lowest held-out norm RMSE ({})",
+            tried
+                .iter()
+                .map(|(m, s)| format!("{} {s:.3} mm", m.as_str()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    } else {
+        format!(
+            "lowest BIC on the training logs ({})",
+            tried
+                .iter()
+                .map(|(m, s)| format!("{} {s:.0}", m.as_str()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    }
 }
 
 pub(crate) fn nominal(specs: &[ParamSpec]) -> Vec<f64> {
