@@ -69,27 +69,38 @@ fn interpolate(t_ns: &[i64], q: &[Vec<f64>], t: i64, hint: &mut usize) -> Option
     Some(q[i].iter().zip(&q[i + 1]).map(|(a, b)| a + (b - a) * w).collect())
 }
 
+/// The tracked samples whose stamps lie within the joint stream's time
+/// span (the ones a model can be evaluated at), by index.
+pub fn tips_within_joint_span(data: &LogData) -> Vec<usize> {
+    let (Some(&first), Some(&last)) = (data.joint_t_ns.first(), data.joint_t_ns.last()) else {
+        return Vec::new();
+    };
+    (0..data.tip_t_ns.len())
+        .filter(|&i| (first..=last).contains(&data.tip_t_ns[i]))
+        .collect()
+}
+
 /// Evaluates the model at every tracker stamp from joints interpolated in time.
 pub fn associate(data: &LogData) -> Association {
     let arm = &data.robot.arms[data.arm - 1];
     let kin = arm.kinematics();
+    let tip_index = tips_within_joint_span(data);
     let mut out = Association {
-        t_ns: Vec::new(),
-        tip_index: Vec::new(),
-        q: Vec::new(),
-        base_from_tip_model: Vec::new(),
-        dropped: 0,
+        t_ns: Vec::with_capacity(tip_index.len()),
+        tip_index: Vec::with_capacity(tip_index.len()),
+        q: Vec::with_capacity(tip_index.len()),
+        base_from_tip_model: Vec::with_capacity(tip_index.len()),
+        dropped: data.tip_t_ns.len() - tip_index.len(),
     };
     let mut hint = 0;
-    for (i, &t) in data.tip_t_ns.iter().enumerate() {
-        match interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint) {
-            Some(q) => {
-                out.base_from_tip_model.push(kin.tip_pose(&q));
-                out.t_ns.push(t);
-                out.tip_index.push(i);
-                out.q.push(q);
-            }
-            None => out.dropped += 1,
+    for i in tip_index {
+        let t = data.tip_t_ns[i];
+        // Inside the span, so the interpolation has a value.
+        if let Some(q) = interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint) {
+            out.base_from_tip_model.push(kin.tip_pose(&q));
+            out.t_ns.push(t);
+            out.tip_index.push(i);
+            out.q.push(q);
         }
     }
     out

@@ -8,7 +8,7 @@ use serde::Serialize;
 use crate::AnalyzeError;
 use cannula_model::calibration::CalibratedArm;
 
-use crate::analysis::{Align, Association, associate, recover_joints, register};
+use crate::analysis::{Align, Association, associate, recover_joints, register, tips_within_joint_span};
 use crate::frames::LogData;
 
 /// One row of an error table: one (log, segment, quantity).
@@ -88,14 +88,17 @@ pub fn analyze(data: &LogData, align: Align) -> Result<LogAnalysis, AnalyzeError
 /// The association of `data` with a calibrated model: the effective joints
 /// at each tracker stamp (delayed), and the modelled tip sensor's frame.
 fn associate_calibrated(data: &LogData, cal: &CalibratedArm) -> Association {
-    let nominal = associate(data);
+    let tip_index = tips_within_joint_span(data);
+    let t_ns: Vec<i64> = tip_index.iter().map(|&i| data.tip_t_ns[i]).collect();
     let effective = cal.effective_joints(&data.joint_q);
-    let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &nominal.t_ns);
+    let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &t_ns);
     let n = cal.joint_count().max(1);
     Association {
+        dropped: data.tip_t_ns.len() - tip_index.len(),
         base_from_tip_model: crate::calibrate::model::sensor_poses(cal, &q),
         q: q.chunks_exact(n).map(<[f64]>::to_vec).collect(),
-        ..nominal
+        t_ns,
+        tip_index,
     }
 }
 
@@ -106,13 +109,7 @@ fn register_calibrated(
     cal: &CalibratedArm,
 ) -> Result<Isometry3<f64>, AnalyzeError> {
     use crate::calibrate::model::{Registration, base_from_reference};
-    let registration = match align {
-        Align::Home => Registration::Home {
-            reference_from_sensor: crate::analysis::home_reference_from_tip(data)?,
-        },
-        Align::Rigid => Registration::Rigid,
-        Align::Tf | Align::None => Registration::Fixed(register(data, association, align)?),
-    };
+    let registration = Registration::of(data, align)?;
     let first = data
         .joint_q
         .first()

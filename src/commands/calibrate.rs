@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cannula_analyzer::calibrate::{CalibrateOptions, CalibrationResult, calibrate};
-use cannula_analyzer::{LogData, ReadOptions, collect_logs, read_log};
+use cannula_analyzer::{LogData, ReadOptions, read_log};
 use cannula_model::calibration::{Calibration, Group, HysteresisModel, TipRmse};
 use rayon::prelude::*;
 
@@ -54,18 +54,6 @@ pub struct Args {
     force: bool,
     #[command(flatten)]
     analysis: AnalysisArgs,
-}
-
-fn paths_of(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    for p in inputs {
-        let found = collect_logs(p).with_context(|| format!("listing {}", p.display()))?;
-        if found.is_empty() {
-            bail!("{} holds no .mcap logs", p.display());
-        }
-        out.extend(found);
-    }
-    Ok(out)
 }
 
 fn read_all(paths: &[PathBuf], options: &ReadOptions) -> anyhow::Result<Vec<LogData>> {
@@ -231,8 +219,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .collect::<anyhow::Result<_>>()?
     };
     let options = args.analysis.read_options()?;
-    let train_paths = paths_of(&args.logs)?;
-    let validate_paths = paths_of(&args.validate)?;
+    let train_paths = super::log_paths(&args.logs)?;
+    let validate_paths = super::log_paths(&args.validate)?;
     let train = read_all(&train_paths, &options)?;
     let validate = read_all(&validate_paths, &options)?;
     let bar = std::io::stderr().is_terminal().then(|| {
@@ -273,8 +261,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Loads a calibration file (for `errors`, `replay` and `demo`).
-pub fn load(path: &Path) -> anyhow::Result<Calibration> {
+/// The calibration file `--calibration` names (for `errors` and `replay`),
+/// with its path for messages.
+pub fn load(path: Option<&Path>) -> anyhow::Result<Option<(Calibration, PathBuf)>> {
+    let Some(path) = path else {
+        return Ok(None);
+    };
     let text = std::fs::read_to_string(path).with_context(|| format!("reading calibration {}", path.display()))?;
-    Ok(Calibration::from_toml_str(&text, &path.display().to_string())?)
+    Ok(Some((
+        Calibration::from_toml_str(&text, &path.display().to_string())?,
+        path.to_owned(),
+    )))
 }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, bail};
-use cannula_analyzer::{ErrorRow, Format, analyze_with, collect_logs, read_log, stream, table};
+use cannula_analyzer::{ErrorRow, Format, analyze_with, read_log, stream, table};
 use cannula_model::calibration::Calibration;
 use rayon::prelude::*;
 
@@ -146,14 +146,7 @@ pub fn rows_for(
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut paths = Vec::new();
-    for p in &args.logs {
-        let found = collect_logs(p).with_context(|| format!("listing {}", p.display()))?;
-        if found.is_empty() {
-            bail!("{} holds no .mcap logs", p.display());
-        }
-        paths.extend(found);
-    }
+    let paths = super::log_paths(&args.logs)?;
     let format = match args.format {
         FormatArg::Table => Format::Table,
         FormatArg::Markdown => Format::Markdown,
@@ -164,10 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if matches!(format, Format::Parquet) && args.out.is_none() && std::io::stdout().is_terminal() {
         bail!("Parquet is binary: give --out FILE.parquet");
     }
-    let calibration = match &args.calibration {
-        Some(p) => Some((super::calibrate::load(p)?, p.clone())),
-        None => None,
-    };
+    let calibration = super::calibrate::load(args.calibration.as_deref())?;
     let (mut rows, problems) = rows_for(
         &paths,
         &args.analysis,

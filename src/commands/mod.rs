@@ -24,6 +24,20 @@ pub mod workspace;
 #[error("{0}")]
 pub struct DataSkipped(pub String);
 
+/// Every `.mcap` log a command was given: the files, and every log under the
+/// directories; a directory without one is an error.
+pub fn log_paths(inputs: &[std::path::PathBuf]) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        let found = cannula_analyzer::collect_logs(p).with_context(|| format!("listing {}", p.display()))?;
+        if found.is_empty() {
+            anyhow::bail!("{} holds no .mcap logs", p.display());
+        }
+        out.extend(found);
+    }
+    Ok(out)
+}
+
 /// The robot file at `path`, or the built-in three-arm tool.
 pub fn load_robot(path: Option<&Path>) -> anyhow::Result<Robot> {
     match path {

@@ -81,10 +81,7 @@ pub fn replay(
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let calibration = match &args.calibration {
-        Some(p) => Some((super::calibrate::load(p)?, p.clone())),
-        None => None,
-    };
+    let calibration = super::calibrate::load(args.calibration.as_deref())?;
     let (_, notes) = replay(
         &args.log,
         &args.rrd,

@@ -14,10 +14,10 @@ use cannula_model::calibration::{
     LogDigest, ParamSpec, ParameterValue, TipRmse, parameters, sha256_hex,
 };
 use cannula_model::{JointKind, Robot};
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::AnalyzeError;
-use crate::analysis::{Align, associate, home_reference_from_tip};
+use crate::analysis::{Align, tips_within_joint_span};
 use crate::frames::LogData;
 use model::Registration;
 
@@ -84,8 +84,13 @@ pub struct PreparedLog {
     pub registration: Registration,
 }
 
-fn digest_of(path: &std::path::Path) -> String {
-    std::fs::read(path).map(|b| sha256_hex(&b)).unwrap_or_default()
+fn digest_of(path: &std::path::Path) -> Result<String, AnalyzeError> {
+    std::fs::read(path)
+        .map(|b| sha256_hex(&b))
+        .map_err(|e| AnalyzeError::Calibration {
+            path: path.to_owned(),
+            reason: format!("cannot read the log again for its digest: {e}"),
+        })
 }
 
 /// Checks a log is fit for training or validation and keeps what the fit uses.
@@ -94,11 +99,11 @@ pub fn prepare(data: &LogData, align: Align, orientation: bool, training: bool) 
         path: data.path.clone(),
         reason,
     };
-    let assoc = associate(data);
-    if assoc.t_ns.len() < MIN_SAMPLES {
+    let tip_index = tips_within_joint_span(data);
+    if tip_index.len() < MIN_SAMPLES {
         return Err(too(format!(
             "too short: {} tracked samples lie within the joint stream, a calibration needs at least {MIN_SAMPLES}",
-            assoc.t_ns.len()
+            tip_index.len()
         )));
     }
     let arm = &data.robot.arms[data.arm - 1];
@@ -117,34 +122,20 @@ pub fn prepare(data: &LogData, align: Align, orientation: bool, training: bool) 
             ));
         }
     }
-    let registration = match align {
-        Align::Home => Registration::Home {
-            reference_from_sensor: home_reference_from_tip(data)?,
-        },
-        Align::Rigid => Registration::Rigid,
-        Align::None => Registration::Fixed(Isometry3::identity()),
-        Align::Tf => Registration::Fixed(data.base_from_reference_tf.ok_or_else(|| {
-            too("the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)".into())
-        })?),
-    };
+    let registration = Registration::of(data, align)?;
     Ok(PreparedLog {
         path: data.path.clone(),
         name: crate::metrics::log_label(data),
-        sha256: digest_of(&data.path),
+        sha256: digest_of(&data.path)?,
         joint_t_ns: data.joint_t_ns.clone(),
         joint_q: data.joint_q.clone(),
-        tracked_ref: assoc
-            .tip_index
+        tracked_ref: tip_index
             .iter()
             .map(|&i| data.reference_from_tip[i].translation.vector)
             .collect(),
-        tracked_rot: assoc
-            .tip_index
-            .iter()
-            .map(|&i| data.reference_from_tip[i].rotation)
-            .collect(),
+        tracked_rot: tip_index.iter().map(|&i| data.reference_from_tip[i].rotation).collect(),
         orientation_mm_per_rad: if orientation { ORIENTATION_MM_PER_RAD } else { 0.0 },
-        tip_t_ns: assoc.t_ns,
+        tip_t_ns: tip_index.iter().map(|&i| data.tip_t_ns[i]).collect(),
         registration,
     })
 }

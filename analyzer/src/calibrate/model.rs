@@ -6,7 +6,9 @@
 use cannula_model::calibration::CalibratedArm;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 
-use crate::analysis::{Align, RigidSums};
+use crate::AnalyzeError;
+use crate::analysis::{Align, RigidSums, home_reference_from_tip};
+use crate::frames::LogData;
 
 /// The effective joints at `t_ns − lag` for each stamp, flat (`n` per stamp),
 /// interpolated linearly in the effective joint stream and held at its ends.
@@ -69,16 +71,28 @@ pub enum Registration {
 }
 
 impl Registration {
-    pub fn align(&self) -> Align {
-        match self {
-            Registration::Home { .. } => Align::Home,
-            Registration::Rigid => Align::Rigid,
-            Registration::Fixed(_) => Align::Tf,
-        }
+    /// What registers `data` under `align`: the parts of [`register`] that do
+    /// not depend on the model.
+    pub fn of(data: &LogData, align: Align) -> Result<Registration, AnalyzeError> {
+        Ok(match align {
+            Align::Home => Registration::Home {
+                reference_from_sensor: home_reference_from_tip(data)?,
+            },
+            Align::Rigid => Registration::Rigid,
+            Align::None => Registration::Fixed(Isometry3::identity()),
+            Align::Tf => Registration::Fixed(data.base_from_reference_tf.ok_or_else(|| {
+                AnalyzeError::Registration {
+                    path: data.path.clone(),
+                    reason:
+                        "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)"
+                            .to_owned(),
+                }
+            })?),
+        })
     }
 }
 
-/// base_from_reference for the model `model_poses` (and `home_model`, the
+/// base_from_reference (as [`crate::analysis::register`]) for the model `model_poses` (and `home_model`, the
 /// model at the first joint sample), with the calibration's correction.
 pub fn base_from_reference(
     cal: &CalibratedArm,
