@@ -237,7 +237,7 @@ fn read_from(
     let mut data = LogData::empty(path, robot.clone(), arm_index, options.joints, metadata.clone());
     let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
     let mut names_in_log: Option<Vec<String>> = None;
-    let mut names_digest: Option<u64> = None;
+    let mut names_seen: Option<Vec<u8>> = None;
     let mut name_index: Vec<Option<usize>> = Vec::new();
     let mut all_index: Vec<Vec<Option<usize>>> = Vec::new();
     let mut decode_errors: BTreeMap<String, (u64, String)> = BTreeMap::new();
@@ -251,7 +251,10 @@ fn read_from(
         Other,
     }
     let mut roles: HashMap<u16, Role> = HashMap::new();
-    let report = reader.for_each_message(|m| {
+    // Only these topics are read; a log of ours keeps each topic in chunks of
+    // its own, and the chunks of the others are skipped unread.
+    let read_topic = |topic: &str, _: &str| topic == joints_topic || topic == tip_topic || topic == topics::TF_STATIC;
+    let report = reader.for_each_message_of(&read_topic, |m| {
         first_log_ns.get_or_insert(m.log_time_ns);
         let role = *roles.entry(m.channel_id).or_insert_with(|| {
             seen_topics
@@ -282,7 +285,7 @@ fn read_from(
                 Ok(js) => js,
                 Err(e) => return fail(e.to_string()),
             };
-            if names_digest != Some(js.names_digest) {
+            if names_seen.as_deref() != Some(js.names_cdr) {
                 // The names changed (or this is the first message): read them.
                 let full = match decode::<JointState>(m.data) {
                     Ok(full) => full,
@@ -298,7 +301,7 @@ fn read_from(
                             .collect()
                     })
                     .collect();
-                names_digest = Some(js.names_digest);
+                names_seen = Some(js.names_cdr.to_vec());
                 names_in_log = Some(full.name);
             }
             if name_index.iter().any(|i| i.is_none()) {
@@ -381,12 +384,15 @@ fn read_from(
             }
         }
     })?;
+    // Every topic the log defines, to name them when one is missing (the pass read only three).
+    let mut available: std::collections::BTreeSet<String> = report.topics.keys().cloned().collect();
+    available.extend(seen_topics.keys().cloned());
     data.report = report;
     if metadata.is_none() {
         data.start_ns = first_log_ns.unwrap_or(0);
     }
     if data.report.messages == 0 {
-        return Err(match data.report.problem.clone() {
+        return Err(match data.report.lost(data.start_ns) {
             Some(reason) => AnalyzeError::Unreadable {
                 path: path.to_owned(),
                 reason,
@@ -400,7 +406,7 @@ fn read_from(
             path: path.to_owned(),
             topic: topic.to_owned(),
             what,
-            available: seen_topics.keys().cloned().collect::<Vec<_>>().join(", "),
+            available: available.iter().cloned().collect::<Vec<_>>().join(", "),
         }),
         Some(found) if found != expected => Err(AnalyzeError::WrongType {
             path: path.to_owned(),

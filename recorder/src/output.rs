@@ -80,7 +80,12 @@ impl<'a> Out<'a> {
         m: &M,
     ) -> Result<(), RecordError> {
         self.writer.write(topic, log_ns, stamp, m)?;
-        *self.tally.messages.entry(topic.to_owned()).or_default() += 1;
+        match self.tally.messages.get_mut(topic) {
+            Some(n) => *n += 1,
+            None => {
+                self.tally.messages.insert(topic.to_owned(), 1);
+            }
+        }
         Ok(())
     }
 

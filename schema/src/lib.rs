@@ -11,12 +11,13 @@ pub mod schemas;
 pub mod writer;
 
 pub use messages::*;
-pub use reader::{LogHeader, LogInfo, LogReader, ReadError, ReadReport, TopicInfo};
+pub use reader::{DamagedChunk, LogHeader, LogInfo, LogReader, ReadError, ReadReport, TopicInfo};
 pub use recover::{RecoverError, RecoverReport, recover};
 pub use writer::{LogMetadata, LogWriter, Segment as ProtocolSegment, WriteError};
 
 /// Log format version, `MAJOR.MINOR`. Readers refuse another major version.
-pub const FORMAT_VERSION: &str = "1.0";
+/// 1.1: each topic in chunks of its own (1.0 logs, one chunk stream, still read).
+pub const FORMAT_VERSION: &str = "1.1";
 /// The major part of [`FORMAT_VERSION`].
 pub const FORMAT_MAJOR: u32 = 1;
 

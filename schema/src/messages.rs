@@ -226,16 +226,19 @@ pub enum CdrError {
     Cdr(#[from] cdr_encoding::Error),
     #[error("a sequence claims {claimed} elements but only {remaining} bytes remain")]
     LengthTooLarge { claimed: u64, remaining: usize },
+    #[error("the message ends inside a field at byte {at}")]
+    Truncated { at: usize },
     #[error("{extra} bytes are left after the message: it was written with another definition of the type")]
     Trailing { extra: usize },
 }
 
 /// Encodes a message: the CDR header, then little-endian CDR.
 pub fn encode<T: RosMessage>(message: &T) -> Result<Vec<u8>, CdrError> {
-    let body = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(message)?;
-    let mut out = Vec::with_capacity(4 + body.len());
+    // One buffer: the serializer aligns by the bytes it wrote itself, so the
+    // header before them does not shift the body's alignment.
+    let mut out = Vec::with_capacity(256);
     out.extend_from_slice(&CDR_LE_HEADER);
-    out.extend_from_slice(&body);
+    cdr_encoding::to_writer::<_, byteorder::LittleEndian, _>(&mut out, message)?;
     Ok(out)
 }
 
@@ -257,98 +260,118 @@ fn decode_counted<T: RosMessage>(data: &[u8]) -> Result<(T, usize), CdrError> {
     })
 }
 
-/// The parts of a `sensor_msgs/msg/JointState` that analysis needs, decoded
-/// without allocating for the names: a digest of the names (to notice when
-/// they change), the stamp and the positions.
+/// The parts of a `sensor_msgs/msg/JointState` that analysis needs, read
+/// without allocating for the names: the stamp, the names as they are encoded
+/// (so a reader compares them with the last message's bytes and decodes them
+/// only when they change) and the positions.
 #[derive(Debug, Clone, PartialEq)]
-pub struct JointPositions {
+pub struct JointPositions<'a> {
     pub stamp: Time,
-    /// FNV-1a digest of the names, in order.
-    pub names_digest: u64,
+    /// The name sequence's bytes as encoded (its count and every string).
+    pub names_cdr: &'a [u8],
     pub position: Vec<f64>,
 }
 
-/// Decodes the stamp, names digest and positions of a JointState message.
-pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions, CdrError> {
-    #[derive(Deserialize)]
-    struct Lite {
-        header: LiteHeader,
-        name: NamesDigest,
-        position: Vec<f64>,
+/// A cursor over a CDR body that aligns each primitive to its size.
+struct CdrCursor<'a> {
+    body: &'a [u8],
+    at: usize,
+    big_endian: bool,
+}
+
+impl<'a> CdrCursor<'a> {
+    fn align(&mut self, n: usize) {
+        self.at = self.at.div_ceil(n) * n;
     }
-    #[derive(Deserialize)]
-    struct LiteHeader {
-        stamp: Time,
-        #[allow(dead_code)]
-        frame_id: StrDigest,
+
+    fn take(&mut self, n: usize) -> Result<&'a [u8], CdrError> {
+        let end = self.at.checked_add(n).filter(|&e| e <= self.body.len());
+        let Some(end) = end else {
+            return Err(CdrError::Truncated { at: self.at + 4 });
+        };
+        let bytes = &self.body[self.at..end];
+        self.at = end;
+        Ok(bytes)
     }
+
+    fn u32(&mut self) -> Result<u32, CdrError> {
+        self.align(4);
+        let b: [u8; 4] = self
+            .take(4)?
+            .try_into()
+            .map_err(|_| CdrError::Truncated { at: self.at })?;
+        Ok(if self.big_endian {
+            u32::from_be_bytes(b)
+        } else {
+            u32::from_le_bytes(b)
+        })
+    }
+
+    /// A sequence length, checked against what is left (each element ≥ `min_size` bytes).
+    fn count(&mut self, min_size: usize) -> Result<usize, CdrError> {
+        let n = self.u32()? as usize;
+        let remaining = self.body.len().saturating_sub(self.at);
+        if n.saturating_mul(min_size) > remaining {
+            return Err(CdrError::LengthTooLarge {
+                claimed: n as u64,
+                remaining,
+            });
+        }
+        Ok(n)
+    }
+
+    /// A string, skipped.
+    fn skip_string(&mut self) -> Result<(), CdrError> {
+        let n = self.count(1)?;
+        self.take(n).map(|_| ())
+    }
+}
+
+/// Decodes the stamp, the encoded names and the positions of a JointState
+/// message, in either byte order. The tests hold it equal to the full serde
+/// decode.
+pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrError> {
     if data.len() < 4 {
         return Err(CdrError::TooShort { len: data.len() });
     }
-    let body = &data[4..];
-    let (lite, _) = match (data[0], data[1]) {
-        (0x00, 0x01) => cdr_encoding::from_bytes::<Lite, byteorder::LittleEndian>(body)?,
-        (0x00, 0x00) => cdr_encoding::from_bytes::<Lite, byteorder::BigEndian>(body)?,
+    let big_endian = match (data[0], data[1]) {
+        (0x00, 0x01) => false,
+        (0x00, 0x00) => true,
         (kind, options) => return Err(CdrError::Encapsulation { kind, options }),
     };
+    let mut c = CdrCursor {
+        body: &data[4..],
+        at: 0,
+        big_endian,
+    };
+    let sec = c.u32()? as i32;
+    let nanosec = c.u32()?;
+    c.skip_string()?; // frame_id
+    c.align(4);
+    let names_start = c.at;
+    let names = c.count(4)?;
+    for _ in 0..names {
+        c.skip_string()?;
+    }
+    let names_cdr = &c.body[names_start..c.at];
+    let n = c.count(8)?;
+    let mut position = Vec::with_capacity(n);
+    if n > 0 {
+        c.align(8);
+        for chunk in c.take(n * 8)?.chunks_exact(8) {
+            let b: [u8; 8] = chunk.try_into().map_err(|_| CdrError::Truncated { at: 0 })?;
+            position.push(if big_endian {
+                f64::from_be_bytes(b)
+            } else {
+                f64::from_le_bytes(b)
+            });
+        }
+    }
     Ok(JointPositions {
-        stamp: lite.header.stamp,
-        names_digest: lite.name.0,
-        position: lite.position,
+        stamp: Time { sec, nanosec },
+        names_cdr,
+        position,
     })
-}
-
-const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
-
-fn fnv(mut h: u64, bytes: &[u8]) -> u64 {
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(FNV_PRIME);
-    }
-    h
-}
-
-/// A string read only to hash it.
-struct StrDigest(u64);
-
-impl<'de> Deserialize<'de> for StrDigest {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl serde::de::Visitor<'_> for V {
-            type Value = StrDigest;
-            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a string")
-            }
-            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<StrDigest, E> {
-                Ok(StrDigest(fnv(FNV_OFFSET, s.as_bytes())))
-            }
-        }
-        d.deserialize_str(V)
-    }
-}
-
-/// A sequence of strings read only to hash it.
-struct NamesDigest(u64);
-
-impl<'de> Deserialize<'de> for NamesDigest {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl<'de> serde::de::Visitor<'de> for V {
-            type Value = NamesDigest;
-            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a sequence of strings")
-            }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<NamesDigest, A::Error> {
-                let mut h = FNV_OFFSET;
-                while let Some(StrDigest(s)) = seq.next_element()? {
-                    h = fnv(h ^ s, &[0xff]);
-                }
-                Ok(NamesDigest(h))
-            }
-        }
-        d.deserialize_seq(V)
-    }
 }
 
 #[cfg(test)]
@@ -390,25 +413,57 @@ mod tests {
     }
 
     #[test]
-    fn joint_positions_match_the_full_decode_and_names_change_the_digest() {
-        let mut m = JointState {
-            header: Header {
-                stamp: Time { sec: 3, nanosec: 4 },
-                frame_id: "base".into(),
-            },
-            name: vec!["a".into(), "bc".into()],
-            position: vec![1.0, -2.5],
-            ..Default::default()
-        };
-        let lite = decode_joint_positions(&encode(&m).unwrap()).unwrap();
-        assert_eq!(lite.stamp, m.header.stamp);
-        assert_eq!(lite.position, m.position);
-        let before = lite.names_digest;
-        m.name = vec!["ab".into(), "c".into()];
-        assert_ne!(
-            decode_joint_positions(&encode(&m).unwrap()).unwrap().names_digest,
-            before
-        );
+    fn joint_positions_match_the_full_decode_in_both_byte_orders() {
+        // Names of every length modulo 4 (the padding), frame ids too, and
+        // sequences of zero to five positions.
+        let names = ["a", "bc", "def", "ghij", "arm1/insertion", ""];
+        for k in 0..names.len() {
+            for n in 0..6usize {
+                let m = JointState {
+                    header: Header {
+                        stamp: Time {
+                            sec: 3 + k as i32,
+                            nanosec: 4 + n as u32,
+                        },
+                        frame_id: names[(k + 1) % names.len()].into(),
+                    },
+                    name: names[..k].iter().map(|s| s.to_string()).collect(),
+                    position: (0..n).map(|i| i as f64 * -1.25 + 0.5).collect(),
+                    velocity: vec![1.0; n % 2],
+                    ..Default::default()
+                };
+                let le = encode(&m).unwrap();
+                let mut be = vec![0x00, 0x00, 0x00, 0x00];
+                be.extend(cdr_encoding::to_vec::<_, byteorder::BigEndian>(&m).unwrap());
+                for bytes in [le, be] {
+                    // The serde decode of the whole message is the reference.
+                    let full: JointState = decode(&bytes).unwrap();
+                    let lite = decode_joint_positions(&bytes).unwrap();
+                    assert_eq!(
+                        (lite.stamp, &lite.position),
+                        (full.header.stamp, &full.position),
+                        "{k} {n}"
+                    );
+                    assert!(lite.names_cdr.len() >= 4 + 4 * k, "{k}");
+                    // Other names, other bytes.
+                    let mut other = m.clone();
+                    other.name = vec!["zz".into(); k + 1];
+                    let other_bytes = encode(&other).unwrap();
+                    assert_ne!(decode_joint_positions(&other_bytes).unwrap().names_cdr, lite.names_cdr);
+                }
+                // Cut anywhere: an error or (cut in the fields it does not
+                // read) the right positions, never a panic or a wrong answer.
+                let bytes = encode(&m).unwrap();
+                for cut in 0..bytes.len() {
+                    let r = decode_joint_positions(&bytes[..cut]);
+                    let right = match &r {
+                        Err(_) => true,
+                        Ok(l) => l.position == m.position,
+                    };
+                    assert!(right, "cut at {cut}: {r:?}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -274,7 +274,7 @@ pub fn recover(input: &Path, output: &Path, overwrite: bool) -> Result<RecoverRe
     if !ended && r.report.problems.is_empty() {
         r.report
             .problems
-            .push("the log ends without its data-end record".to_owned());
+            .push("the log is cut off: it ends without its data-end record".to_owned());
     }
     r.report.input_was_complete = ended && r.report.problems.is_empty() && data.ends_with(MAGIC);
     if let Some(expected) = expected {

@@ -1,6 +1,12 @@
 //! Writing logs: MCAP, profile `ros2`, CDR messages with `ros2msg` schemas,
 //! zstd chunks closed at least once a second of log time (and on every
-//! [`LogWriter::flush`]), so a killed recorder loses at most the last chunk.
+//! [`LogWriter::flush`]), so a killed recorder loses at most the last second.
+//!
+//! Each topic has chunks of its own (format 1.1): the messages of a second
+//! are held per channel and written as one chunk per channel. The chunks of a
+//! second overlap in time, which MCAP allows, and the summary's chunk indexes
+//! say which channel each holds, so a reader that needs two topics of six
+//! skips the other chunks without decompressing them.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{File, OpenOptions};
@@ -128,6 +134,8 @@ pub struct LogWriter {
     channels: HashMap<String, u16>,
     sequences: HashMap<u16, u32>,
     chunk_start_ns: Option<i64>,
+    /// The messages of the open second, per channel (in channel order).
+    pending: BTreeMap<u16, Vec<(mcap::records::MessageHeader, Vec<u8>)>>,
 }
 
 impl std::fmt::Debug for LogWriter {
@@ -163,6 +171,9 @@ impl LogWriter {
             .library(library_string())
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(4 * 1024 * 1024))
+            // Chunks are small (a second of one topic): zstd's worker threads
+            // cost more in hand-offs than they save.
+            .compression_threads(0)
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(|source| WriteError::Mcap {
                 path: path.to_owned(),
@@ -174,6 +185,7 @@ impl LogWriter {
             channels: HashMap::new(),
             sequences: HashMap::new(),
             chunk_start_ns: None,
+            pending: BTreeMap::new(),
         })
     }
 
@@ -225,7 +237,7 @@ impl LogWriter {
         })?;
         match self.chunk_start_ns {
             Some(start) if log_time_ns - start >= CHUNK_SPAN_NS => {
-                self.flush()?;
+                self.write_pending()?;
                 self.chunk_start_ns = Some(log_time_ns);
             }
             None => self.chunk_start_ns = Some(log_time_ns),
@@ -239,8 +251,21 @@ impl LogWriter {
             log_time: log_time_ns as u64,
             publish_time: publish_time_ns as u64,
         };
+        self.pending.entry(channel_id).or_default().push((header, data));
+        Ok(())
+    }
+
+    /// Writes the held messages, one chunk per channel.
+    fn write_pending(&mut self) -> Result<(), WriteError> {
         let err = self.mcap_err();
-        self.inner.write_to_known_channel(&header, &data).map_err(err)
+        for (_, messages) in std::mem::take(&mut self.pending) {
+            for (header, data) in &messages {
+                self.inner.write_to_known_channel(header, data).map_err(&err)?;
+            }
+            // Closes the chunk (and hands it to the operating system).
+            self.inner.flush().map_err(&err)?;
+        }
+        Ok(())
     }
 
     /// Writes the `cannula` metadata record. The format version is ours,
@@ -273,12 +298,14 @@ impl LogWriter {
     /// Closes the open chunk and pushes everything to the operating system.
     pub fn flush(&mut self) -> Result<(), WriteError> {
         self.chunk_start_ns = None;
+        self.write_pending()?;
         let err = self.mcap_err();
         self.inner.flush().map_err(err)
     }
 
     /// Writes the summary, indexes and footer, and syncs the file.
     pub fn finish(mut self) -> Result<(), WriteError> {
+        self.write_pending()?;
         let path = self.path.clone();
         let err = |source| WriteError::Mcap {
             path: path.clone(),

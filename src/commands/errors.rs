@@ -112,8 +112,7 @@ pub fn rows_for(
                             "{}: {}; analyzed the {} complete chunks ({} messages){}",
                             path.display(),
                             data.report
-                                .problem
-                                .clone()
+                                .lost(data.start_ns)
                                 .unwrap_or_else(|| "the log has no summary (cut off)".into()),
                             data.report.chunks,
                             data.report.messages,

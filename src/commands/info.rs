@@ -74,22 +74,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let r = &info.report;
     if !r.complete {
+        let first = info.first_log_time_ns.unwrap_or(0);
         let why = r
-            .problem
-            .clone()
+            .lost(first)
             .unwrap_or_else(|| "it has no summary or footer".to_owned());
-        let until = r
-            .last_log_time_ns
-            .zip(info.first_log_time_ns)
-            .map(|(l, f)| (l - f) as f64 * 1e-9);
-        return Err(DataSkipped(format!(
-            "{} is broken: {why}. {} messages in {} complete chunks were read{}; anything after that is lost. \
-             `cannula recover {} --out FIXED.mcap` keeps what is left, with new indexes and summary",
-            args.log.display(),
-            r.messages,
-            r.chunks,
-            until.map(|s| format!(", up to {s:.3} s")).unwrap_or_default(),
+        let read = format!("{} messages in {} whole chunks were read", r.messages, r.chunks);
+        let fix = format!(
+            "`cannula recover {} --out FIXED.mcap` keeps what is left, with new indexes and summary",
             args.log.display()
+        );
+        if r.problem.is_none() {
+            // Damaged chunks only: the rest of the log was read.
+            return Err(DataSkipped(format!("{} is damaged: {why}. {read}. {fix}", args.log.display())).into());
+        }
+        let until = r.last_log_time_ns.map(|l| (l - first) as f64 * 1e-9);
+        return Err(DataSkipped(format!(
+            "{} is broken: {why}. {read}{}; anything after that is lost. {fix}",
+            args.log.display(),
+            until.map(|s| format!(", up to {s:.3} s")).unwrap_or_default(),
         ))
         .into());
     }

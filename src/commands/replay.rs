@@ -65,8 +65,7 @@ pub fn replay(
             "{}: {}; replayed the {} complete chunks",
             log.display(),
             data.report
-                .problem
-                .clone()
+                .lost(data.start_ns)
                 .unwrap_or_else(|| "the log has no summary (cut off)".into()),
             data.report.chunks
         ));

@@ -30,24 +30,28 @@ fn make(input: &str, dir: &Path) -> PathBuf {
         }
         "log with 16 flipped bytes in a chunk" => {
             let mut b = log("fk-distal");
-            let at = b.len() * 4 / 10;
-            b[at..at + 16].iter_mut().for_each(|x| *x ^= 0x5a);
+            damage_chunk(&mut b, "/tracker/tip_in_reference", 0.4, 16);
             ("flipped.mcap", b)
         }
-        "log whose third chunk claims 1 TiB uncompressed" => {
+        "log whose third chunk of tips claims 1 TiB uncompressed" => {
             let mut b = log("fk-distal");
-            // Walk the top-level records to the third chunk (opcode 0x06); its body
-            // starts with start time, end time, then the uncompressed size.
-            let (mut pos, mut chunks) = (8, 0);
-            loop {
-                let len = u64::from_le_bytes(b[pos + 1..pos + 9].try_into().unwrap()) as usize;
-                chunks += usize::from(b[pos] == 0x06);
-                if b[pos] == 0x06 && chunks == 3 {
-                    b[pos + 9 + 16..pos + 9 + 24].copy_from_slice(&(1u64 << 40).to_le_bytes());
-                    break;
-                }
-                pos += 9 + len;
-            }
+            // The third chunk of tracked tips, found with the mcap crate; its
+            // body starts with start time, end time, then the uncompressed size.
+            let summary = mcap::Summary::read(&b).unwrap().unwrap();
+            let mut tips: Vec<u64> = summary
+                .chunk_indexes
+                .iter()
+                .filter(|ci| {
+                    let topic = |id: &u16| summary.channels[id].topic.as_str();
+                    ci.message_index_offsets
+                        .keys()
+                        .any(|id| topic(id) == "/tracker/tip_in_reference")
+                })
+                .map(|ci| ci.chunk_start_offset)
+                .collect();
+            tips.sort();
+            let pos = tips[2] as usize;
+            b[pos + 9 + 16..pos + 9 + 24].copy_from_slice(&(1u64 << 40).to_le_bytes());
             ("claims.mcap", b)
         }
         "magic and header, then a cut-off record" => {

@@ -1,7 +1,7 @@
 //! `recover`: what a killed recorder or a damaged file still holds, kept in a
 //! log that other tools accept.
 
-use std::process::{Command, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
 use crate::util::*;
@@ -69,10 +69,7 @@ fn sigkilled_recording_recovers_into_a_valid_log() {
 fn damaged_chunk_is_dropped_and_counted() {
     let d = tempdir();
     let mut bytes = std::fs::read(shared_log("fk-distal")).unwrap();
-    let at = bytes.len() * 4 / 10;
-    for b in &mut bytes[at..at + 16] {
-        *b ^= 0x5a;
-    }
+    damage_chunk(&mut bytes, "/cannula/joints/commanded", 0.4, 16);
     std::fs::write(d.path().join("bad.mcap"), &bytes).unwrap();
     let o = cannula(d.path(), &["recover", "bad.mcap", "--out", "fixed.mcap"]);
     assert_code(&o, 3);
@@ -100,4 +97,58 @@ fn complete_log_recovers_whole_and_bad_inputs_are_refused() {
     let o = cannula(d.path(), &["recover", "text.mcap", "--out", "x.mcap"]);
     assert_code(&o, 1);
     assert!(stderr(&o).contains("is not an MCAP file"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_damaged_chunk_in_the_middle_costs_that_chunk_only_in_errors_info_and_replay() {
+    let d = tempdir();
+    let clean = shared_log("fk-distal");
+    let mut bytes = std::fs::read(&clean).unwrap();
+    // 64 bytes of noise in a chunk of tracked tips a third of the way in.
+    let (first_ns, last_ns) = damage_chunk(&mut bytes, "/tracker/tip_in_reference", 1.0 / 3.0, 64);
+    std::fs::write(d.path().join("bad.mcap"), &bytes).unwrap();
+    let samples = |o: &Output| -> u64 {
+        let rows: serde_json::Value = serde_json::from_str(&stdout(o)).unwrap();
+        rows.as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["kind"] == "tip" && r["axis"] == "norm" && r["segment"] == "all")
+            .map(|r| r["samples"].as_u64().unwrap())
+            .unwrap()
+    };
+    let whole = cannula(d.path(), &["errors", clean.to_str().unwrap(), "--format", "json"]);
+    assert_code(&whole, 0);
+    let o = cannula(d.path(), &["errors", "bad.mcap", "--format", "json"]);
+    assert_code(&o, 3);
+    let said = stderr(&o);
+    assert!(said.contains("1 damaged chunk skipped, the rest read"), "{said}");
+    // It names the topic and the chunk's time range (from the log's start, 1767225600 s).
+    let since_start = |ns: u64| (ns - 1_767_225_600_000_000_000) as f64 * 1e-9;
+    let (from_s, to_s) = (since_start(first_ns), since_start(last_ns));
+    let range = format!("of /tracker/tip_in_reference, {from_s:.3}–{to_s:.3} s");
+    assert!(said.contains(&range), "{range} in {said}");
+    // The tracked samples lost are those of one chunk (one second of one
+    // topic at most), not the two thirds of the log after the damage.
+    let (all, kept) = (samples(&whole), samples(&o));
+    assert!(kept < all + 1 && all - kept <= 41, "kept {kept} of {all}: {said}");
+    // `recover`, which walks the file its own way, keeps the same messages.
+    let r = cannula(d.path(), &["recover", "bad.mcap", "--out", "fixed.mcap"]);
+    assert_code(&r, 3);
+    let fixed = cannula(d.path(), &["errors", "fixed.mcap", "--format", "json"]);
+    assert_code(&fixed, 0);
+    assert_eq!(samples(&fixed), kept);
+    let info = cannula(d.path(), &["info", "bad.mcap"]);
+    assert_code(&info, 3);
+    assert!(
+        stderr(&info).contains("is damaged: 1 damaged chunk skipped"),
+        "{}",
+        stderr(&info)
+    );
+    assert_eq!(
+        counts(&stdout(&info)),
+        counts(&stdout(&cannula(d.path(), &["info", "fixed.mcap"])))
+    );
+    let rp = cannula(d.path(), &["replay", "bad.mcap", "--rrd", "bad.rrd"]);
+    assert_code(&rp, 3);
+    assert!(stderr(&rp).contains("1 damaged chunk skipped"), "{}", stderr(&rp));
 }

@@ -90,6 +90,32 @@ pub fn shared_log(protocol: &str) -> PathBuf {
     path
 }
 
+/// Flips `len` bytes inside the compressed data of the first chunk holding
+/// `topic` that starts at or after `fraction` of the file (found with the
+/// mcap crate's reading of the summary, not ours); the chunk's length fields
+/// stay intact. Returns the chunk's first and last message log times, ns.
+pub fn damage_chunk(bytes: &mut [u8], topic: &str, fraction: f64, len: usize) -> (u64, u64) {
+    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
+    let holds = |ci: &mcap::records::ChunkIndex| {
+        ci.message_index_offsets
+            .keys()
+            .any(|id| summary.channels.get(id).is_some_and(|c| c.topic == topic))
+    };
+    let from = (bytes.len() as f64 * fraction) as u64;
+    let ci = summary
+        .chunk_indexes
+        .iter()
+        .filter(|ci| ci.chunk_start_offset >= from && holds(ci))
+        .min_by_key(|ci| ci.chunk_start_offset)
+        .unwrap_or_else(|| panic!("no chunk of {topic} after {from}"));
+    let data_at = ci.chunk_start_offset as usize + 9 + 40 + ci.compression.len();
+    let at = data_at + (ci.compressed_size as usize).saturating_sub(len) / 2;
+    for (i, b) in bytes[at..at + len].iter_mut().enumerate() {
+        *b ^= 0xa5 ^ (i as u8).wrapping_mul(37);
+    }
+    (ci.message_start_time, ci.message_end_time)
+}
+
 /// The repository root.
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -131,6 +157,40 @@ pub fn python() -> PathBuf {
     })
     .clone()
     .unwrap_or_else(|e| panic!("cannot set up the interoperability venv: {e}"))
+}
+
+/// The `node_modules` of Foxglove's decoders, installed on first use with npm
+/// from `tests/interop/package.json` (at `$CANNULA_NODE`, default
+/// `~/.cache/cannula-node`, beside the venv). Panics with the reason when they
+/// cannot be installed.
+pub fn node_modules() -> PathBuf {
+    static DIR: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::var_os("CANNULA_NODE").map(PathBuf::from).unwrap_or_else(|| {
+            PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| "/tmp".into())).join(".cache/cannula-node")
+        });
+        let manifest = repo().join("tests/interop/package.json");
+        let wanted = std::fs::read_to_string(&manifest).map_err(|e| format!("{}: {e}", manifest.display()))?;
+        let modules = dir.join("node_modules");
+        let ready = modules.is_dir() && std::fs::read_to_string(dir.join("package.json")).is_ok_and(|s| s == wanted);
+        if !ready {
+            std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            std::fs::write(dir.join("package.json"), &wanted).map_err(|e| e.to_string())?;
+            let o = Command::new("npm")
+                .args(["install", "--no-audit", "--no-fund", "--no-package-lock", "--prefix"])
+                .arg(&dir)
+                .output()
+                .map_err(|e| format!("npm (is node installed?): {e}"))?;
+            if !o.status.success() {
+                // A half-made install is redone next time.
+                let _ = std::fs::remove_file(dir.join("package.json"));
+                return Err(format!("npm install failed: {}", String::from_utf8_lossy(&o.stderr)));
+            }
+        }
+        Ok(modules)
+    })
+    .clone()
+    .unwrap_or_else(|e| panic!("cannot install Foxglove's decoders: {e}"))
 }
 
 /// Runs a tool from the venv (`rerun`, `evo_traj`, …).

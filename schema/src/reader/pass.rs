@@ -1,0 +1,292 @@
+//! One pass over a log's messages, in file order. Chunks are decompressed in
+//! parallel batches and their records handed on in order. A damaged chunk (or
+//! record) whose length field is intact costs that chunk only: it is named in
+//! the report with its time range, and the pass goes on after it. A pass that
+//! asks for some topics only skips, unread, the chunks the summary says hold
+//! none of them.
+
+use std::borrow::Cow;
+use std::collections::{HashMap, HashSet};
+
+use mcap::records::{ChunkHeader, Record};
+
+use super::summary::Summary;
+use super::{
+    DamagedChunk, LogReader, MAX_CHUNK_UNCOMPRESSED, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE_INDEX, RawMessage,
+    ReadError, ReadReport, chunk_records,
+};
+
+/// Chunks decompressed at once (in parallel), which bounds the memory a read takes.
+const CHUNK_BATCH: usize = 16;
+
+struct ChannelEntry {
+    topic: String,
+    schema_name: String,
+    encoding: String,
+    /// The caller asked for this channel's messages.
+    wanted: bool,
+}
+
+/// A chunk waiting in a batch: where it starts, its header, its whole record body.
+struct Pending<'a> {
+    offset: u64,
+    header: ChunkHeader,
+    body: Cow<'a, [u8]>,
+}
+
+/// What a pass keeps while it walks: the channels, the summary, the report.
+struct Pass<'s, F> {
+    schemas: HashMap<u16, String>,
+    channels: HashMap<u16, ChannelEntry>,
+    summary: &'s Summary,
+    wanted: &'s dyn Fn(&str, &str) -> bool,
+    report: ReadReport,
+    f: F,
+}
+
+impl<F: FnMut(RawMessage<'_>)> Pass<'_, F> {
+    fn handle(&mut self, record: Record<'_>) {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let schema_name = self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                self.report.topics.insert(c.topic.clone(), schema_name.clone());
+                let wanted = (self.wanted)(&c.topic, &schema_name);
+                self.channels.insert(
+                    c.id,
+                    ChannelEntry {
+                        topic: c.topic,
+                        schema_name,
+                        encoding: c.message_encoding,
+                        wanted,
+                    },
+                );
+            }
+            Record::Message { header, data } => match self.channels.get(&header.channel_id) {
+                Some(ch) if ch.wanted => {
+                    let log_time_ns = header.log_time.min(i64::MAX as u64) as i64;
+                    (self.f)(RawMessage {
+                        channel_id: header.channel_id,
+                        topic: &ch.topic,
+                        schema_name: &ch.schema_name,
+                        encoding: &ch.encoding,
+                        log_time_ns,
+                        publish_time_ns: header.publish_time.min(i64::MAX as u64) as i64,
+                        data: &data,
+                    });
+                    let report = &mut self.report;
+                    report.messages += 1;
+                    report.last_log_time_ns = Some(report.last_log_time_ns.map_or(log_time_ns, |t| t.max(log_time_ns)));
+                }
+                Some(_) => {}
+                None => self.report.orphan_messages += 1,
+            },
+            _ => {}
+        }
+    }
+
+    /// Notes a chunk that could not be read; `header_times` are what its own
+    /// header claims, used when the summary does not know it.
+    fn damaged(&mut self, offset: u64, header_times: Option<(i64, i64)>, reason: String) {
+        let known = self.summary.chunks.get(&offset);
+        let topics = known
+            .map(|(ids, _)| {
+                let mut t: Vec<String> = ids
+                    .iter()
+                    .filter_map(|id| self.summary.channels.get(id).map(|(topic, ..)| topic.clone()))
+                    .collect();
+                t.sort();
+                t.dedup();
+                t
+            })
+            .unwrap_or_default();
+        self.report.damaged.push(DamagedChunk {
+            offset,
+            log_time_ns: known.map(|(_, times)| *times).or(header_times),
+            topics,
+            reason,
+        });
+        self.report.complete = false;
+    }
+
+    /// Decompresses the batch in parallel and hands its records on in file order.
+    fn flush(&mut self, batch: &mut Vec<Pending<'_>>) {
+        use rayon::prelude::*;
+        let taken = std::mem::take(batch);
+        let decoded: Vec<Result<Cow<'_, [u8]>, String>> = taken
+            .par_iter()
+            .map(|p| {
+                // The chunk's data follows its fixed fields (start, end, size, CRC:
+                // 28 bytes), the compression string (4 + n) and the data length (8).
+                let at = 40 + p.header.compression.len();
+                let n = usize::try_from(p.header.compressed_size).unwrap_or(usize::MAX);
+                match p.body.get(at..at.saturating_add(n)) {
+                    Some(data) => chunk_records(&p.header, data),
+                    None => Err("its data is longer than its record".to_owned()),
+                }
+            })
+            .collect();
+        for (p, records) in taken.iter().zip(decoded) {
+            let times = Some((clamp(p.header.message_start_time), clamp(p.header.message_end_time)));
+            let records = match records {
+                Ok(r) => r,
+                Err(reason) => {
+                    self.damaged(p.offset, times, reason);
+                    continue;
+                }
+            };
+            let mut whole = true;
+            for r in mcap::read::LinearReader::sans_magic(&records) {
+                match r {
+                    Ok(r) => self.handle(r),
+                    Err(e) => {
+                        // Only reachable for chunks written without a CRC: what
+                        // came before the bad record was handed on.
+                        self.damaged(p.offset, times, format!("a record inside it cannot be read: {e}"));
+                        whole = false;
+                        break;
+                    }
+                }
+            }
+            if whole {
+                self.report.chunks += 1;
+            }
+        }
+    }
+}
+
+fn clamp(t: u64) -> i64 {
+    t.min(i64::MAX as u64) as i64
+}
+
+impl LogReader {
+    /// Calls `f` for every message, in file order. A damaged chunk is skipped
+    /// and named in the report; the pass stops early, without error, only
+    /// where the file's records can no longer be walked (cut off, or a damaged
+    /// length), and says so in the report.
+    pub fn for_each_message(&self, f: impl FnMut(RawMessage<'_>)) -> Result<ReadReport, ReadError> {
+        self.for_each_message_of(&|_, _| true, f)
+    }
+
+    /// As [`LogReader::for_each_message`], for the messages of the channels
+    /// `wanted(topic, schema_name)` accepts. Chunks the summary says hold only
+    /// other channels are not read at all (a log written by cannula keeps each
+    /// topic in chunks of its own); the rest are read and filtered.
+    pub fn for_each_message_of(
+        &self,
+        wanted: &dyn Fn(&str, &str) -> bool,
+        f: impl FnMut(RawMessage<'_>),
+    ) -> Result<ReadReport, ReadError> {
+        let complete = self.is_complete();
+        let summary = if complete { self.summary() } else { None }.unwrap_or_default();
+        // A chunk is skipped only if every channel it holds is known and unwanted.
+        let skip: HashSet<u64> = summary
+            .chunks
+            .iter()
+            .filter(|(_, (ids, _))| {
+                ids.iter()
+                    .all(|id| summary.channels.get(id).is_some_and(|(t, s, _)| !wanted(t, s)))
+            })
+            .map(|(offset, _)| *offset)
+            .collect();
+        // The summary's channels are known from the start: a channel's record
+        // may sit in a chunk that is skipped (unwanted, or damaged).
+        let channels = summary
+            .channels
+            .iter()
+            .map(|(id, (topic, schema_name, encoding))| {
+                let entry = ChannelEntry {
+                    topic: topic.clone(),
+                    schema_name: schema_name.clone(),
+                    encoding: encoding.clone(),
+                    wanted: wanted(topic, schema_name),
+                };
+                (*id, entry)
+            })
+            .collect();
+        let mut pass = Pass {
+            schemas: HashMap::new(),
+            channels,
+            summary: &summary,
+            wanted,
+            report: ReadReport {
+                complete,
+                expected_messages: summary.message_count,
+                topics: summary
+                    .channels
+                    .values()
+                    .map(|(t, s, _)| (t.clone(), s.clone()))
+                    .collect(),
+                ..Default::default()
+            },
+            f,
+        };
+        let mut batch: Vec<Pending<'_>> = Vec::with_capacity(CHUNK_BATCH);
+        let mut ended = false;
+        for record in self.records(false, skip.clone())? {
+            let raw = match record {
+                Ok(r) => r,
+                Err(reason) => {
+                    pass.report.problem = Some(format!("the log is cut off or damaged: {reason}"));
+                    ended = true;
+                    break;
+                }
+            };
+            match raw.op {
+                OP_MESSAGE_INDEX => {}
+                OP_DATA_END | OP_FOOTER => {
+                    ended = true;
+                    break;
+                }
+                OP_CHUNK if skip.contains(&raw.offset) => pass.report.unread_chunks += 1,
+                OP_CHUNK => match mcap::read::parse_record(OP_CHUNK, &raw.body) {
+                    Ok(Record::Chunk { header, .. }) if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED => {
+                        let times = (clamp(header.message_start_time), clamp(header.message_end_time));
+                        let reason = format!(
+                            "it claims {} bytes uncompressed, more than the {} MiB cap",
+                            header.uncompressed_size,
+                            MAX_CHUNK_UNCOMPRESSED >> 20
+                        );
+                        pass.damaged(raw.offset, Some(times), reason);
+                    }
+                    Ok(Record::Chunk { header, .. }) => {
+                        batch.push(Pending {
+                            offset: raw.offset,
+                            header,
+                            body: raw.body,
+                        });
+                        if batch.len() == CHUNK_BATCH {
+                            pass.flush(&mut batch);
+                        }
+                    }
+                    Ok(_) => {}
+                    Err(e) => pass.damaged(raw.offset, None, format!("its header cannot be read: {e}")),
+                },
+                op => match mcap::read::parse_record(op, &raw.body) {
+                    Ok(other) => {
+                        // Records between chunks must come after the chunks before them.
+                        pass.flush(&mut batch);
+                        pass.handle(other);
+                    }
+                    Err(e) => pass.damaged(
+                        raw.offset,
+                        None,
+                        format!("a record (opcode 0x{op:02x}) there cannot be read: {e}"),
+                    ),
+                },
+            }
+        }
+        pass.flush(&mut batch);
+        let mut report = pass.report;
+        report.damaged.sort_by_key(|d| d.offset);
+        if report.problem.is_some() {
+            report.complete = false;
+        } else if !ended {
+            report.complete = false;
+            report.problem = Some("the log ends without its data-end record (cut off)".to_owned());
+        }
+        Ok(report)
+    }
+}
