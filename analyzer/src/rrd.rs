@@ -34,6 +34,19 @@ pub struct RrdError {
 
 const MM: f32 = 1e3;
 const SAMPLES_PER_BEND: usize = 6;
+/// Backbones are drawn at most this often (25 Hz of log time): between two, a
+/// bend moves about a degree at the protocols' speeds, which nothing on screen
+/// shows, and the joint-rate streams (100 Hz) would cost four times the rows.
+const BACKBONE_PERIOD_NS: i64 = 40_000_000;
+
+/// The joint samples whose backbone is drawn: the first of each
+/// [`BACKBONE_PERIOD_NS`] of log time. Decided per sample from its predecessor
+/// alone, so a live view sending the log in windows draws the same ones.
+fn backbone_samples(log_t: &[i64]) -> Vec<usize> {
+    (0..log_t.len())
+        .filter(|&i| i == 0 || log_t[i].div_euclid(BACKBONE_PERIOD_NS) != log_t[i - 1].div_euclid(BACKBONE_PERIOD_NS))
+        .collect()
+}
 
 fn mm(p: &Vector3<f64>) -> [f32; 3] {
     [p.x as f32 * MM, p.y as f32 * MM, p.z as f32 * MM]
@@ -332,14 +345,16 @@ pub fn log_replay(
     ];
     // Joint-rate entities: every arm's backbone and every joint's value.
     let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
+    let drawn = backbone_samples(&jl[..jl.len().min(data.all_arms_q.len())]);
+    let drawn_l: Vec<i64> = drawn.iter().map(|&i| jl[i]).collect();
+    let drawn_d: Vec<i64> = drawn.iter().map(|&i| jd[i]).collect();
     for arm in &robot.arms {
         let a = arm.index - 1;
         let kin = arm.kinematics();
-        let strips: Vec<Vec<[f32; 3]>> = data
-            .all_arms_q
+        let strips: Vec<Vec<[f32; 3]>> = drawn
             .iter()
-            .map(|all| {
-                kin.backbone(&all[a], SAMPLES_PER_BEND)
+            .map(|&i| {
+                kin.backbone(&data.all_arms_q[i][a], SAMPLES_PER_BEND)
                     .iter()
                     .map(|p| mm(&p.coords))
                     .collect()
@@ -355,7 +370,7 @@ pub fn log_replay(
                     .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
             ))?;
         }
-        send_strips(rec, &entity, jl, jd, &strips, path, from)?;
+        send_strips(rec, &entity, &drawn_l, &drawn_d, &strips, path, from)?;
         for (k, joint) in arm.joints.iter().enumerate() {
             let values: Vec<f64> = data
                 .all_arms_q
@@ -541,15 +556,20 @@ fn log_calibrated(
     let effective = cal.effective_joints(&data.joint_q);
     let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &data.joint_t_ns);
     let kin = cal.arm.kinematics();
-    let strips: Vec<Vec<[f32; 3]>> = q
-        .chunks_exact(cal.joint_count().max(1))
-        .map(|q| {
-            kin.backbone(q, SAMPLES_PER_BEND)
+    let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
+    let per = cal.joint_count().max(1);
+    let drawn: Vec<usize> = backbone_samples(&jl[..jl.len().min(q.len() / per)]);
+    let strips: Vec<Vec<[f32; 3]>> = drawn
+        .iter()
+        .map(|&i| {
+            kin.backbone(&q[i * per..(i + 1) * per], SAMPLES_PER_BEND)
                 .iter()
                 .map(|p| mm(&p.coords))
                 .collect()
         })
         .collect();
+    let drawn_l: Vec<i64> = drawn.iter().map(|&i| jl[i]).collect();
+    let drawn_d: Vec<i64> = drawn.iter().map(|&i| jd[i]).collect();
     let entity = format!("world/arm{}/calibrated_backbone", data.arm);
     re(rec.log_static(
         entity.as_str(),
@@ -557,8 +577,7 @@ fn log_calibrated(
             .with_radii([0.5f32])
             .with_colors([rerun::Color::from_unmultiplied_rgba(120, 255, 120, 160)]),
     ))?;
-    let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
-    send_strips(rec, &entity, jl, jd, &strips, path, i64::MIN)?;
+    send_strips(rec, &entity, &drawn_l, &drawn_d, &strips, path, i64::MIN)?;
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
         let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
         let error_i: Vec<f64> = analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect();

@@ -100,9 +100,16 @@ fn live_view_streams_the_replay_to_a_viewer() {
     let tips = count(&info, "/tracker/tip_in_reference");
     let v: serde_json::Value = serde_json::from_str(&run_py("rrd_rows.py", &[saved.to_str().unwrap()])).unwrap();
     let rows = |e: &str| v["rows"][e].as_u64().unwrap_or(0);
-    // Every joint sample drew every arm (one more row: the static style).
+    // Every arm is drawn at 25 Hz of log time (one more row: the static
+    // style), from joints at 100 Hz: a quarter of the samples, give or take
+    // the wall clock's jitter.
     for arm in 1..=3 {
-        assert_eq!(rows(&format!("/world/arm{arm}/backbone")), joints + 1, "{v}");
+        let drawn = rows(&format!("/world/arm{arm}/backbone")).saturating_sub(1) as f64;
+        let quarter = joints as f64 / 4.0;
+        assert!(
+            (drawn - quarter).abs() <= 3.0 + 0.05 * quarter,
+            "{drawn} backbones for {joints} joint samples: {v}"
+        );
     }
     assert_eq!(rows("/plots/joints/arm1/distal_deg"), joints, "{v}");
     // Every tracked tip inside the joint stream, once.
