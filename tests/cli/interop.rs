@@ -1,5 +1,5 @@
-//! Interoperability with tools that are not ours: mcap-ros2-support, `rerun mcap
-//! convert`, `rerun rrd verify` and the Rerun SDK, evo, pyarrow; and logs written
+//! Interoperability with tools that are not ours: mcap-ros2-support, Foxglove's
+//! decoders (node), `rerun mcap convert`, `rerun rrd verify` and the Rerun SDK, evo, pyarrow; and logs written
 //! by another tool, whose tables are checked against an independent computation.
 
 use std::process::Command;
@@ -33,6 +33,49 @@ fn mcap_ros2_support_reads_every_topic() {
     assert!(sensors[1]["status"] != 1 || (-0.4..-0.2).contains(&z), "{z}");
     assert_eq!(first["/tracker/tip_in_reference"]["frame_id"], "reference");
     assert_eq!(first["/tf_static"]["parent"], "base");
+}
+
+#[test]
+fn foxglove_decoders_read_every_message_of_every_topic() {
+    // A twin log in format 1.1 (each topic in chunks of its own, overlapping in time).
+    let log = shared_log("fk-distal");
+    let o = Command::new("node")
+        .arg(repo().join("tests/interop/foxglove_decode.mjs"))
+        .arg(&log)
+        .env("NODE_PATH", node_modules())
+        .output()
+        .expect("node runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let fox: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // mcap-ros2-support's counts, a second reader that is not ours.
+    let py: serde_json::Value = serde_json::from_str(&run_py("read_log.py", &[log.to_str().unwrap()])).unwrap();
+    let counts = py["counts"].as_object().unwrap();
+    assert_eq!(counts.len(), 6, "{counts:?}");
+    assert_eq!(fox["indexed"].as_object().unwrap(), counts, "the indexed reader");
+    assert_eq!(fox["stream"].as_object().unwrap(), counts, "the stream reader");
+    let total: u64 = counts.values().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(fox["statistics"].as_u64(), Some(total));
+    assert_eq!(fox["out_of_order"], 0, "the indexed reader yields in log time");
+    // More chunks than seconds: one per topic per second.
+    assert!(fox["chunks"].as_u64().unwrap() > 4 * 170, "{}", fox["chunks"]);
+    let first = &fox["first"];
+    let names = first["/cannula/joints/commanded"]["name"].as_array().unwrap();
+    assert_eq!((names.len(), &names[0]), (12, &serde_json::json!("arm1/insertion")));
+    assert_eq!(
+        first["/cannula/joints/commanded"]["header"]["stamp"]["sec"],
+        1_767_225_600
+    );
+    assert_eq!(
+        first["/cannula/motors/encoders"]["counts"].as_array().unwrap().len(),
+        12
+    );
+    let sensors = first["/tracker/frames"]["sensors"].as_array().unwrap();
+    assert_eq!(
+        (&sensors[0]["name"], &sensors[1]["name"]),
+        (&"reference".into(), &"tip".into())
+    );
+    assert_eq!(first["/tracker/tip_in_reference"]["header"]["frame_id"], "reference");
+    assert_eq!(first["/tf_static"]["transforms"][0]["child_frame_id"], "reference");
 }
 
 #[test]
