@@ -7,7 +7,8 @@ joints that lag the commands by LAG_S and have a gain error, plus white noise, s
 from a reference frame placed by a known rigid transform. The expected table is the
 per-axis RMSE / MAE / max after a least-squares rigid fit (numpy SVD).
 
-usage: foreign_log.py OUT.mcap EXPECTED.json [--no-tip] [--lz4]
+usage: foreign_log.py OUT.mcap EXPECTED.json [--no-tip] [--lz4] [--seconds S] [--joint-hz HZ]
+(defaults: 60 s, joints at 50 Hz; scripts/peer_bench.py makes 120 s at 100 Hz)
 """
 import json
 import sys
@@ -45,7 +46,11 @@ def commanded(t):
 
 
 T0 = 1_700_000_000.0
-DURATION, JOINT_HZ, TIP_HZ, LAG_S, GAIN = 60.0, 50.0, 40.0, 0.030, 1.04
+def flag(name, default):
+    return float(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else default
+
+
+DURATION, JOINT_HZ, TIP_HZ, LAG_S, GAIN = flag("--seconds", 60.0), flag("--joint-hz", 50.0), 40.0, 0.030, 1.04
 rng = np.random.default_rng(7)
 # reference_from_base: a known rigid placement of the tracker's reference sensor.
 ang = np.radians(35.0)

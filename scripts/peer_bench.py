@@ -1,0 +1,80 @@
+"""cannula against the pipeline a lab would write (scripts/peer_pipeline.py), in
+one run: makes a 120 s ROS 2 log with mcap-ros2-support (arm 2, JointState at
+100 Hz, PoseStamped at 40 Hz; tests/interop/foreign_log.py), then times whole
+processes, alternating ours and theirs, and prints the medians and their ratio
+as a Markdown table for BENCHMARKS.md. It also checks both give the same table.
+
+usage: python scripts/peer_bench.py [WORKDIR] [--runs N]
+Runs with the interoperability venv's Python ($CANNULA_VENV, made by the tests)
+and the release binary in $CARGO_TARGET_DIR (default ~/.cache/cannula-target).
+"""
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+here = os.path.dirname(os.path.abspath(__file__))
+repo = os.path.dirname(here)
+home = os.path.expanduser("~")
+target = os.environ.get("CARGO_TARGET_DIR", os.path.join(home, ".cache/cannula-target"))
+venv = os.environ.get("CANNULA_VENV", os.path.join(home, ".cache/cannula-venv"))
+binary = os.path.join(target, "release/cannula")
+python = os.path.join(venv, "bin/python")
+runs = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 7
+positional = [a for i, a in enumerate(sys.argv[1:], 1) if not a.startswith("--") and sys.argv[i - 1] != "--runs"]
+work = positional[0] if positional else tempfile.mkdtemp(prefix="peer-bench-")
+os.makedirs(work, exist_ok=True)
+for path, what in [(binary, "cargo build --release"), (python, "the tests (they make the venv)")]:
+    if not os.path.exists(path):
+        sys.exit(f"{path} is missing: run {what} first")
+
+log = os.path.join(work, "peer.mcap")
+subprocess.run(
+    [python, os.path.join(repo, "tests/interop/foreign_log.py"), log, os.path.join(work, "expected.json"),
+     "--seconds", "120", "--joint-hz", "100"],
+    check=True,
+)
+foreign = ["--joints-topic", "/robot/joint_states", "--tip-topic", "/em/tip", "--arm", "2", "--align", "rigid"]
+for joint in ["insertion", "rotation", "proximal", "distal"]:
+    foreign += ["--joint-name", f"{joint}=arm2_{joint}_joint"]
+peer = [python, os.path.join(here, "peer_pipeline.py"), log]
+commands = {
+    "errors": ([binary, "errors", log, *foreign, "--format", "json"], peer),
+    "replay": (
+        [binary, "replay", log, *foreign, "--rrd", os.path.join(work, "ours.rrd")],
+        [*peer, "--rrd", os.path.join(work, "peer.rrd")],
+    ),
+}
+
+
+def timed(cmd):
+    start = time.perf_counter()
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return time.perf_counter() - start, out
+
+
+# The two agree before anything is timed.
+_, ours_json = timed(commands["errors"][0])
+_, peer_json = timed(peer)
+ours_norm = next(r for r in json.loads(ours_json) if r["kind"] == "tip" and r["axis"] == "norm" and r["segment"] == "all")
+peer_norm = json.loads(peer_json)["norm"]
+assert ours_norm["samples"] == peer_norm["samples"], (ours_norm, peer_norm)
+assert abs(ours_norm["rmse"] - peer_norm["rmse"]) < 1e-3, (ours_norm, peer_norm)
+
+times = {name: ([], []) for name in commands}
+for _ in range(runs):
+    for name, (ours, theirs) in commands.items():
+        times[name][0].append(timed(ours)[0])
+        times[name][1].append(timed(theirs)[0])
+
+print(f"log: {log} (120 s, 12,001 JointState + 4,760 PoseStamped); {runs} alternating runs each; "
+      f"norm RMSE ours {ours_norm['rmse']:.4f} mm, theirs {peer_norm['rmse']:.4f} mm")
+print()
+print("| command | cannula (median) | peer pipeline (median) | ratio |")
+print("|---|---:|---:|---:|")
+for name, (ours, theirs) in times.items():
+    a, b = statistics.median(ours), statistics.median(theirs)
+    print(f"| {name} | {a * 1e3:.1f} ms | {b * 1e3:.0f} ms | {b / a:.1f}× |")
