@@ -42,3 +42,5 @@ size=$(( $(stat -c %s "$log") / 1048576 ))
 echo "| record | $secs s | $size MiB | $wall | $peak MiB |"
 read -r wall peak < <(measure "$bin" errors "$log" --format csv)
 echo "| errors | $secs s | $size MiB | $wall | $peak MiB |"
+read -r wall peak < <(measure "$bin" replay "$log" --rrd "$work/soak-$secs.rrd")
+echo "| replay | $secs s | $size MiB | $wall | $peak MiB |"

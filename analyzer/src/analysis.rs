@@ -35,7 +35,7 @@ impl Align {
 }
 
 /// Tracked and modelled tip at every tracker stamp inside the joint stream's span.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Association {
     /// Tracker stamps kept, ns.
     pub t_ns: Vec<i64>,

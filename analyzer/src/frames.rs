@@ -129,8 +129,14 @@ pub fn read_log_bytes(label: &Path, bytes: Vec<u8>, options: &ReadOptions) -> Re
 /// One sample as it is read, for a streaming consumer.
 #[derive(Debug, Clone)]
 pub enum Sample {
-    /// The analyzed arm's joints (SI, robot order) at stamp `t_ns`.
-    Joints { t_ns: i64, log_t_ns: i64, q: Vec<f64> },
+    /// The analyzed arm's joints (SI, robot order) at stamp `t_ns`, and every
+    /// arm's when [`ReadOptions::keep_all_arms`] asks for them (else empty).
+    Joints {
+        t_ns: i64,
+        log_t_ns: i64,
+        q: Vec<f64>,
+        all: Vec<Vec<f64>>,
+    },
     /// reference_from_tip at stamp `t_ns`.
     Tip {
         t_ns: i64,
@@ -315,11 +321,18 @@ fn read_from(
             };
             n_joints += 1;
             let t_ns = stamp_or(m.log_time_ns, js.stamp.as_nanos());
+            let all = || -> Vec<Vec<f64>> {
+                all_index
+                    .iter()
+                    .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
+                    .collect()
+            };
             if let Some(sink) = sink.as_mut() {
                 sink(Sample::Joints {
                     t_ns,
                     log_t_ns: m.log_time_ns,
                     q,
+                    all: if options.keep_all_arms { all() } else { Vec::new() },
                 });
                 return;
             }
@@ -327,11 +340,7 @@ fn read_from(
             data.joint_log_t_ns.push(m.log_time_ns);
             data.joint_q.push(q);
             if options.keep_all_arms {
-                let all: Vec<Vec<f64>> = all_index
-                    .iter()
-                    .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
-                    .collect();
-                data.all_arms_q.push(all);
+                data.all_arms_q.push(all());
             }
         } else if role == Role::Tip {
             if m.schema_name != PoseStamped::TYPE_NAME {

@@ -21,11 +21,17 @@ use crate::frames::{LogData, ReadOptions, Sample, stream_log};
 use crate::metrics::{ErrorRow, Stats, error_row};
 
 /// One tracked sample with the model evaluated at its stamp.
-struct Associated {
-    t_ns: i64,
-    reference_from_tip: Isometry3<f64>,
-    q: Vec<f64>,
-    model: Isometry3<f64>,
+#[derive(Debug)]
+pub struct Associated {
+    /// Tracker stamp, ns.
+    pub t_ns: i64,
+    /// Receive time of the tracked sample, ns.
+    pub log_t_ns: i64,
+    pub reference_from_tip: Isometry3<f64>,
+    /// The arm's joints interpolated at the stamp, SI.
+    pub q: Vec<f64>,
+    /// The model's tip frame in the base frame.
+    pub model: Isometry3<f64>,
 }
 
 /// Called once per tracked sample when its association is decided: the
@@ -37,7 +43,7 @@ type Decided<'a> = dyn FnMut(Option<Associated>, i64, &Isometry3<f64>) + 'a;
 struct Merger {
     kin: ArmKinematics,
     joints: VecDeque<(i64, Vec<f64>)>,
-    tips: VecDeque<(i64, Isometry3<f64>)>,
+    tips: VecDeque<(i64, i64, Isometry3<f64>)>,
     first_joint_t: Option<i64>,
     last_done_t: i64,
 }
@@ -69,7 +75,7 @@ impl Merger {
 
     fn drain(&mut self, at_end: bool, out: &mut Decided<'_>) {
         let last_joint_t = self.joints.back().map(|(t, _)| *t);
-        while let Some(&(t, iso)) = self.tips.front() {
+        while let Some(&(t, log_t, iso)) = self.tips.front() {
             // Decided once a joint sample after it is in, or at the end.
             let ready = at_end || last_joint_t.is_some_and(|lj| lj > t);
             if !ready {
@@ -79,6 +85,7 @@ impl Merger {
             let inside = last_joint_t.is_some_and(|lj| t <= lj) && self.first_joint_t.is_some_and(|f| t >= f);
             let assoc = inside.then(|| self.at(t)).flatten().map(|q| Associated {
                 t_ns: t,
+                log_t_ns: log_t,
                 reference_from_tip: iso,
                 model: self.kin.tip_pose(&q),
                 q,
@@ -87,7 +94,7 @@ impl Merger {
             self.last_done_t = t;
         }
         // Keep the last joint at or before the next tracked sample, and all after it.
-        let keep_from = self.tips.front().map_or(self.last_done_t, |(t, _)| *t);
+        let keep_from = self.tips.front().map_or(self.last_done_t, |(t, ..)| *t);
         while self.joints.len() > 2 && self.joints[1].0 <= keep_from {
             self.joints.pop_front();
         }
@@ -106,9 +113,9 @@ impl Merger {
             }
             Sample::Tip {
                 t_ns,
+                log_t_ns,
                 reference_from_tip,
-                ..
-            } => self.tips.push_back((t_ns, reference_from_tip)),
+            } => self.tips.push_back((t_ns, log_t_ns, reference_from_tip)),
         }
         self.drain(false, out);
     }
@@ -160,8 +167,8 @@ impl Acc {
     }
 }
 
-/// The robot and arm a read will use (as `read_log` resolves them).
-fn arm_for(path: &Path, options: &ReadOptions) -> Result<Arm, AnalyzeError> {
+/// The robot and arm (1-based) a read will use (as `read_log` resolves them).
+pub fn robot_for(path: &Path, options: &ReadOptions) -> Result<(cannula_model::Robot, usize), AnalyzeError> {
     let header = cannula_schema::LogReader::open(path)?.header()?;
     let robot = match &options.robot {
         Some(r) => r.clone(),
@@ -177,6 +184,13 @@ fn arm_for(path: &Path, options: &ReadOptions) -> Result<Arm, AnalyzeError> {
         .arm
         .or(header.metadata.as_ref().and_then(|m| m.arm))
         .unwrap_or(1);
+    robot.arm(arm).map_err(AnalyzeError::Robot)?;
+    Ok((robot, arm))
+}
+
+/// The arm a read will use.
+fn arm_for(path: &Path, options: &ReadOptions) -> Result<Arm, AnalyzeError> {
+    let (robot, arm) = robot_for(path, options)?;
     Ok(robot.arm(arm).map_err(AnalyzeError::Robot)?.clone())
 }
 
@@ -191,7 +205,27 @@ pub fn error_rows(
         keep_all_arms: false,
         ..options.clone()
     };
-    let arm = arm_for(path, &options)?;
+    let Some(registered) = register(path, &options, align)? else {
+        return Ok(None);
+    };
+    let rows = measure(path, &options, &registered, &mut |_| {}, &mut |_, _| {})?;
+    Ok(Some((registered.data, rows)))
+}
+
+/// What the first pass finds: the log (header, robot, warnings; no samples),
+/// the arm and the registration.
+#[derive(Debug)]
+pub struct Registered {
+    pub data: LogData,
+    pub arm: Arm,
+    pub align: Align,
+    pub base_from_reference: Isometry3<f64>,
+}
+
+/// Pass 1: what the registration needs, from running sums. `None` when the
+/// log's stamps go backwards (then the in-memory path sorts them first).
+pub fn register(path: &Path, options: &ReadOptions, align: Align) -> Result<Option<Registered>, AnalyzeError> {
+    let arm = arm_for(path, options)?;
 
     // Pass 1: what the registration needs.
     let mut q0: Option<Vec<f64>> = None;
@@ -223,7 +257,7 @@ pub fn error_rows(
         let moved = moved_t;
         merger.push(s, &mut |a, t, iso| decided(moved, a, t, iso));
     };
-    let (data, order) = stream_log(path, &options, &mut sink)?;
+    let (data, order) = stream_log(path, options, &mut sink)?;
     if !(order.joints_sorted && order.tips_sorted) {
         return Ok(None);
     }
@@ -264,8 +298,33 @@ pub fn error_rows(
             arm.kinematics().tip_pose(q0) * reference_from_tip_home.inverse()
         }
     };
+    Ok(Some(Registered {
+        data,
+        arm,
+        align,
+        base_from_reference,
+    }))
+}
 
-    // Pass 2: the errors, into accumulators per segment.
+/// Pass 2: the errors, into accumulators per segment. Every sample is also
+/// handed on as it is read: the joints to `on_joints` (with every arm's when
+/// `options` keeps them), each associated tracked sample to `on_tip` with its
+/// tracked frame in the base frame. A replay draws from these.
+pub fn measure(
+    path: &Path,
+    options: &ReadOptions,
+    registered: &Registered,
+    on_joints: &mut dyn FnMut(&Sample),
+    on_tip: &mut dyn FnMut(&Associated, &Isometry3<f64>),
+) -> Result<Vec<ErrorRow>, AnalyzeError> {
+    let Registered {
+        data,
+        arm,
+        align,
+        base_from_reference,
+    } = registered;
+    let (align, base_from_reference) = (*align, *base_from_reference);
+
     let mut segments: Vec<(String, f64, f64)> = vec![("all".to_owned(), f64::NEG_INFINITY, f64::INFINITY)];
     if let Some(m) = &data.metadata {
         segments.extend(m.segments.iter().map(|s| (s.name.clone(), s.start_s, s.end_s)));
@@ -276,8 +335,9 @@ pub fn error_rows(
     let start_ns = data.start_ns;
     let mut account = |a: Associated| {
         let tracked = base_from_reference * a.reference_from_tip;
+        on_tip(&a, &tracked);
         let e = tracked.translation.vector - a.model.translation.vector;
-        let rec = recover_joints(&arm, &a.q, &a.model, &tracked);
+        let rec = recover_joints(arm, &a.q, &a.model, &tracked);
         let t_rel = (a.t_ns - start_ns) as f64 * 1e-9;
         for (k, (_, s0, s1)) in segments.iter().enumerate() {
             if !(t_rel >= *s0 && t_rel < *s1) {
@@ -294,15 +354,16 @@ pub fn error_rows(
             }
         }
     };
-    let mut merger = Merger::new(&arm);
+    let mut merger = Merger::new(arm);
     let mut sink = |s: Sample| {
+        on_joints(&s);
         merger.push(s, &mut |a, _, _| {
             if let Some(a) = a {
                 account(a);
             }
         })
     };
-    let (data2, _) = stream_log(path, &options, &mut sink)?;
+    let (data2, _) = stream_log(path, options, &mut sink)?;
     merger.push_end(&mut |a, _, _| {
         if let Some(a) = a {
             account(a);
@@ -311,7 +372,7 @@ pub fn error_rows(
     drop(data2);
 
     let row = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| {
-        error_row(&data, align, segment, (kind, axis, unit), s)
+        error_row(data, align, segment, (kind, axis, unit), s)
     };
     let mut rows = Vec::new();
     for (k, (name, _, _)) in segments.iter().enumerate() {
@@ -333,5 +394,5 @@ pub fn error_rows(
             }
         }
     }
-    Ok(Some((data, rows)))
+    Ok(rows)
 }

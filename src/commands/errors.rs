@@ -31,7 +31,7 @@ pub enum ByArg {
 
 /// Logs larger than this (bytes) are analyzed in two streamed passes; their
 /// samples would take about 1.3× the file size in memory.
-const STREAM_ABOVE_BYTES: u64 = 64 * 1024 * 1024;
+pub(crate) const STREAM_ABOVE_BYTES: u64 = 64 * 1024 * 1024;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

@@ -144,6 +144,8 @@ fn run(
             tips_from_log_ns: sent_from.1,
             statics: *statics,
             paths: false,
+            // The registration may still change: sent every time.
+            registration: true,
         };
         match rrd::log_replay(&rec, data, &analysis, None, &window, label) {
             Ok(()) => {

@@ -3,11 +3,12 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cannula_analyzer::{Align, ErrorRow, Format, ReadOptions, analyze, analyze_with, read_log, rrd, table};
+use cannula_analyzer::{Align, ErrorRow, Format, LogData, ReadOptions, analyze, analyze_with, read_log, rrd, table};
 use cannula_model::calibration::Calibration;
 
 use super::DataSkipped;
 use super::analysis_args::AnalysisArgs;
+use super::errors::STREAM_ABOVE_BYTES;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -31,6 +32,13 @@ pub fn replay(
     align: Align,
     calibration: Option<(&Calibration, &std::path::Path)>,
 ) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
+    // A log over the streaming threshold is replayed in two streamed passes
+    // in flat memory, as `errors` analyzes it (nominal model only; a log
+    // whose stamps go backwards is read whole, to be sorted).
+    let big = calibration.is_none() && std::fs::metadata(log).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES);
+    if big && let Some((data, rows)) = rrd::write_replay_streamed(log, options, align, rrd_path)? {
+        return Ok((rows, notes(log, &data)));
+    }
     // The replay draws every arm, so it keeps every arm's joints.
     let options = ReadOptions {
         keep_all_arms: true,
@@ -59,6 +67,17 @@ pub fn replay(
         &String::from_utf8_lossy(&md),
         rrd_path,
     )?;
+    if a.association.dropped > 0 {
+        eprintln!(
+            "note: {} tracked samples outside the joint stream's time span were dropped",
+            a.association.dropped
+        );
+    }
+    Ok((a.rows, notes(log, &data)))
+}
+
+/// What a person should know about a replayed log: its warnings and what was lost.
+fn notes(log: &std::path::Path, data: &LogData) -> Vec<String> {
     let mut notes = data.warnings.clone();
     if !data.report.complete {
         notes.push(format!(
@@ -70,13 +89,7 @@ pub fn replay(
             data.report.chunks
         ));
     }
-    if a.association.dropped > 0 {
-        eprintln!(
-            "note: {} tracked samples outside the joint stream's time span were dropped",
-            a.association.dropped
-        );
-    }
-    Ok((a.rows, notes))
+    notes
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

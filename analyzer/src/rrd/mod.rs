@@ -24,6 +24,9 @@ use rerun::{RecordingStreamBuilder, TimeColumn};
 use crate::frames::LogData;
 use crate::metrics::LogAnalysis;
 
+mod streamed;
+pub use streamed::{StreamedReplayError, write_replay_streamed};
+
 /// Errors of Rerun export.
 #[derive(Debug, thiserror::Error)]
 #[error("writing {path}: {reason}")]
@@ -282,6 +285,9 @@ pub struct Window {
     pub statics: bool,
     /// The whole tracked and modelled trajectories as static line strips.
     pub paths: bool,
+    /// The registration (`world/reference`): a live view sends it every time,
+    /// as it may still change; a streamed replay once.
+    pub registration: bool,
 }
 
 impl Window {
@@ -291,6 +297,7 @@ impl Window {
         tips_from_log_ns: i64::MIN,
         statics: true,
         paths: true,
+        registration: true,
     };
 }
 
@@ -330,8 +337,9 @@ pub fn log_replay(
                 .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 170, 90)]),
         ))?;
     }
-    // The registration may still change (live): sent every time.
-    re(rec.log_static("world/reference", &frame_arrows(&analysis.base_from_reference, 10.0)))?;
+    if window.registration {
+        re(rec.log_static("world/reference", &frame_arrows(&analysis.base_from_reference, 10.0)))?;
+    }
     if let Some(table) = table_markdown {
         re(rec.log_static(
             "errors/table",
