@@ -3,7 +3,8 @@
 //! written as `.rrd` files with a blueprint that opens on a 3D view beside the plots.
 //!
 //! Entities (mm in the 3D view; the base frame is `world`):
-//! - `world/major_cannula`, `world/reference` (frame axes), `world/arm{j}/backbone`
+//! - `world/major_cannula` and `world/arm{j}/backbone` from 10 mm before the
+//!   major cannula's end (the 3D view frames the distal region), `world/reference` (frame axes)
 //! - `world/tip/tracked`, `world/tip/model` (current point) and `…_path` (whole trajectory)
 //! - `world/tip/error` (segment from model to tracked), `world/arm{j}/tip_frame`
 //! - `plots/tip/{x,y,z}/{tracked,model}`, `plots/error/{x,y,z,norm}`, `plots/joints/arm{j}/{joint}`
@@ -49,6 +50,34 @@ fn backbone_samples(log_t: &[i64]) -> Vec<usize> {
     (0..log_t.len())
         .filter(|&i| i == 0 || log_t[i].div_euclid(BACKBONE_PERIOD_NS) != log_t[i - 1].div_euclid(BACKBONE_PERIOD_NS))
         .collect()
+}
+
+/// How much of the major cannula, and of the arms inside it, a replay draws:
+/// its last 10 mm. Inside it the arms run straight along the axis; drawn
+/// whole, the 330 mm of tube set the 3D view's framing, and the 40 mm the
+/// experiment is about were a few pixels at its top.
+const SHOWN_INSIDE_M: f64 = 0.010;
+
+/// Where (base z, m) a replay starts drawing the tool.
+fn shown_from_z_m(robot: &Robot) -> f64 {
+    (robot.tool.l_s_m - SHOWN_INSIDE_M).max(0.0)
+}
+
+/// The part of a backbone at or above `from_z_m` (base frame), mm, the cut
+/// interpolated on the segment that crosses it. A backbone wholly below it
+/// (an arm drawn back into the tube) keeps its last point.
+fn distal_part(points: &[Point3<f64>], from_z_m: f64) -> Vec<[f32; 3]> {
+    let Some(first) = points.iter().position(|p| p.z >= from_z_m) else {
+        return points.last().map(|p| vec![mm(&p.coords)]).unwrap_or_default();
+    };
+    let mut out = Vec::with_capacity(points.len() - first + 1);
+    if first > 0 {
+        let (a, b) = (points[first - 1], points[first]);
+        let w = (from_z_m - a.z) / (b.z - a.z);
+        out.push(mm(&(a.coords + (b.coords - a.coords) * w)));
+    }
+    out.extend(points[first..].iter().map(|p| mm(&p.coords)));
+    out
 }
 
 fn mm(p: &Vector3<f64>) -> [f32; 3] {
@@ -332,9 +361,12 @@ pub fn log_replay(
         re(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
         re(rec.log_static(
             "world/major_cannula",
-            &rerun::LineStrips3D::new([[[0.0, 0.0, 0.0], [0.0, 0.0, robot.tool.l_s_m as f32 * MM]]])
-                .with_radii([3.57f32])
-                .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 170, 90)]),
+            &rerun::LineStrips3D::new([[
+                [0.0, 0.0, shown_from_z_m(robot) as f32 * MM],
+                [0.0, 0.0, robot.tool.l_s_m as f32 * MM],
+            ]])
+            .with_radii([3.57f32])
+            .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 170, 90)]),
         ))?;
     }
     if window.registration {
@@ -362,10 +394,10 @@ pub fn log_replay(
         let strips: Vec<Vec<[f32; 3]>> = drawn
             .iter()
             .map(|&i| {
-                kin.backbone(&data.all_arms_q[i][a], SAMPLES_PER_BEND)
-                    .iter()
-                    .map(|p| mm(&p.coords))
-                    .collect()
+                distal_part(
+                    &kin.backbone(&data.all_arms_q[i][a], SAMPLES_PER_BEND),
+                    shown_from_z_m(robot),
+                )
             })
             .collect();
         let color = ARM_COLORS[a % ARM_COLORS.len()];
@@ -570,10 +602,10 @@ fn log_calibrated(
     let strips: Vec<Vec<[f32; 3]>> = drawn
         .iter()
         .map(|&i| {
-            kin.backbone(&q[i * per..(i + 1) * per], SAMPLES_PER_BEND)
-                .iter()
-                .map(|p| mm(&p.coords))
-                .collect()
+            distal_part(
+                &kin.backbone(&q[i * per..(i + 1) * per], SAMPLES_PER_BEND),
+                shown_from_z_m(&data.robot),
+            )
         })
         .collect();
     let drawn_l: Vec<i64> = drawn.iter().map(|&i| jl[i]).collect();
@@ -647,4 +679,29 @@ pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path)
     }
     rec.flush_blocking().map_err(|x| e(x.to_string()))?;
     Ok(total)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_backbone_is_cut_where_the_drawing_starts() {
+        // Straight up the axis to 330 mm, then out sideways.
+        let p = |x: f64, z: f64| Point3::new(x, 0.0, z);
+        let points = [p(0.0, 0.0), p(0.0, 0.330), p(0.005, 0.340)];
+        let cut = distal_part(&points, 0.320);
+        assert_eq!(cut.len(), 3);
+        assert_eq!(cut[0], [0.0, 0.0, 320.0]);
+        assert_eq!(cut[2], [5.0, 0.0, 340.0]);
+        // Across the bend: interpolated on the crossing segment.
+        let cut = distal_part(&points, 0.335);
+        assert_eq!(cut.len(), 2);
+        assert!(
+            (cut[0][0] - 2.5).abs() < 1e-4 && (cut[0][2] - 335.0).abs() < 1e-3,
+            "{cut:?}"
+        );
+        // Wholly inside: the last point only.
+        assert_eq!(distal_part(&points, 0.5), vec![[5.0, 0.0, 340.0]]);
+    }
 }
