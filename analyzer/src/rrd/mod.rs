@@ -20,12 +20,16 @@ use cannula_model::calibration::CalibratedArm;
 use cannula_model::{Robot, WorkspaceSampling, for_each_sample};
 use nalgebra::{Isometry3, Point3, Vector3};
 pub use rerun::RecordingStream;
-use rerun::{RecordingStreamBuilder, TimeColumn};
+use rerun::RecordingStreamBuilder;
 
 use crate::frames::LogData;
 use crate::metrics::LogAnalysis;
 
+mod blueprint;
+mod send;
 mod streamed;
+use blueprint::send_blueprint;
+use send::{LIST_ROWS_PER_CHUNK, send_points, send_rows, send_scalars, send_strips};
 pub use streamed::{StreamedReplayError, write_replay_streamed};
 
 /// Errors of Rerun export.
@@ -112,174 +116,6 @@ fn frame_arrows(iso: &Isometry3<f64>, length_mm: f32) -> rerun::Arrows3D {
         ])
 }
 
-/// Rows per chunk of list-valued components (line strips, arrows): `rerun rrd
-/// verify` (rerun 0.36) takes time quadratic in the rows of such a chunk, so
-/// they go out in short chunks.
-const LIST_ROWS_PER_CHUNK: usize = 64;
-/// Rows per chunk of scalars and points, which have no such cost.
-const ROWS_PER_CHUNK: usize = 4096;
-
-type Columns = Vec<rerun::SerializedComponentColumn>;
-
-/// Sends rows to `entity` in chunks of `rows_per_chunk`, with both timelines;
-/// `make(range)` builds the columns of those rows.
-#[allow(clippy::too_many_arguments)]
-fn send_rows(
-    rec: &RecordingStream,
-    entity: &str,
-    rows_per_chunk: usize,
-    log_t: &[i64],
-    device_t: &[i64],
-    make: impl Fn(std::ops::Range<usize>) -> Result<Columns, rerun::SerializationError>,
-    path: &Path,
-    from_log_ns: i64,
-) -> Result<(), RrdError> {
-    let e = err(path);
-    let n = log_t.len().min(device_t.len());
-    let first = log_t[..n].partition_point(|&t| t < from_log_ns);
-    for start in (first..n).step_by(rows_per_chunk) {
-        let range = start..(start + rows_per_chunk).min(n);
-        let times = [
-            TimeColumn::new_timestamp_nanos_since_epoch("log_time", log_t[range.clone()].iter().copied()),
-            TimeColumn::new_timestamp_nanos_since_epoch("device_time", device_t[range.clone()].iter().copied()),
-        ];
-        let columns = make(range).map_err(|x| e(x.to_string()))?;
-        rec.send_columns(entity, times, columns).map_err(|x| e(x.to_string()))?;
-    }
-    Ok(())
-}
-
-/// Scalars to `entity`, one row per value.
-fn send_scalars(
-    rec: &RecordingStream,
-    entity: &str,
-    log_t: &[i64],
-    device_t: &[i64],
-    values: &[f64],
-    path: &Path,
-    from_log_ns: i64,
-) -> Result<(), RrdError> {
-    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
-        Ok(rerun::Scalars::new(values[r].iter().copied())
-            .columns_of_unit_batches()?
-            .collect())
-    };
-    send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
-}
-
-/// One point per row to `entity`.
-fn send_points(
-    rec: &RecordingStream,
-    entity: &str,
-    log_t: &[i64],
-    device_t: &[i64],
-    points: &[[f32; 3]],
-    path: &Path,
-    from_log_ns: i64,
-) -> Result<(), RrdError> {
-    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
-        Ok(rerun::Points3D::update_fields()
-            .with_positions(points[r].to_vec())
-            .columns_of_unit_batches()?
-            .collect())
-    };
-    send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
-}
-
-/// One line strip per row to `entity` (a backbone).
-fn send_strips(
-    rec: &RecordingStream,
-    entity: &str,
-    log_t: &[i64],
-    device_t: &[i64],
-    strips: &[Vec<[f32; 3]>],
-    path: &Path,
-    from_log_ns: i64,
-) -> Result<(), RrdError> {
-    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
-        Ok(rerun::LineStrips3D::update_fields()
-            .with_strips(strips[r].to_vec())
-            .columns_of_unit_batches()?
-            .collect())
-    };
-    send_rows(
-        rec,
-        entity,
-        LIST_ROWS_PER_CHUNK,
-        log_t,
-        device_t,
-        make,
-        path,
-        from_log_ns,
-    )
-}
-
-/// The replay's layout: the 3D view beside the plots; the tip in one plot per
-/// axis (tracked, model and, with a calibration, calibrated), the errors, and
-/// each arm's joints in two plots (mm and degrees), one tab per arm.
-fn blueprint(robot: &Robot) -> rerun::blueprint::Blueprint {
-    use rerun::blueprint::{
-        Blueprint, ContainerLike, Horizontal, Spatial3DView, Tabs, TextDocumentView, TimeSeriesView, Vertical,
-    };
-    let tip: Vec<ContainerLike> = ["x", "y", "z"]
-        .into_iter()
-        .map(|axis| {
-            TimeSeriesView::new(format!("tip {axis} (mm)"))
-                .with_origin(format!("plots/tip/{axis}"))
-                .into()
-        })
-        .collect();
-    let arms: Vec<ContainerLike> = robot
-        .arms
-        .iter()
-        .map(|arm| {
-            let entities = |mm: bool| -> Vec<String> {
-                arm.joints
-                    .iter()
-                    .filter(|j| (j.kind.display_unit() == "mm") == mm)
-                    .map(|j| format!("+ /plots/joints/arm{}/{}_{}", arm.index, j.name, j.kind.display_unit()))
-                    .collect()
-            };
-            let mut plots: Vec<ContainerLike> = Vec::new();
-            for (mm, unit) in [(true, "mm"), (false, "deg")] {
-                let contents = entities(mm);
-                if !contents.is_empty() {
-                    plots.push(
-                        TimeSeriesView::new(format!("arm {} joints ({unit})", arm.index))
-                            .with_origin("/")
-                            .with_contents(contents)
-                            .into(),
-                    );
-                }
-            }
-            Horizontal::new(plots).with_name(format!("arm {}", arm.index)).into()
-        })
-        .collect();
-    let plots: Vec<ContainerLike> = vec![
-        Horizontal::new(tip).into(),
-        TimeSeriesView::new("error (mm)").with_origin("plots/error").into(),
-        Tabs::new(arms).into(),
-        TextDocumentView::new("error table").with_origin("errors/table").into(),
-    ];
-    Blueprint::new(Horizontal::new([
-        Spatial3DView::new("robot (mm)").with_origin("world").into(),
-        Vertical::new(plots).into(),
-    ]))
-    .with_auto_views(false)
-}
-
-fn send_blueprint(rec: &RecordingStream, robot: &Robot, path: &Path) -> Result<(), RrdError> {
-    blueprint(robot)
-        .send(
-            rec,
-            rerun::blueprint::BlueprintActivation {
-                make_active: true,
-                make_default: true,
-            },
-        )
-        .map_err(|e| err(path)(e.to_string()))
-}
-
 /// Writes the replay of one analyzed log; `table_markdown` goes in `errors/table`.
 /// With `calibrated` (its analysis and model), the calibrated model's tip,
 /// backbone and errors go in beside the nominal model's.
@@ -341,9 +177,46 @@ pub fn connect_live(url: &str, robot: &Robot) -> Result<RecordingStream, RrdErro
     Ok(rec)
 }
 
+/// What every part of a replay sends with.
+struct Part<'a> {
+    rec: &'a RecordingStream,
+    data: &'a LogData,
+    analysis: &'a LogAnalysis,
+    window: &'a Window,
+    path: &'a Path,
+}
+
+/// The associated tracked samples' receive times and the tracked and
+/// modelled tip positions (mm), shared by the 3D view and the plots.
+struct TipRows {
+    log_t: Vec<i64>,
+    tracked: Vec<[f32; 3]>,
+    model: Vec<[f32; 3]>,
+}
+
+impl TipRows {
+    fn of(data: &LogData, analysis: &LogAnalysis) -> TipRows {
+        let assoc = &analysis.association;
+        TipRows {
+            log_t: assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i]).collect(),
+            tracked: analysis
+                .base_from_tip_tracked
+                .iter()
+                .map(|g| mm(&g.translation.vector))
+                .collect(),
+            model: assoc
+                .base_from_tip_model
+                .iter()
+                .map(|g| mm(&g.translation.vector))
+                .collect(),
+        }
+    }
+}
+
 /// Sends the replay of `data` (or the rows of it in `window`) to `rec`: the
 /// one code path of `.rrd` files and the live view. `label` names the
-/// destination in errors.
+/// destination in errors. One part per group of entities the blueprint
+/// names: the scene, the arms, the tip in 3D, the tip and error plots.
 pub fn log_replay(
     rec: &RecordingStream,
     data: &LogData,
@@ -352,8 +225,29 @@ pub fn log_replay(
     window: &Window,
     label: &Path,
 ) -> Result<(), RrdError> {
-    let path = label;
-    let from = window.from_log_ns;
+    let part = Part {
+        rec,
+        data,
+        analysis,
+        window,
+        path: label,
+    };
+    log_scene(&part, table_markdown)?;
+    log_arms(&part)?;
+    let tips = TipRows::of(data, analysis);
+    log_tip(&part, &tips)?;
+    log_tip_plots(&part, &tips)
+}
+
+/// `world` (its axes), `world/major_cannula`, `world/reference` and `errors/table`.
+fn log_scene(part: &Part<'_>, table_markdown: Option<&str>) -> Result<(), RrdError> {
+    let Part {
+        rec,
+        data,
+        analysis,
+        window,
+        path,
+    } = *part;
     let e = err(path);
     let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
     let robot = &data.robot;
@@ -378,11 +272,22 @@ pub fn log_replay(
             &rerun::TextDocument::new(table).with_media_type(rerun::MediaType::markdown()),
         ))?;
     }
-    let axis_colors = [
-        rerun::Color::from_rgb(230, 60, 60),
-        rerun::Color::from_rgb(60, 200, 60),
-        rerun::Color::from_rgb(60, 90, 230),
-    ];
+    Ok(())
+}
+
+/// `world/arm{j}/backbone` (25 Hz) and `plots/joints/arm{j}/*` (every joint sample).
+fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
+    let Part {
+        rec,
+        data,
+        window,
+        path,
+        ..
+    } = *part;
+    let e = err(path);
+    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
+    let robot = &data.robot;
+    let from = window.from_log_ns;
     // Joint-rate entities: every arm's backbone and every joint's value.
     let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
     let drawn = backbone_samples(&jl[..jl.len().min(data.all_arms_q.len())]);
@@ -426,22 +331,30 @@ pub fn log_replay(
             send_scalars(rec, &entity, jl, jd, &values, path, from)?;
         }
     }
+    Ok(())
+}
 
+/// `world/tip/{tracked,model}{,_path}`, `world/tip/error` and `world/arm{j}/tip_frame`.
+fn log_tip(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdError> {
+    let Part {
+        rec,
+        data,
+        analysis,
+        window,
+        path,
+    } = *part;
+    let e = err(path);
+    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
+    let axis_colors = [
+        rerun::Color::from_rgb(230, 60, 60),
+        rerun::Color::from_rgb(60, 200, 60),
+        rerun::Color::from_rgb(60, 90, 230),
+    ];
     // Tracker-rate entities, from their own point in the log (see `Window`).
     let tips_from = window.tips_from_log_ns;
     let assoc = &analysis.association;
-    let tl: Vec<i64> = assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i]).collect();
-    let td = &assoc.t_ns;
-    let tracked: Vec<[f32; 3]> = analysis
-        .base_from_tip_tracked
-        .iter()
-        .map(|g| mm(&g.translation.vector))
-        .collect();
-    let model: Vec<[f32; 3]> = assoc
-        .base_from_tip_model
-        .iter()
-        .map(|g| mm(&g.translation.vector))
-        .collect();
+    let (tl, td) = (&tips.log_t, &assoc.t_ns);
+    let (tracked, model) = (&tips.tracked, &tips.model);
     let red = rerun::Color::from_rgb(255, 80, 80);
     let cyan = rerun::Color::from_rgb(80, 220, 255);
     if window.paths {
@@ -468,7 +381,7 @@ pub fn log_replay(
                     .with_colors([color]),
             ))?;
         }
-        send_points(rec, &entity, &tl, td, points, path, tips_from)?;
+        send_points(rec, &entity, tl, td, points, path, tips_from)?;
     }
     if window.statics {
         re(rec.log_static(
@@ -482,7 +395,7 @@ pub fn log_replay(
         rec,
         "world/tip/error",
         LIST_ROWS_PER_CHUNK,
-        &tl,
+        tl,
         td,
         |r| {
             let segments: Vec<[[f32; 3]; 2]> = r.map(|k| [model[k], tracked[k]]).collect();
@@ -506,7 +419,7 @@ pub fn log_replay(
         rec,
         &frame_entity,
         LIST_ROWS_PER_CHUNK,
-        &tl,
+        tl,
         td,
         |r| {
             let n = r.len();
@@ -529,6 +442,21 @@ pub fn log_replay(
         path,
         tips_from,
     )?;
+    Ok(())
+}
+
+/// `plots/tip/{x,y,z}/{tracked,model}` and `plots/error/{x,y,z,norm}`.
+fn log_tip_plots(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdError> {
+    let Part {
+        rec,
+        analysis,
+        window,
+        path,
+        ..
+    } = *part;
+    let tips_from = window.tips_from_log_ns;
+    let (tl, td) = (&tips.log_t, &analysis.association.t_ns);
+    let (tracked, model) = (&tips.tracked, &tips.model);
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
         let tracked_i: Vec<f64> = tracked.iter().map(|p| p[i] as f64).collect();
         let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
@@ -536,7 +464,7 @@ pub fn log_replay(
         send_scalars(
             rec,
             &format!("plots/tip/{axis}/tracked"),
-            &tl,
+            tl,
             td,
             &tracked_i,
             path,
@@ -545,16 +473,16 @@ pub fn log_replay(
         send_scalars(
             rec,
             &format!("plots/tip/{axis}/model"),
-            &tl,
+            tl,
             td,
             &model_i,
             path,
             tips_from,
         )?;
-        send_scalars(rec, &format!("plots/error/{axis}"), &tl, td, &error_i, path, tips_from)?;
+        send_scalars(rec, &format!("plots/error/{axis}"), tl, td, &error_i, path, tips_from)?;
     }
     let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
-    send_scalars(rec, "plots/error/norm", &tl, td, &norms, path, tips_from)?;
+    send_scalars(rec, "plots/error/norm", tl, td, &norms, path, tips_from)?;
     Ok(())
 }
 

@@ -1,0 +1,110 @@
+//! Rows to Rerun as columns: scalars, points and line strips, in chunks, on
+//! both timelines (`log_time`, `device_time`).
+
+use std::path::Path;
+
+use rerun::{RecordingStream, TimeColumn};
+
+use super::{RrdError, err};
+
+/// Rows per chunk of list-valued components (line strips, arrows): `rerun rrd
+/// verify` (rerun 0.36) takes time quadratic in the rows of such a chunk, so
+/// they go out in short chunks.
+pub(super) const LIST_ROWS_PER_CHUNK: usize = 64;
+/// Rows per chunk of scalars and points, which have no such cost.
+const ROWS_PER_CHUNK: usize = 4096;
+
+pub(super) type Columns = Vec<rerun::SerializedComponentColumn>;
+
+/// Sends rows to `entity` in chunks of `rows_per_chunk`, with both timelines;
+/// `make(range)` builds the columns of those rows.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn send_rows(
+    rec: &RecordingStream,
+    entity: &str,
+    rows_per_chunk: usize,
+    log_t: &[i64],
+    device_t: &[i64],
+    make: impl Fn(std::ops::Range<usize>) -> Result<Columns, rerun::SerializationError>,
+    path: &Path,
+    from_log_ns: i64,
+) -> Result<(), RrdError> {
+    let e = err(path);
+    let n = log_t.len().min(device_t.len());
+    let first = log_t[..n].partition_point(|&t| t < from_log_ns);
+    for start in (first..n).step_by(rows_per_chunk) {
+        let range = start..(start + rows_per_chunk).min(n);
+        let times = [
+            TimeColumn::new_timestamp_nanos_since_epoch("log_time", log_t[range.clone()].iter().copied()),
+            TimeColumn::new_timestamp_nanos_since_epoch("device_time", device_t[range.clone()].iter().copied()),
+        ];
+        let columns = make(range).map_err(|x| e(x.to_string()))?;
+        rec.send_columns(entity, times, columns).map_err(|x| e(x.to_string()))?;
+    }
+    Ok(())
+}
+
+/// Scalars to `entity`, one row per value.
+pub(super) fn send_scalars(
+    rec: &RecordingStream,
+    entity: &str,
+    log_t: &[i64],
+    device_t: &[i64],
+    values: &[f64],
+    path: &Path,
+    from_log_ns: i64,
+) -> Result<(), RrdError> {
+    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+        Ok(rerun::Scalars::new(values[r].iter().copied())
+            .columns_of_unit_batches()?
+            .collect())
+    };
+    send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
+}
+
+/// One point per row to `entity`.
+pub(super) fn send_points(
+    rec: &RecordingStream,
+    entity: &str,
+    log_t: &[i64],
+    device_t: &[i64],
+    points: &[[f32; 3]],
+    path: &Path,
+    from_log_ns: i64,
+) -> Result<(), RrdError> {
+    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+        Ok(rerun::Points3D::update_fields()
+            .with_positions(points[r].to_vec())
+            .columns_of_unit_batches()?
+            .collect())
+    };
+    send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
+}
+
+/// One line strip per row to `entity` (a backbone).
+pub(super) fn send_strips(
+    rec: &RecordingStream,
+    entity: &str,
+    log_t: &[i64],
+    device_t: &[i64],
+    strips: &[Vec<[f32; 3]>],
+    path: &Path,
+    from_log_ns: i64,
+) -> Result<(), RrdError> {
+    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+        Ok(rerun::LineStrips3D::update_fields()
+            .with_strips(strips[r].to_vec())
+            .columns_of_unit_batches()?
+            .collect())
+    };
+    send_rows(
+        rec,
+        entity,
+        LIST_ROWS_PER_CHUNK,
+        log_t,
+        device_t,
+        make,
+        path,
+        from_log_ns,
+    )
+}
