@@ -7,7 +7,8 @@
 use std::collections::BTreeMap;
 
 use cannula_schema::{
-    EncoderCounts, Event, Header, JointState, LogWriter, PoseStamped, SensorPose, TrackerFrame, event_kind, topics,
+    EncoderCounts, Event, Header, JointState, LogWriter, PoseStamped, RepeatedNamesEncoder, SensorPose, TrackerFrame,
+    WriteError, event_kind, topics,
 };
 use nalgebra::Isometry3;
 
@@ -48,7 +49,14 @@ pub(crate) struct Out<'a> {
     pub start: i64,
     /// Samples for a live view.
     pub tap: &'a Option<std::sync::mpsc::SyncSender<LiveSample>>,
+    /// The joint-rate messages' names, encoded once per topic.
+    encoders: [RepeatedNamesEncoder; 3],
 }
+
+/// Which of [`Out`]'s encoders a joint-rate topic uses.
+const COMMANDED: usize = 0;
+const MEASURED: usize = 1;
+const COUNTS: usize = 2;
 
 fn header(stamp: i64, frame_id: &str) -> Header {
     Header {
@@ -68,6 +76,7 @@ impl<'a> Out<'a> {
             tally: Tally::default(),
             start,
             tap,
+            encoders: Default::default(),
         }
     }
 
@@ -80,25 +89,40 @@ impl<'a> Out<'a> {
         m: &M,
     ) -> Result<(), RecordError> {
         self.writer.write(topic, log_ns, stamp, m)?;
+        self.count(topic);
+        Ok(())
+    }
+
+    /// Writes one message already encoded for `M` and counts it.
+    fn write_encoded<M: cannula_schema::RosMessage>(
+        &mut self,
+        topic: &str,
+        log_ns: i64,
+        stamp: i64,
+        data: Result<Vec<u8>, cannula_schema::CdrError>,
+    ) -> Result<(), RecordError> {
+        let data = data.map_err(|source| WriteError::Encode {
+            type_name: M::TYPE_NAME,
+            source,
+        })?;
+        self.writer.write_encoded::<M>(topic, log_ns, stamp, data)?;
+        self.count(topic);
+        Ok(())
+    }
+
+    fn count(&mut self, topic: &str) {
         match self.tally.messages.get_mut(topic) {
             Some(n) => *n += 1,
             None => {
                 self.tally.messages.insert(topic.to_owned(), 1);
             }
         }
-        Ok(())
     }
 
     /// The commanded joints at `stamp`.
     pub fn commanded(&mut self, stamp: i64, names: &[String], position: &[f64]) -> Result<(), RecordError> {
-        let js = JointState {
-            header: header(stamp, ""),
-            name: names.to_vec(),
-            position: position.to_vec(),
-            velocity: Vec::new(),
-            effort: Vec::new(),
-        };
-        self.write(topics::JOINTS_COMMANDED, stamp, stamp, &js)
+        let data = self.encoders[COMMANDED].joint_state(time(stamp), "", names, position, &[], &[]);
+        self.write_encoded::<JointState>(topics::JOINTS_COMMANDED, stamp, stamp, data)
     }
 
     /// One encoder sample: the counts and the joints measured from them.
@@ -115,29 +139,10 @@ impl<'a> Out<'a> {
             stamp_ns: stamp,
             measured: measured.clone(),
         });
-        let h = header(stamp, "");
-        self.write(
-            topics::ENCODERS,
-            log_ns,
-            stamp,
-            &EncoderCounts {
-                header: h.clone(),
-                name: names.to_vec(),
-                counts,
-            },
-        )?;
-        self.write(
-            topics::JOINTS_MEASURED,
-            log_ns,
-            stamp,
-            &JointState {
-                header: h,
-                name: names.to_vec(),
-                position: measured,
-                velocity: Vec::new(),
-                effort: Vec::new(),
-            },
-        )
+        let data = self.encoders[COUNTS].encoder_counts(time(stamp), "", names, &counts);
+        self.write_encoded::<EncoderCounts>(topics::ENCODERS, log_ns, stamp, data)?;
+        let data = self.encoders[MEASURED].joint_state(time(stamp), "", names, &measured, &[], &[]);
+        self.write_encoded::<JointState>(topics::JOINTS_MEASURED, log_ns, stamp, data)
     }
 
     /// One tracker frame (received at `log_ns`, measured at `stamp`) and the

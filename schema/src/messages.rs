@@ -242,6 +242,109 @@ pub fn encode<T: RosMessage>(message: &T) -> Result<Vec<u8>, CdrError> {
     Ok(out)
 }
 
+/// Encodes messages whose header frame id and name list repeat from one
+/// message to the next (a recording's JointStates and EncoderCounts): those
+/// parts are encoded once and copied, and only the stamp and the numbers are
+/// written per message. The bytes equal [`encode`]'s; the tests hold them equal.
+#[derive(Debug, Default, Clone)]
+pub struct RepeatedNamesEncoder {
+    frame_id: String,
+    names: Vec<String>,
+    /// The body from the frame id to the end of the names (offset 8 on), padded to 4.
+    fixed: Vec<u8>,
+}
+
+impl RepeatedNamesEncoder {
+    /// The fixed part for `frame_id` and `names`, encoded again only when they change.
+    fn fixed(&mut self, frame_id: &str, names: &[String]) -> Result<&[u8], CdrError> {
+        if self.fixed.is_empty() || self.frame_id != frame_id || self.names != names {
+            let probe = EncoderCounts {
+                header: Header {
+                    stamp: Time::default(),
+                    frame_id: frame_id.to_owned(),
+                },
+                name: names.to_vec(),
+                counts: Vec::new(),
+            };
+            let bytes = encode(&probe)?;
+            // Header (4), stamp (8), then the fixed part, then one empty count (4).
+            self.fixed = bytes[12..bytes.len() - 4].to_vec();
+            self.frame_id = frame_id.to_owned();
+            self.names = names.to_vec();
+        }
+        Ok(&self.fixed)
+    }
+
+    /// The start of a message: CDR header, stamp, frame id and names.
+    fn start(&mut self, stamp: Time, frame_id: &str, names: &[String], capacity: usize) -> Result<Vec<u8>, CdrError> {
+        let fixed = self.fixed(frame_id, names)?;
+        let mut out = Vec::with_capacity(12 + fixed.len() + capacity);
+        out.extend_from_slice(&CDR_LE_HEADER);
+        out.extend_from_slice(&stamp.sec.to_le_bytes());
+        out.extend_from_slice(&stamp.nanosec.to_le_bytes());
+        out.extend_from_slice(fixed);
+        Ok(out)
+    }
+
+    /// A `sensor_msgs/msg/JointState`.
+    pub fn joint_state(
+        &mut self,
+        stamp: Time,
+        frame_id: &str,
+        names: &[String],
+        position: &[f64],
+        velocity: &[f64],
+        effort: &[f64],
+    ) -> Result<Vec<u8>, CdrError> {
+        let n = position.len() + velocity.len() + effort.len();
+        let mut out = self.start(stamp, frame_id, names, 32 + 8 * n)?;
+        for seq in [position, velocity, effort] {
+            put_f64_seq(&mut out, seq);
+        }
+        Ok(out)
+    }
+
+    /// A `cannula_msgs/msg/EncoderCounts`.
+    pub fn encoder_counts(
+        &mut self,
+        stamp: Time,
+        frame_id: &str,
+        names: &[String],
+        counts: &[i64],
+    ) -> Result<Vec<u8>, CdrError> {
+        let mut out = self.start(stamp, frame_id, names, 16 + 8 * counts.len())?;
+        put_len(&mut out, counts.len());
+        if !counts.is_empty() {
+            align_body(&mut out, 8);
+            for c in counts {
+                out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Pads to `n` bytes, counted from the CDR body (after the 4-byte header).
+fn align_body(out: &mut Vec<u8>, n: usize) {
+    let body = out.len() - 4;
+    out.resize(4 + body.div_ceil(n) * n, 0);
+}
+
+fn put_len(out: &mut Vec<u8>, n: usize) {
+    align_body(out, 4);
+    out.extend_from_slice(&(n as u32).to_le_bytes());
+}
+
+fn put_f64_seq(out: &mut Vec<u8>, v: &[f64]) {
+    put_len(out, v.len());
+    if !v.is_empty() {
+        align_body(out, 8);
+        for x in v {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+}
+
 /// Decodes a message written with either byte order.
 pub fn decode<T: RosMessage>(data: &[u8]) -> Result<T, CdrError> {
     decode_counted(data).map(|(v, _)| v)
@@ -463,6 +566,44 @@ mod tests {
                     assert!(right, "cut at {cut}: {r:?}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn repeated_names_encoder_writes_the_bytes_of_the_serde_encoder() {
+        let mut enc = RepeatedNamesEncoder::default();
+        let names = ["a", "bc", "def", "ghij", "arm1/insertion"];
+        // Names and frame ids of every length modulo 4, changing between
+        // messages, and sequences of 0 to 3 values.
+        for k in 0..24usize {
+            let name: Vec<String> = names[..k % 6].iter().map(|s| s.to_string()).collect();
+            let frame_id = names[k % 5];
+            let stamp = Time {
+                sec: 1_767_225_600 + k as i32,
+                nanosec: 7 * k as u32,
+            };
+            let v = |n: usize| -> Vec<f64> { (0..n).map(|i| i as f64 * 0.25 - k as f64).collect() };
+            let js = JointState {
+                header: Header {
+                    stamp,
+                    frame_id: frame_id.into(),
+                },
+                name: name.clone(),
+                position: v(k % 4),
+                velocity: v(k % 3),
+                effort: v(k % 2),
+            };
+            let fast = enc
+                .joint_state(stamp, frame_id, &name, &js.position, &js.velocity, &js.effort)
+                .unwrap();
+            assert_eq!(fast, encode(&js).unwrap(), "JointState {k}");
+            let ec = EncoderCounts {
+                header: js.header.clone(),
+                name: name.clone(),
+                counts: (0..k % 4).map(|i| i as i64 * -1000 + k as i64).collect(),
+            };
+            let fast = enc.encoder_counts(stamp, frame_id, &name, &ec.counts).unwrap();
+            assert_eq!(fast, encode(&ec).unwrap(), "EncoderCounts {k}");
         }
     }
 

@@ -235,6 +235,48 @@ impl LogWriter {
             type_name: T::TYPE_NAME,
             source,
         })?;
+        self.hold(channel_id, log_time_ns, publish_time_ns, data)
+    }
+
+    /// Writes the held messages, one chunk per channel.
+    fn write_pending(&mut self) -> Result<(), WriteError> {
+        let err = self.mcap_err();
+        for (_, messages) in std::mem::take(&mut self.pending) {
+            for (header, data) in &messages {
+                self.inner.write_to_known_channel(header, data).map_err(&err)?;
+            }
+            // Closes the chunk (and hands it to the operating system).
+            self.inner.flush().map_err(&err)?;
+        }
+        Ok(())
+    }
+
+    /// Writes one message already encoded as CDR (by [`crate::RepeatedNamesEncoder`],
+    /// say) on `topic`'s channel for `T`.
+    pub fn write_encoded<T: RosMessage>(
+        &mut self,
+        topic: &str,
+        log_time_ns: i64,
+        publish_time_ns: i64,
+        data: Vec<u8>,
+    ) -> Result<(), WriteError> {
+        if log_time_ns < 0 || publish_time_ns < 0 {
+            return Err(WriteError::NegativeTime {
+                ns: log_time_ns.min(publish_time_ns),
+            });
+        }
+        let channel_id = self.channel::<T>(topic)?;
+        self.hold(channel_id, log_time_ns, publish_time_ns, data)
+    }
+
+    /// Holds an encoded message for its channel's chunk of the open second.
+    fn hold(
+        &mut self,
+        channel_id: u16,
+        log_time_ns: i64,
+        publish_time_ns: i64,
+        data: Vec<u8>,
+    ) -> Result<(), WriteError> {
         match self.chunk_start_ns {
             Some(start) if log_time_ns - start >= CHUNK_SPAN_NS => {
                 self.write_pending()?;
@@ -252,19 +294,6 @@ impl LogWriter {
             publish_time: publish_time_ns as u64,
         };
         self.pending.entry(channel_id).or_default().push((header, data));
-        Ok(())
-    }
-
-    /// Writes the held messages, one chunk per channel.
-    fn write_pending(&mut self) -> Result<(), WriteError> {
-        let err = self.mcap_err();
-        for (_, messages) in std::mem::take(&mut self.pending) {
-            for (header, data) in &messages {
-                self.inner.write_to_known_channel(header, data).map_err(&err)?;
-            }
-            // Closes the chunk (and hands it to the operating system).
-            self.inner.flush().map_err(&err)?;
-        }
         Ok(())
     }
 
