@@ -21,7 +21,7 @@ use walk::FileTopLevel;
 pub use walk::MAX_CHUNK_UNCOMPRESSED;
 use walk::MAX_RECORD;
 pub(crate) use walk::{
-    MAGIC, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_HEADER, OP_MESSAGE_INDEX, TopLevel, chunk_records, decoder,
+    MAGIC, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_HEADER, OP_MESSAGE, OP_MESSAGE_INDEX, TopLevel, chunk_records, decoder,
 };
 
 /// Errors that stop reading a log.

@@ -12,8 +12,8 @@ use mcap::records::{ChunkHeader, Record};
 
 use super::summary::Summary;
 use super::{
-    DamagedChunk, LogReader, MAX_CHUNK_UNCOMPRESSED, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE_INDEX, RawMessage,
-    ReadError, ReadReport, chunk_records,
+    DamagedChunk, LogReader, MAX_CHUNK_UNCOMPRESSED, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE, OP_MESSAGE_INDEX,
+    RawMessage, ReadError, ReadReport, chunk_records,
 };
 
 /// Chunks decompressed at once (in parallel), which bounds the memory a read takes.
@@ -64,27 +64,71 @@ impl<F: FnMut(RawMessage<'_>)> Pass<'_, F> {
                     },
                 );
             }
-            Record::Message { header, data } => match self.channels.get(&header.channel_id) {
-                Some(ch) if ch.wanted => {
-                    let log_time_ns = header.log_time.min(i64::MAX as u64) as i64;
-                    (self.f)(RawMessage {
-                        channel_id: header.channel_id,
-                        topic: &ch.topic,
-                        schema_name: &ch.schema_name,
-                        encoding: &ch.encoding,
-                        log_time_ns,
-                        publish_time_ns: header.publish_time.min(i64::MAX as u64) as i64,
-                        data: &data,
-                    });
-                    let report = &mut self.report;
-                    report.messages += 1;
-                    report.last_log_time_ns = Some(report.last_log_time_ns.map_or(log_time_ns, |t| t.max(log_time_ns)));
-                }
-                Some(_) => {}
-                None => self.report.orphan_messages += 1,
-            },
+            Record::Message { header, data } => {
+                self.message(header.channel_id, header.log_time, header.publish_time, &data)
+            }
             _ => {}
         }
+    }
+
+    fn message(&mut self, channel_id: u16, log_time: u64, publish_time: u64, data: &[u8]) {
+        match self.channels.get(&channel_id) {
+            Some(ch) if ch.wanted => {
+                let log_time_ns = clamp(log_time);
+                (self.f)(RawMessage {
+                    channel_id,
+                    topic: &ch.topic,
+                    schema_name: &ch.schema_name,
+                    encoding: &ch.encoding,
+                    log_time_ns,
+                    publish_time_ns: clamp(publish_time),
+                    data,
+                });
+                let report = &mut self.report;
+                report.messages += 1;
+                report.last_log_time_ns = Some(report.last_log_time_ns.map_or(log_time_ns, |t| t.max(log_time_ns)));
+            }
+            Some(_) => {}
+            None => self.report.orphan_messages += 1,
+        }
+    }
+
+    /// Hands on the records of a decompressed chunk. Message records (nearly
+    /// all of them) are read here, the others by `mcap`'s parser. Stops at the
+    /// first record that does not parse and says why.
+    fn chunk(&mut self, records: &[u8]) -> Result<(), String> {
+        let mut at = 0usize;
+        while at < records.len() {
+            let Some(head) = records.get(at..at + 9) else {
+                return Err(format!("a record header is cut off at byte {at}"));
+            };
+            let op = head[0];
+            let mut len = [0u8; 8];
+            len.copy_from_slice(&head[1..9]);
+            let len = u64::from_le_bytes(len);
+            let body = usize::try_from(len)
+                .ok()
+                .and_then(|n| records.get(at + 9..(at + 9).checked_add(n)?))
+                .ok_or_else(|| format!("a record at byte {at} claims {len} bytes, past the chunk's end"))?;
+            if op == OP_MESSAGE {
+                // channel id (2), sequence (4), log time (8), publish time (8), data.
+                if body.len() < 22 {
+                    return Err(format!("a message record at byte {at} has {} bytes", body.len()));
+                }
+                let u64_at = |i: usize| {
+                    let mut b = [0u8; 8];
+                    b.copy_from_slice(&body[i..i + 8]);
+                    u64::from_le_bytes(b)
+                };
+                let channel_id = u16::from_le_bytes([body[0], body[1]]);
+                self.message(channel_id, u64_at(6), u64_at(14), &body[22..]);
+            } else {
+                let record = mcap::read::parse_record(op, body).map_err(|e| e.to_string())?;
+                self.handle(record);
+            }
+            at += 9 + body.len();
+        }
+        Ok(())
     }
 
     /// Notes a chunk that could not be read; `header_times` are what its own
@@ -137,21 +181,11 @@ impl<F: FnMut(RawMessage<'_>)> Pass<'_, F> {
                     continue;
                 }
             };
-            let mut whole = true;
-            for r in mcap::read::LinearReader::sans_magic(&records) {
-                match r {
-                    Ok(r) => self.handle(r),
-                    Err(e) => {
-                        // Only reachable for chunks written without a CRC: what
-                        // came before the bad record was handed on.
-                        self.damaged(p.offset, times, format!("a record inside it cannot be read: {e}"));
-                        whole = false;
-                        break;
-                    }
-                }
-            }
-            if whole {
-                self.report.chunks += 1;
+            match self.chunk(&records) {
+                Ok(()) => self.report.chunks += 1,
+                // Only reachable for chunks written without a CRC: what came
+                // before the bad record was handed on.
+                Err(e) => self.damaged(p.offset, times, format!("a record inside it cannot be read: {e}")),
             }
         }
     }

@@ -11,6 +11,7 @@ pub(crate) const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 pub(crate) const OP_HEADER: u8 = 0x01;
 pub(crate) const OP_FOOTER: u8 = 0x02;
+pub(crate) const OP_MESSAGE: u8 = 0x05;
 pub(crate) const OP_CHUNK: u8 = 0x06;
 pub(crate) const OP_MESSAGE_INDEX: u8 = 0x07;
 pub(crate) const OP_DATA_END: u8 = 0x0F;
