@@ -16,8 +16,13 @@ use super::{
     RawMessage, ReadError, ReadReport, chunk_records,
 };
 
-/// Chunks decompressed at once (in parallel), which bounds the memory a read takes.
-const CHUNK_BATCH: usize = 16;
+/// Chunks decompressed at once (in parallel): at most this many, and at most
+/// [`BATCH_BYTES`] of them uncompressed, which bounds the memory a read takes.
+/// Small chunks (a second of one topic) go in large batches, so the workers
+/// are woken once per batch, not once per few chunks.
+const CHUNK_BATCH: usize = 256;
+/// The uncompressed bytes a batch may claim (a chunk larger than this is a batch alone).
+const BATCH_BYTES: u64 = 1 << 20;
 
 struct ChannelEntry {
     topic: String,
@@ -258,6 +263,7 @@ impl LogReader {
             f,
         };
         let mut batch: Vec<Pending<'_>> = Vec::with_capacity(CHUNK_BATCH);
+        let mut batch_bytes = 0u64;
         let mut ended = false;
         for record in self.records(false, skip.clone())? {
             let raw = match record {
@@ -286,6 +292,11 @@ impl LogReader {
                         pass.damaged(raw.offset, Some(times), reason);
                     }
                     Ok(Record::Chunk { header, .. }) => {
+                        if !batch.is_empty() && batch_bytes + header.uncompressed_size > BATCH_BYTES {
+                            pass.flush(&mut batch);
+                            batch_bytes = 0;
+                        }
+                        batch_bytes += header.uncompressed_size;
                         batch.push(Pending {
                             offset: raw.offset,
                             header,
@@ -293,6 +304,7 @@ impl LogReader {
                         });
                         if batch.len() == CHUNK_BATCH {
                             pass.flush(&mut batch);
+                            batch_bytes = 0;
                         }
                     }
                     Ok(_) => {}
@@ -302,6 +314,7 @@ impl LogReader {
                     Ok(other) => {
                         // Records between chunks must come after the chunks before them.
                         pass.flush(&mut batch);
+                        batch_bytes = 0;
                         pass.handle(other);
                     }
                     Err(e) => pass.damaged(
