@@ -7,10 +7,13 @@ use rerun::{RecordingStream, TimeColumn};
 
 use super::{RrdError, err};
 
-/// Rows per chunk of list-valued components (line strips, arrows): `rerun rrd
-/// verify` (rerun 0.36) takes time quadratic in the rows of such a chunk, so
-/// they go out in short chunks.
-pub(super) const LIST_ROWS_PER_CHUNK: usize = 64;
+/// Rows per chunk of list-valued components (line strips, arrows). `rerun rrd
+/// verify` (rerun 0.36) takes time quadratic in the rows of such a chunk
+/// (the combined replay verifies in 1.2 s at 64 rows, 3.9 s at 256), while
+/// the recording's file writer pays per chunk (the 120 s foreign replay takes
+/// 91 ms at 64 rows, 58 ms at 256). The viewer compacts chunks to 1,024 rows
+/// and more when it loads them, so only `verify` sees the difference.
+pub(super) const LIST_ROWS_PER_CHUNK: usize = 256;
 /// Rows per chunk of scalars and points, which have no such cost.
 const ROWS_PER_CHUNK: usize = 4096;
 
