@@ -1,0 +1,14 @@
+//! Link flags of the `cannula` binary only (the libraries and dependencies
+//! are built as before, so this costs no rebuild of them).
+
+fn main() {
+    // Relative relocations packed (DT_RELR): the loader applies 80 k of them at
+    // every start, which was 7 % of a short `errors`. Needs GNU ld ≥ 2.38 and
+    // glibc ≥ 2.36 on Linux; elsewhere the flag is left out.
+    let linux_gnu = std::env::var("CARGO_CFG_TARGET_OS").as_deref() == Ok("linux")
+        && std::env::var("CARGO_CFG_TARGET_ENV").as_deref() == Ok("gnu");
+    if linux_gnu {
+        println!("cargo:rustc-link-arg-bins=-Wl,-z,pack-relative-relocs");
+    }
+    println!("cargo:rerun-if-changed=build.rs");
+}
