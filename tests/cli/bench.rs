@@ -122,10 +122,17 @@ fn emulated_bench_records_what_the_twin_records() {
         // poll that comes late (a loaded machine; seen at -15 % with a cold
         // build beside the tests) gets the newest frame and the ones between
         // are not seen, so only a fifth fewer is let through there.
+        // The board's samples (measured joints, counts) are the emulator
+        // process's 100 Hz ticks: when the tests load both cores it misses
+        // some (seen at -3.7 %, 579 of 601, in a full CI run), so a tenth
+        // fewer is let through there. The commanded joints are the
+        // recorder's own ticks and keep the tight bound.
         let tolerance = if topic.starts_with("/tracker") {
             0.20 * nt
-        } else {
+        } else if topic == "/cannula/joints/commanded" {
             0.03 * nt + 3.0
+        } else {
+            0.10 * nt
         };
         assert!(
             nb - nt <= 0.03 * nt + 3.0 && nt - nb <= tolerance,
