@@ -32,6 +32,8 @@ enum Command {
     Replay(commands::replay::Args),
     /// Error tables (RMSE, MAE, max) of one log or an archive.
     Errors(commands::errors::Args),
+    /// One self-contained HTML page: each log's Table I rows and the paper's figures (Figs. 8–10).
+    Report(commands::report::Args),
     /// Fit lag, static models, hysteresis, coupling and geometry to logs; write a calibration file.
     Calibrate(commands::calibrate::Args),
     /// The paper's experiments on the twin, replayed, with a Table I.
@@ -67,6 +69,7 @@ fn main() -> ExitCode {
         Command::Info(args) => commands::info::run(args),
         Command::Replay(args) => commands::replay::run(args),
         Command::Errors(args) => commands::errors::run(args),
+        Command::Report(args) => commands::report::run(args),
         Command::Calibrate(args) => commands::calibrate::run(args),
         Command::Demo(args) => commands::demo::run(args),
         Command::Recover(args) => commands::recover::run(args),

@@ -6,6 +6,7 @@ pub mod analysis;
 pub mod calibrate;
 pub mod frames;
 pub mod metrics;
+pub mod report;
 pub mod rrd;
 pub mod stream;
 pub mod table;

@@ -217,6 +217,11 @@ pub fn error_rows(
 #[derive(Debug)]
 pub struct Registered {
     pub data: LogData,
+    /// The samples' first and last receive time and stamp, ns (each
+    /// `(i64::MAX, i64::MIN)` when there were none).
+    pub time_spans_ns: [(i64, i64); 2],
+    /// The box of the tracked tip positions in the reference frame, m.
+    pub reference_tip_box_m: Option<(Vector3<f64>, Vector3<f64>)>,
     pub arm: Arm,
     pub align: Align,
     pub base_from_reference: Isometry3<f64>,
@@ -244,7 +249,17 @@ pub fn register(path: &Path, options: &ReadOptions, align: Align) -> Result<Opti
         }
     };
     let mut merger = Merger::new(&arm);
+    let mut spans = [(i64::MAX, i64::MIN); 2];
+    let mut tip_box: Option<(Vector3<f64>, Vector3<f64>)> = None;
     let mut sink = |s: Sample| {
+        let (Sample::Joints { t_ns, log_t_ns, .. } | Sample::Tip { t_ns, log_t_ns, .. }) = &s;
+        for (span, t) in spans.iter_mut().zip([*log_t_ns, *t_ns]) {
+            *span = (span.0.min(t), span.1.max(t));
+        }
+        if let Sample::Tip { reference_from_tip, .. } = &s {
+            let p = reference_from_tip.translation.vector;
+            tip_box = Some(tip_box.map_or((p, p), |(lo, hi)| (lo.inf(&p), hi.sup(&p))));
+        }
         if let Sample::Joints { t_ns, q, .. } = &s {
             match &q0 {
                 None => q0 = Some(q.clone()),
@@ -300,6 +315,8 @@ pub fn register(path: &Path, options: &ReadOptions, align: Align) -> Result<Opti
     };
     Ok(Some(Registered {
         data,
+        time_spans_ns: spans,
+        reference_tip_box_m: tip_box,
         arm,
         align,
         base_from_reference,
@@ -322,6 +339,7 @@ pub fn measure(
         arm,
         align,
         base_from_reference,
+        ..
     } = registered;
     let (align, base_from_reference) = (*align, *base_from_reference);
 

@@ -105,6 +105,31 @@ fn record(robot: &Robot, name: &str, dir: &Path, seed: u64, twin: &TwinConfig) -
     Ok(out)
 }
 
+/// `report.html` of this seed's logs (not the held-out ones), with the
+/// calibrated model beside the nominal one when there is a calibration.
+fn demo_report(args: &Args, calibration: Option<&Path>) -> anyhow::Result<PathBuf> {
+    let mut logs: Vec<PathBuf> = std::fs::read_dir(&args.out)
+        .with_context(|| format!("listing {}", args.out.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    logs.sort();
+    let loaded = super::calibrate::load(calibration)?;
+    let built = super::report::build(
+        &logs,
+        &ReadOptions::default(),
+        Align::Home,
+        loaded.as_ref().map(|(c, p)| (c, p.as_path())),
+        logs.len(),
+    )?;
+    for p in &built.problems {
+        eprintln!("note: {p}");
+    }
+    let out = args.out.join("report.html");
+    super::report::write(&built, &out)?;
+    Ok(out)
+}
+
 fn find<'a>(rows: &'a [ErrorRow], kind: &str, axis: &str) -> Option<&'a ErrorRow> {
     rows.iter()
         .find(|r| r.segment == "all" && r.kind == kind && r.axis == axis)
@@ -240,12 +265,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::json!({ "seed": args.seed, "rows": json }));
         return Ok(());
     }
+    let report = demo_report(&args, cal_path.as_deref())?;
     print_tables(&rows, &calibrated, args.seed + 1);
     if let Some(p) = &cal_path {
         println!("Calibration (fitted on this seed's single-joint runs): {}", p.display());
     }
     println!("Logs and recordings are in {}/. Open one with:", args.out.display());
     println!("  rerun {}", args.out.join("combined.rrd").display());
+    println!("The report with the paper's figures: {}", report.display());
     println!("Tables of any log: cannula errors {}", args.out.display());
     Ok(())
 }

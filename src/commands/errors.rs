@@ -52,6 +52,21 @@ pub struct Args {
     analysis: AnalysisArgs,
 }
 
+/// A progress bar on standard error for `len` logs, when there are several
+/// and a person is watching.
+pub(crate) fn progress_bar(wanted: bool, len: usize, doing: &str) -> Option<indicatif::ProgressBar> {
+    (wanted && len > 1 && std::io::stderr().is_terminal()).then(|| {
+        let bar = indicatif::ProgressBar::new(len as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(&format!(
+                "{{spinner}} {doing} [{{bar:40}}] {{pos}}/{{len}} logs, {{eta}} left"
+            ))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar
+    })
+}
+
 /// The rows of every log, and what went wrong where (path, reason).
 pub fn rows_for(
     paths: &[PathBuf],
@@ -61,69 +76,13 @@ pub fn rows_for(
 ) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
     let options = analysis.read_options()?;
     let align = analysis.align();
-    let bar = (progress && paths.len() > 1 && std::io::stderr().is_terminal()).then(|| {
-        let bar = indicatif::ProgressBar::new(paths.len() as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} analyzing [{bar:40}] {pos}/{len} logs, {eta} left")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        bar
-    });
+    let bar = progress_bar(progress, paths.len(), "analyzing");
     let done = AtomicU64::new(0);
     let results: Vec<(Vec<ErrorRow>, Vec<String>)> = paths
         .par_iter()
         .map(|path| {
-            // A log up to STREAM_ABOVE_BYTES is analyzed in one pass with its
-            // samples in memory; a longer one in two streamed passes in flat
-            // memory, unless its stamps go backwards (then it is read whole, to
-            // be sorted). Memory per log is so bounded whatever its length.
-            let in_memory = || -> Result<_, cannula_analyzer::AnalyzeError> {
-                let data = read_log(path, &options)?;
-                let model = match calibration {
-                    Some((c, source)) => Some(
-                        c.model_for(&data.robot, data.arm, &source.display().to_string())
-                            .map_err(|e| cannula_analyzer::AnalyzeError::Usage(format!("{}: {e}", path.display())))?,
-                    ),
-                    None => None,
-                };
-                let a = analyze_with(&data, align, model.as_ref())?;
-                Ok((data, a.rows))
-            };
-            // The streamed passes know only the nominal model: with a
-            // calibration every log is read whole.
-            let big = calibration.is_none() && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES);
-            let result = if big {
-                stream::error_rows(path, &options, align).and_then(|r| match r {
-                    Some(done) => Ok(done),
-                    None => in_memory(),
-                })
-            } else {
-                in_memory()
-            };
-            let out = match result {
-                Ok((data, rows)) => {
-                    let mut notes: Vec<String> = data
-                        .warnings
-                        .iter()
-                        .map(|w| format!("{}: {w}", path.display()))
-                        .collect();
-                    if !data.report.complete {
-                        notes.push(format!(
-                            "{}: {}; analyzed the {} complete chunks ({} messages){}",
-                            path.display(),
-                            data.report
-                                .lost(data.start_ns)
-                                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
-                            data.report.chunks,
-                            data.report.messages,
-                            data.report
-                                .last_log_time_ns
-                                .map(|t| format!(", up to {:.3} s", (t - data.start_ns) as f64 * 1e-9))
-                                .unwrap_or_default()
-                        ));
-                    }
-                    (rows, notes)
-                }
+            let out = match rows_of(path, &options, align, calibration) {
+                Ok((data, rows)) => (rows, read_notes(path, &data)),
                 Err(e) => (Vec::new(), vec![format!("{e}")]),
             };
             if let Some(bar) = &bar {
@@ -142,6 +101,75 @@ pub fn rows_for(
         problems.extend(p);
     }
     Ok((rows, problems))
+}
+
+/// The calibrated model of `calibration` for the log `data`, if one is given.
+pub(crate) fn model_for(
+    calibration: Option<(&Calibration, &std::path::Path)>,
+    data: &cannula_analyzer::LogData,
+) -> Result<Option<cannula_model::calibration::CalibratedArm>, cannula_analyzer::AnalyzeError> {
+    calibration
+        .map(|(c, source)| {
+            c.model_for(&data.robot, data.arm, &source.display().to_string())
+                .map_err(|e| cannula_analyzer::AnalyzeError::Usage(format!("{}: {e}", data.path.display())))
+        })
+        .transpose()
+}
+
+/// One log's rows, with what was read of it.
+pub(crate) fn rows_of(
+    path: &std::path::Path,
+    options: &cannula_analyzer::ReadOptions,
+    align: cannula_analyzer::Align,
+    calibration: Option<(&Calibration, &std::path::Path)>,
+) -> Result<(cannula_analyzer::LogData, Vec<ErrorRow>), cannula_analyzer::AnalyzeError> {
+    // A log up to STREAM_ABOVE_BYTES is analyzed in one pass with its
+    // samples in memory; a longer one in two streamed passes in flat
+    // memory, unless its stamps go backwards (then it is read whole, to
+    // be sorted). Memory per log is so bounded whatever its length.
+    let in_memory = || -> Result<_, cannula_analyzer::AnalyzeError> {
+        let data = read_log(path, options)?;
+        let model = model_for(calibration, &data)?;
+        let a = analyze_with(&data, align, model.as_ref())?;
+        Ok((data, a.rows))
+    };
+    // The streamed passes know only the nominal model: with a
+    // calibration every log is read whole.
+    let big = calibration.is_none() && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES);
+    if big {
+        stream::error_rows(path, options, align).and_then(|r| match r {
+            Some(done) => Ok(done),
+            None => in_memory(),
+        })
+    } else {
+        in_memory()
+    }
+}
+
+/// What a person should know of how a log was read: its warnings, and the
+/// data lost to damage or a cut-off end.
+pub(crate) fn read_notes(path: &std::path::Path, data: &cannula_analyzer::LogData) -> Vec<String> {
+    let mut notes: Vec<String> = data
+        .warnings
+        .iter()
+        .map(|w| format!("{}: {w}", path.display()))
+        .collect();
+    if !data.report.complete {
+        notes.push(format!(
+            "{}: {}; analyzed the {} complete chunks ({} messages){}",
+            path.display(),
+            data.report
+                .lost(data.start_ns)
+                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
+            data.report.chunks,
+            data.report.messages,
+            data.report
+                .last_log_time_ns
+                .map(|t| format!(", up to {:.3} s", (t - data.start_ns) as f64 * 1e-9))
+                .unwrap_or_default()
+        ));
+    }
+    notes
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

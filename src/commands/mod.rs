@@ -17,6 +17,7 @@ pub mod protocols;
 pub mod record;
 pub mod recover;
 pub mod replay;
+pub mod report;
 pub mod workspace;
 
 /// The command finished, but some data was skipped or lost (exit code 3).

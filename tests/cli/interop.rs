@@ -353,3 +353,99 @@ fn archive_parquet_reads_in_duckdb() {
     assert_eq!(f[2].parse::<u64>().unwrap(), samples);
     assert_eq!((f[3], f[4]), ("DOUBLE", "UBIGINT"));
 }
+
+#[test]
+fn the_replay_blueprint_opens_on_the_tip_paths_and_the_logs_span() {
+    // Read back with Rerun's own Python SDK; the log's stamps with mcap-ros2-support.
+    let d = tempdir();
+    let log = shared_log("fk-distal");
+    let rrd = d.path().join("f.rrd");
+    let o = cannula(
+        d.path(),
+        &["replay", log.to_str().unwrap(), "--rrd", rrd.to_str().unwrap()],
+    );
+    assert_code(&o, 0);
+    let v: serde_json::Value = serde_json::from_str(&run_py(
+        "rrd_blueprint.py",
+        &[rrd.to_str().unwrap(), log.to_str().unwrap()],
+    ))
+    .unwrap();
+    let views = v["views"].as_object().unwrap();
+    let stamps: Vec<i64> = v["stamps_ns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_i64().unwrap())
+        .collect();
+    let name = |path: &str| {
+        views[path]["ViewBlueprint:display_name"][0]
+            .as_str()
+            .unwrap_or("")
+            .to_owned()
+    };
+    let plots: Vec<&String> = views
+        .keys()
+        .filter(|p| views[p.as_str()]["ViewBlueprint:class_identifier"][0] == "TimeSeries")
+        .collect();
+    assert_eq!(plots.len(), 3 + 1 + 3 * 2, "tip x, y, z, error, two per arm: {plots:?}");
+    for p in &plots {
+        let range = &views[&format!("{p}/TimeAxis")]["TimeAxis:view_range"][0];
+        assert_eq!(
+            [range["start"].as_i64().unwrap(), range["end"].as_i64().unwrap()],
+            [stamps[0], stamps[1]],
+            "{}: the time axis is the log's span of stamps",
+            name(p)
+        );
+    }
+    let scene: Vec<&String> = views
+        .keys()
+        .filter(|p| views[p.as_str()]["ViewBlueprint:class_identifier"][0] == "3D")
+        .collect();
+    assert_eq!(scene.len(), 1);
+    let eye = &views[&format!("{}/EyeControls3D", scene[0])];
+    let vec3 = |k: &str| -> Vec<f64> {
+        eye[k][0]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (target, position) = (vec3("EyeControls3D:look_target"), vec3("EyeControls3D:position"));
+    // fk-distal bends arm 1's distal joint up to 25°: the paths lie within a
+    // few mm of its home tip.
+    let fk: serde_json::Value = serde_json::from_str(&stdout(&cannula(
+        d.path(),
+        &[
+            "fk",
+            "--arm",
+            "1",
+            "--insertion-mm",
+            "0",
+            "--rotation-deg",
+            "0",
+            "--proximal-deg",
+            "0",
+            "--distal-deg",
+            "0",
+            "--json",
+        ],
+    )))
+    .unwrap();
+    let home: Vec<f64> = fk["position_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    assert!(
+        dist(&target, &home) < 6.0,
+        "looks at {target:?}, arm 1's home tip is {home:?}"
+    );
+    let away = dist(&target, &position);
+    assert!(
+        (20.0..120.0).contains(&away),
+        "the eye is {away} mm from what it looks at"
+    );
+}

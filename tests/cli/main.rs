@@ -14,6 +14,7 @@ mod model;
 mod ndi;
 mod record;
 mod recover;
+mod report;
 mod stream;
 mod twin;
 mod util;

@@ -213,3 +213,65 @@ pub fn run_py(script: &str, args: &[&str]) -> String {
     );
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
+
+/// Debian's Chromium, installed with apt-get on first use when missing (as
+/// the venv is made on first use). Panics with the reason when it cannot be.
+pub fn chromium() -> PathBuf {
+    static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let bin = PathBuf::from(std::env::var_os("CANNULA_CHROMIUM").unwrap_or_else(|| "/usr/bin/chromium".into()));
+        if bin.exists() {
+            return Ok(bin);
+        }
+        let apt = |args: &[&str]| -> Result<(), String> {
+            let o = Command::new("apt-get")
+                .args(args)
+                .env("DEBIAN_FRONTEND", "noninteractive")
+                .output()
+                .map_err(|e| format!("apt-get: {e}"))?;
+            if o.status.success() {
+                Ok(())
+            } else {
+                Err(format!(
+                    "apt-get {args:?} failed: {}",
+                    String::from_utf8_lossy(&o.stderr)
+                ))
+            }
+        };
+        apt(&["update", "-q"])?;
+        apt(&[
+            "install",
+            "-y",
+            "-q",
+            "--no-install-recommends",
+            "chromium",
+            "fonts-dejavu-core",
+        ])?;
+        if bin.exists() {
+            Ok(bin)
+        } else {
+            Err(format!("{} is still missing", bin.display()))
+        }
+    })
+    .clone()
+    .unwrap_or_else(|e| panic!("cannot install Chromium (Debian package chromium): {e}"))
+}
+
+/// Chromium's command line for one headless run on a page: no network of its
+/// own (this machine's is closed), a fresh profile in `profile`.
+pub fn headless_chromium(profile: &Path) -> Command {
+    let mut c = Command::new(chromium());
+    c.args([
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--hide-scrollbars",
+    ])
+    .arg(format!("--user-data-dir={}", profile.display()));
+    c
+}

@@ -28,6 +28,7 @@ use crate::metrics::LogAnalysis;
 mod blueprint;
 mod send;
 mod streamed;
+pub use blueprint::Framing;
 use blueprint::send_blueprint;
 use send::{LIST_ROWS_PER_CHUNK, send_points, send_rows, send_scalars, send_strips};
 pub use streamed::{StreamedReplayError, write_replay_streamed};
@@ -127,7 +128,7 @@ pub fn write_replay(
     path: &Path,
 ) -> Result<(), RrdError> {
     let rec = open(path, "cannula")?;
-    send_blueprint(&rec, &data.robot, path)?;
+    send_blueprint(&rec, &data.robot, &Framing::of(data, analysis), path)?;
     log_replay(&rec, data, analysis, Some(table_markdown), &Window::ALL, path)?;
     if let Some((a, cal)) = calibrated {
         log_calibrated(&rec, data, a, cal, path)?;
@@ -173,7 +174,7 @@ pub fn connect_live(url: &str, robot: &Robot) -> Result<RecordingStream, RrdErro
     let rec = RecordingStreamBuilder::new("cannula")
         .connect_grpc_opts(url.to_owned())
         .map_err(|e| err(label)(e.to_string()))?;
-    send_blueprint(&rec, robot, label)?;
+    send_blueprint(&rec, robot, &Framing::default(), label)?;
     Ok(rec)
 }
 

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Vector3};
 
-use super::{RrdError, Window, err, log_replay, mm, open, send_blueprint};
+use super::{Framing, RrdError, Window, err, log_replay, mm, open, send_blueprint};
 use crate::analysis::{Align, Association};
 use crate::frames::{LogData, ReadOptions, Sample};
 use crate::metrics::{ErrorRow, LogAnalysis};
@@ -147,7 +147,24 @@ pub fn write_replay_streamed(
         return Ok(None);
     };
     let rec = open(rrd_path, "cannula")?;
-    send_blueprint(&rec, &robot, rrd_path)?;
+    // The box of the tracked tips in the base frame: of the reference-frame
+    // box's corners, moved by the registration.
+    let tip_box = registered.reference_tip_box_m.and_then(|(lo, hi)| {
+        super::blueprint::bounding_box((0..8).map(|k| {
+            let corner = Vector3::new(
+                if k & 1 == 0 { lo.x } else { hi.x },
+                if k & 2 == 0 { lo.y } else { hi.y },
+                if k & 4 == 0 { lo.z } else { hi.z },
+            );
+            (registered.base_from_reference * nalgebra::Point3::from(corner)).coords
+        }))
+    });
+    send_blueprint(
+        &rec,
+        &robot,
+        &Framing::of_spans(registered.time_spans_ns, tip_box),
+        rrd_path,
+    )?;
     let mut w = Windows {
         rec: &rec,
         rrd_path,
