@@ -20,6 +20,8 @@ struct Cli {
 enum Command {
     /// Forward kinematics of one arm: tip pose for the given joint values.
     Fk(commands::fk::Args),
+    /// Inverse kinematics of one arm: joints, within the limits, that put its tip at a point.
+    Ik(commands::ik::Args),
     /// Reachable workspace of every arm over its joint limits.
     Workspace(commands::workspace::Args),
     /// Record a protocol on the digital twin, or a bench (Aurora, encoder board, commands), into an MCAP log.
@@ -63,6 +65,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => commands::fk::run(args),
+        Command::Ik(args) => commands::ik::run(args),
         Command::Workspace(args) => commands::workspace::run(args),
         Command::Record(args) => commands::record::run(args),
         Command::Protocols(args) => commands::protocols::run(args),

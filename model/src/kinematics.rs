@@ -62,6 +62,19 @@ pub fn chord_minus_length(length: f64, theta: f64) -> f64 {
     }
 }
 
+/// d(c − l)/dθ of [`chord_minus_length`]: `l·(cos(θ/2)/θ − 2 sin(θ/2)/θ²)`,
+/// by its series near θ = 0.
+pub fn chord_minus_length_rate(length: f64, theta: f64) -> f64 {
+    let t2 = theta * theta;
+    if t2 < 1e-4 {
+        // d/dθ (1 − θ²/24 + θ⁴/1920 − θ⁶/322560) = −θ/12 + θ³/480 − θ⁵/53760
+        length * theta * (-1.0 / 12.0 + t2 / 480.0 - t2 * t2 / 53_760.0)
+    } else {
+        let (s, c) = (theta / 2.0).sin_cos();
+        length * (c / theta - 2.0 * s / t2)
+    }
+}
+
 /// Offsets (along the tilt direction, along the start tangent) of the end of
 /// a constant-curvature arc of length `length` bent by `theta`.
 fn arc_offsets(length: f64, theta: f64) -> (f64, f64) {
@@ -270,6 +283,64 @@ impl ArmKinematics {
             g *= twist.exp(value);
         }
         g * self.home
+    }
+
+    /// The tip position (base frame, m) and its Jacobian, one column per
+    /// joint (m per m or rad), from the POE twists: each factor's twist moved
+    /// to the base frame by the product before it, `ξ' = Ad(g) ξ`, gives the
+    /// tip point the velocity `v' + ω' × p` per unit factor value, times the
+    /// factor's derivative in the joint (1, ½, or d(c − l)/dθ).
+    /// `columns` has one entry per joint; missing joints read as zero.
+    pub fn tip_position_jacobian(&self, q: &[f64], columns: &mut [Vector3<f64>]) -> Vector3<f64> {
+        let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
+        // Σ f'·v' and Σ f'·ω' per joint: the column is then a + b × p.
+        let mut b = [Vector3::zeros(); 16];
+        for c in columns.iter_mut() {
+            *c = Vector3::zeros();
+        }
+        let mut g = Isometry3::identity();
+        let mut add = |g: &Isometry3<f64>, joint: usize, twist: &Twist, rate: f64, columns: &mut [Vector3<f64>]| {
+            if joint >= columns.len() || joint >= b.len() {
+                return;
+            }
+            let w = g.rotation * twist.w;
+            let v = g.rotation * twist.v + g.translation.vector.cross(&w);
+            columns[joint] += v * rate;
+            b[joint] += w * rate;
+        };
+        for step in &self.steps {
+            match step {
+                Step::Insertion { joint, direction } => {
+                    add(&g, *joint, &Twist::prismatic(*direction), 1.0, columns);
+                    g.translation.vector += g.rotation * (direction * get(*joint));
+                }
+                Step::Rotation { joint, twist, fast } => {
+                    add(&g, *joint, twist, 1.0, columns);
+                    g *= fast.exp(get(*joint));
+                }
+                Step::Bend(s) => {
+                    let theta = get(s.joint);
+                    add(&g, s.joint, &s.twists[0], 0.5, columns);
+                    g *= s.twists[0].exp(theta / 2.0);
+                    add(
+                        &g,
+                        s.joint,
+                        &s.twists[1],
+                        chord_minus_length_rate(s.length_m, theta),
+                        columns,
+                    );
+                    g *= s.twists[1].exp(chord_minus_length(s.length_m, theta));
+                    add(&g, s.joint, &s.twists[2], 0.5, columns);
+                    g *= s.twists[2].exp(theta / 2.0);
+                }
+                Step::Straight { .. } => {}
+            }
+        }
+        let p = (g * self.home).translation.vector;
+        for (c, b) in columns.iter_mut().zip(&b) {
+            *c += b.cross(&p);
+        }
+        p
     }
 
     fn twists_with_steps(&self) -> Vec<((usize, Factor), Twist)> {

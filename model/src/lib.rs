@@ -12,12 +12,13 @@
 
 mod actuation;
 pub mod calibration;
+pub mod ik;
 mod kinematics;
 mod robot;
 mod workspace;
 
 pub use actuation::{ActuationChain, ActuationError, NotchGeometry, Play, Transmission, neutral_axis_offset_m};
-pub use kinematics::{ArmKinematics, Twist, chord_minus_length};
+pub use kinematics::{ArmKinematics, Twist, chord_minus_length, chord_minus_length_rate};
 pub use robot::{
     Arm, BendSection, DEFAULT_ROBOT_TOML, Joint, JointKind, ModelError, Robot, RobotFileError, Segment, SegmentKind,
     Tool, toml_error_key,

@@ -11,6 +11,7 @@ pub mod demo;
 pub mod emulate;
 pub mod errors;
 pub mod fk;
+pub mod ik;
 pub mod info;
 pub mod live;
 pub mod protocols;

@@ -141,3 +141,83 @@ fn a_closed_pipe_is_not_a_panic() {
         assert_eq!(o.status.code(), Some(0), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn ik_solutions_reach_the_targets_of_an_independent_arc_model() {
+    let d = tempdir();
+    let targets: Vec<serde_json::Value> = serde_json::from_str(&run_py("ik_arcs.py", &["targets", "40", "9"])).unwrap();
+    let mut solved = Vec::new();
+    for t in &targets {
+        let p: Vec<String> = t["target_mm"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| format!("{}", v.as_f64().unwrap()))
+            .collect();
+        let arm = t["arm"].to_string();
+        let o = cannula(
+            d.path(),
+            &[
+                "ik", "--arm", &arm, "--x-mm", &p[0], "--y-mm", &p[1], "--z-mm", &p[2], "--json",
+            ],
+        );
+        assert_code(&o, 0);
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        assert!(v["residual_mm"].as_f64().unwrap() <= 1e-6, "{v}");
+        solved.push(serde_json::json!({"arm": t["arm"], "target_mm": t["target_mm"], "joints": v["joints"]}));
+    }
+    let file = d.path().join("solved.json");
+    std::fs::write(&file, serde_json::to_string(&solved).unwrap()).unwrap();
+    let checked: Vec<serde_json::Value> =
+        serde_json::from_str(&run_py("ik_arcs.py", &["check", file.to_str().unwrap()])).unwrap();
+    for (c, s) in checked.iter().zip(&solved) {
+        assert_eq!(c["within_limits"], true, "{s}");
+        let miss = c["distance_mm"].as_f64().unwrap();
+        assert!(
+            miss <= 1e-6,
+            "the arc model puts the tip {miss} mm from the target: {s}"
+        );
+    }
+}
+
+#[test]
+fn ik_refuses_bad_inputs_and_says_how_far_out_of_reach() {
+    let d = tempdir();
+    let ik = |extra: &[&str]| {
+        let mut args = vec!["ik", "--arm", "1", "--x-mm", "1.15", "--y-mm", "1.99"];
+        args.extend_from_slice(extra);
+        cannula(d.path(), &args)
+    };
+    let o = ik(&["--z-mm", "NaN"]);
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("not a finite point"), "{}", stderr(&o));
+    let o = cannula(
+        d.path(),
+        &["ik", "--arm", "9", "--x-mm", "0", "--y-mm", "0", "--z-mm", "360"],
+    );
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains('9'), "{}", stderr(&o));
+    let o = ik(&["--z-mm", "360", "--from", "0,0,99,0"]);
+    assert_code(&o, 1);
+    assert!(
+        stderr(&o).contains("--from") && stderr(&o).contains("proximal"),
+        "{}",
+        stderr(&o)
+    );
+    let o = ik(&["--z-mm", "360", "--from", "0,0"]);
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("4 joints"), "{}", stderr(&o));
+    // Half a metre above the arm: out of reach, exit 3, with the nearest point.
+    let o = ik(&["--z-mm", "900", "--json"]);
+    assert_code(&o, 3);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["reached"], false);
+    let z = v["position_mm"][2].as_f64().unwrap();
+    assert!((z - 393.8).abs() < 0.05, "nearest is full insertion, straight: z {z}");
+    assert!(
+        stderr(&o).contains("out of reach") && stderr(&o).contains("mm from it"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!stderr(&o).contains("panicked"));
+}
