@@ -34,6 +34,7 @@ fn tiny_log() -> anyhow::Result<Vec<u8>> {
             end_s: 0.05,
         }],
         duration_s: 0.2,
+        tip_waypoints: Vec::new(),
     };
     let options = RecordOptions {
         protocol,

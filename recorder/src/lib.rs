@@ -136,6 +136,7 @@ pub fn record(
     if let Some(arm) = options.arm {
         protocol.arm = arm;
     }
+    protocol.resolve_tips(robot)?;
     protocol.check(robot)?;
     let mut writer = LogWriter::create(&options.out, options.overwrite)?;
     let result = record_into(&mut writer, robot, &protocol, options, stop, &mut progress);

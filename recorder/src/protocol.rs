@@ -15,6 +15,9 @@ use toml::Spanned;
 
 pub use cannula_schema::ProtocolSegment as Segment;
 
+/// Tip waypoints this close (m) to where the joints before put the tip keep them.
+pub const TIP_SAME_M: f64 = 1e-6;
+
 /// Seconds at rest at home at the start and end of every built-in protocol.
 pub const REST_S: f64 = 10.0;
 
@@ -29,6 +32,19 @@ pub struct Protocol {
     pub waypoints: BTreeMap<String, Vec<(f64, f64)>>,
     pub segments: Vec<Segment>,
     pub duration_s: f64,
+    /// Tip waypoints (`tip_mm` in a file), base frame, m; turned into every
+    /// joint's waypoints by [`Protocol::resolve_tips`] for the robot and arm.
+    pub tip_waypoints: Vec<TipWaypoint>,
+}
+
+/// One `tip_mm` waypoint of a protocol file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TipWaypoint {
+    pub t_s: f64,
+    /// Tip position in the robot base frame, m.
+    pub position_m: [f64; 3],
+    /// Where the file gives it (`file:line:column`).
+    pub at: String,
 }
 
 /// A protocol file that could not be loaded, or a protocol that does not fit the robot.
@@ -54,6 +70,18 @@ pub enum ProtocolError {
         joint: String,
         available: String,
     },
+    #[error(
+        "{at}: tip_mm: the waypoint at {t_s} s, ({:.3}, {:.3}, {:.3}) mm, is out of reach of arm {arm}; the nearest point found is ({:.3}, {:.3}, {:.3}) mm, {distance_mm:.3} mm away",
+        target_mm[0], target_mm[1], target_mm[2], nearest_mm[0], nearest_mm[1], nearest_mm[2]
+    )]
+    OutOfReach {
+        at: String,
+        t_s: f64,
+        arm: usize,
+        target_mm: [f64; 3],
+        nearest_mm: [f64; 3],
+        distance_mm: f64,
+    },
     #[error("protocol {protocol}: {source}")]
     Limits {
         protocol: String,
@@ -66,6 +94,68 @@ impl Protocol {
     /// held before the first and after the last; zero for joints not named.
     pub fn value(&self, joint: &str, t_s: f64) -> f64 {
         self.waypoints.get(joint).map_or(0.0, |w| interpolate(w, t_s))
+    }
+
+    /// Turns the tip waypoints into waypoints of every joint of the arm, by
+    /// position IK within the limits, each from the one before (the first
+    /// from home), so that the joints move as little as they can between
+    /// them. Between waypoints the joints, not the tip, move linearly. A
+    /// waypoint out of reach is refused with its time and place in the file.
+    pub fn resolve_tips(&mut self, robot: &Robot) -> Result<(), ProtocolError> {
+        if self.tip_waypoints.is_empty() {
+            return Ok(());
+        }
+        let arm = robot.arm(self.arm).map_err(|source| ProtocolError::Limits {
+            protocol: self.name.clone(),
+            source,
+        })?;
+        let solver = cannula_model::ik::IkSolver::new(arm, cannula_model::ik::IkOptions::default()).map_err(|e| {
+            ProtocolError::Io {
+                path: self.name.clone(),
+                reason: e.to_string(),
+            }
+        })?;
+        let mut from = solver.home();
+        let mut joints: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+        for w in &self.tip_waypoints {
+            let target = nalgebra::Vector3::from(w.position_m);
+            // A waypoint within a micrometre of where the joints before put
+            // the tip (a rest, or home typed to 3 decimals) keeps them: near
+            // the straight pose, reaching it exactly could take any rotation.
+            // Home's tip likewise is home, so that a protocol can end at rest there.
+            let home = solver.home();
+            let kept = [&from, &home]
+                .into_iter()
+                .find(|q| (arm.kinematics().tip_pose(q).translation.vector - target).norm() <= TIP_SAME_M)
+                .cloned();
+            if let Some(q) = kept {
+                for (j, v) in arm.joints.iter().zip(&q) {
+                    joints.entry(j.name.clone()).or_default().push((w.t_s, *v));
+                }
+                from = q;
+                continue;
+            }
+            let s = solver.solve(target, Some(&from)).map_err(|e| ProtocolError::Io {
+                path: w.at.clone(),
+                reason: e.to_string(),
+            })?;
+            if !s.reached {
+                return Err(ProtocolError::OutOfReach {
+                    at: w.at.clone(),
+                    t_s: w.t_s,
+                    arm: arm.index,
+                    target_mm: w.position_m.map(|v| v * 1e3),
+                    nearest_mm: [s.position_m.x * 1e3, s.position_m.y * 1e3, s.position_m.z * 1e3],
+                    distance_mm: s.residual_m * 1e3,
+                });
+            }
+            for (j, v) in arm.joints.iter().zip(&s.q) {
+                joints.entry(j.name.clone()).or_default().push((w.t_s, *v));
+            }
+            from = s.q;
+        }
+        self.waypoints = joints;
+        Ok(())
     }
 
     /// Checks that the arm exists, has every joint named, and every waypoint
@@ -199,6 +289,7 @@ impl Builder {
             waypoints: self.waypoints,
             segments: self.segments,
             duration_s: self.t,
+            tip_waypoints: Vec::new(),
         }
     }
 }
@@ -356,7 +447,9 @@ struct RawProtocol {
     description: Option<String>,
     arm: Option<Spanned<i64>>,
     /// `<joint>_<unit>` → `[[t_s, value], ...]`, unit `mm` or `deg` (or SI `m`, `rad`).
-    joints: Spanned<BTreeMap<Spanned<String>, Spanned<RawWaypoints>>>,
+    joints: Option<Spanned<BTreeMap<Spanned<String>, Spanned<RawWaypoints>>>>,
+    /// `[[t_s, x, y, z], ...]`: the tip in the base frame, mm.
+    tip_mm: Option<Spanned<RawWaypoints>>,
     #[serde(default)]
     segment: Vec<Spanned<RawSegment>>,
 }
@@ -385,11 +478,17 @@ struct RawSegment {
 /// end_s = 50
 /// ```
 pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, ProtocolError> {
-    let err = |span: Range<usize>, key: &str, message: String| {
+    let locate = |span: &Range<usize>| -> (usize, usize) {
         let offset = span.start.min(text.len());
         let before = &text.as_bytes()[..offset];
         let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
-        let column = offset - before.iter().rposition(|&b| b == b'\n').map_or(0, |p| p + 1) + 1;
+        (
+            line,
+            offset - before.iter().rposition(|&b| b == b'\n').map_or(0, |p| p + 1) + 1,
+        )
+    };
+    let err = |span: Range<usize>, key: &str, message: String| {
+        let (line, column) = locate(&span);
         ProtocolError::File {
             source_name: source_name.to_owned(),
             line,
@@ -410,10 +509,35 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
     };
     let mut waypoints = BTreeMap::new();
     let mut duration: f64 = 0.0;
-    if raw.joints.get_ref().is_empty() {
-        return Err(err(raw.joints.span(), "joints", "names no joint".to_owned()));
+    let empty = Spanned::new(0..0, BTreeMap::new());
+    let joints = raw.joints.as_ref().unwrap_or(&empty);
+    let tip_waypoints = match &raw.tip_mm {
+        None => Vec::new(),
+        Some(points) => {
+            if !joints.get_ref().is_empty() {
+                return Err(err(
+                    points.span(),
+                    "tip_mm",
+                    "sets every joint of the arm by IK: give either tip_mm or [joints], not both".to_owned(),
+                ));
+            }
+            let at = |span: &Range<usize>| {
+                let (line, column) = locate(span);
+                format!("{source_name}:{line}:{column}")
+            };
+            tip_waypoints_of(points, &err, &at)?
+        }
+    };
+    if let Some(last) = tip_waypoints.last() {
+        duration = last.t_s;
+    } else if joints.get_ref().is_empty() {
+        return Err(err(
+            joints.span(),
+            "joints",
+            "names no joint (give [joints] or tip_mm)".to_owned(),
+        ));
     }
-    for (key, points) in raw.joints.get_ref() {
+    for (key, points) in joints.get_ref() {
         let k = key.get_ref();
         let key_name = format!("joints.{k}");
         let (joint, scale): (&str, fn(f64) -> f64) = if let Some(j) = k.strip_suffix("_mm") {
@@ -498,7 +622,7 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
     }
     if duration <= 0.0 {
         return Err(err(
-            raw.joints.span(),
+            joints.span(),
             "joints",
             "the protocol has no duration (all waypoints at t = 0)".to_owned(),
         ));
@@ -515,7 +639,54 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         waypoints,
         segments,
         duration_s: duration,
+        tip_waypoints,
     })
+}
+
+/// The `tip_mm` waypoints: `[t_s, x, y, z]`, times increasing, mm to m.
+fn tip_waypoints_of(
+    points: &Spanned<RawWaypoints>,
+    err: &dyn Fn(Range<usize>, &str, String) -> ProtocolError,
+    at: &dyn Fn(&Range<usize>) -> String,
+) -> Result<Vec<TipWaypoint>, ProtocolError> {
+    if points.get_ref().is_empty() {
+        return Err(err(points.span(), "tip_mm", "has no waypoints".to_owned()));
+    }
+    let mut out: Vec<TipWaypoint> = Vec::new();
+    for p in points.get_ref() {
+        let &[t, x, y, z] = p.get_ref().as_slice() else {
+            return Err(err(
+                p.span(),
+                "tip_mm",
+                format!(
+                    "each waypoint is [t_s, x, y, z] (mm), got {} numbers",
+                    p.get_ref().len()
+                ),
+            ));
+        };
+        if ![t, x, y, z].iter().all(|v| v.is_finite()) || t < 0.0 {
+            return Err(err(
+                p.span(),
+                "tip_mm",
+                format!("waypoint [{t}, {x}, {y}, {z}]: time must be ≥ 0 and all finite"),
+            ));
+        }
+        if let Some(prev) = out.last()
+            && t <= prev.t_s
+        {
+            return Err(err(
+                p.span(),
+                "tip_mm",
+                format!("waypoint times must increase: {t} s comes after {} s", prev.t_s),
+            ));
+        }
+        out.push(TipWaypoint {
+            t_s: t,
+            position_m: [x * 1e-3, y * 1e-3, z * 1e-3],
+            at: at(&p.span()),
+        });
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -697,7 +868,61 @@ pub fn from_csv_str(text: &str, source_name: &str, arm: usize) -> Result<Protoco
         waypoints,
         segments: Vec::new(),
         duration_s: last_t,
+        tip_waypoints: Vec::new(),
     })
+}
+
+#[cfg(test)]
+mod tip_tests {
+    use super::*;
+
+    #[test]
+    fn tip_waypoints_become_joints_whose_fk_is_the_tip() {
+        let robot = Robot::three_arm_tool();
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../fixtures/protocols/tip-square.toml"
+        ))
+        .unwrap();
+        let mut p = from_toml_str(&text, "tip-square.toml").unwrap();
+        assert_eq!(p.tip_waypoints.len(), 9);
+        assert_eq!(p.duration_s, 90.0);
+        p.resolve_tips(&robot).unwrap();
+        p.check(&robot).unwrap();
+        let arm = robot.arm(1).unwrap();
+        for w in &p.tip_waypoints {
+            let q: Vec<f64> = arm.joints.iter().map(|j| p.value(&j.name, w.t_s)).collect();
+            let tip = arm.kinematics().tip_pose(&q).translation.vector;
+            let miss = (tip - nalgebra::Vector3::from(w.position_m)).norm();
+            // Home is typed to 3 decimals (0.14 µm off): kept as home.
+            assert!(miss <= TIP_SAME_M, "at {} s the tip is {miss} m off", w.t_s);
+            if w.t_s > 10.0 && w.t_s < 80.0 {
+                assert!(miss < 1e-9, "at {} s the tip is {miss} m off", w.t_s);
+            }
+        }
+        // At rest at home at both ends: every joint at zero.
+        for t in [0.0, 10.0, 80.0, 90.0] {
+            assert!(arm.joints.iter().all(|j| p.value(&j.name, t) == 0.0), "at {t} s");
+        }
+    }
+
+    #[test]
+    fn a_tip_waypoint_out_of_reach_is_refused_with_its_time_and_line() {
+        let robot = Robot::three_arm_tool();
+        let text = "tip_mm = [\n  [0, 1.15, 1.992, 353.8],\n  [5, 1.15, 1.992, 500],\n]\n";
+        let mut p = from_toml_str(text, "far.toml").unwrap();
+        let e = p.resolve_tips(&robot).unwrap_err().to_string();
+        assert!(e.starts_with("far.toml:3:3: tip_mm: the waypoint at 5 s"), "{e}");
+        assert!(e.contains("out of reach of arm 1") && e.contains("mm away"), "{e}");
+        let bad = |t: &str| from_toml_str(t, "bad.toml").unwrap_err().to_string();
+        assert!(bad("tip_mm = [[0, 1, 2]]\n").contains("[t_s, x, y, z]"));
+        assert!(bad("tip_mm = [[1, 1, 2, 3], [1, 1, 2, 3]]\n").contains("must increase"));
+        assert!(
+            bad("tip_mm = [[0, 1, 2, 3], [1, 1, 2, 3]]\n[joints]\ndistal_deg = [[0, 0], [1, 1]]\n")
+                .contains("not both")
+        );
+        assert!(bad("name = \"x\"\n").contains("give [joints] or tip_mm"));
+    }
 }
 
 #[cfg(test)]

@@ -190,6 +190,7 @@ fn record_with(
             let commands = match commands {
                 CommandSource::Protocol(mut p) => {
                     p.arm = arm;
+                    p.resolve_tips(&robot)?;
                     CommandSource::Protocol(p)
                 }
                 c => c,

@@ -294,6 +294,53 @@ fn commands_outside_the_limits_are_refused_and_logged() {
 }
 
 #[test]
+fn udp_tip_commands_go_through_ik_and_out_of_reach_is_refused() {
+    let dir = tempdir();
+    let log = dir.path().join("tip.mcap");
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = free_port();
+    let rec = Command::new(bin())
+        .args([
+            "record",
+            "--commands",
+            &format!("udp:127.0.0.1:{port}"),
+            "--duration",
+            "3",
+            "--out",
+        ])
+        .arg(&log)
+        .current_dir(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    let to = format!("127.0.0.1:{port}");
+    // Arm 1's home tip raised 4 mm: 4 mm of insertion, nothing else.
+    sock.send_to(br#"{"tip_mm": [1.15, 1.991858428704209, 357.8]}"#, &to)
+        .unwrap();
+    sock.send_to(br#"{"tip_mm": [0, 0, 900]}"#, &to).unwrap();
+    let o = rec.wait_with_output().unwrap();
+    assert_code(&o, 3);
+    let err = stderr(&o);
+    assert!(
+        err.contains("1 commands refused") || err.contains("1 command refused"),
+        "{err}"
+    );
+    let o = cannula(dir.path(), &["info", log.to_str().unwrap()]);
+    assert!(stdout(&o).contains("refused    1 commands"), "{}", stdout(&o));
+    let py = crate::util::run_py(
+        "read_topic_max.py",
+        &[log.to_str().unwrap(), "/cannula/joints/commanded", "arm1/insertion"],
+    );
+    let max: f64 = py.trim().parse().unwrap();
+    assert!(
+        (max - 0.004).abs() < 1e-9,
+        "commanded insertion {max} m, the IK of 4 mm up"
+    );
+}
+
+#[test]
 fn csv_commands_drive_the_twin() {
     let dir = tempdir();
     let csv = dir.path().join("cmds.csv");

@@ -221,3 +221,64 @@ fn ik_refuses_bad_inputs_and_says_how_far_out_of_reach() {
     );
     assert!(!stderr(&o).contains("panicked"));
 }
+
+#[test]
+fn a_tip_space_protocol_records_joints_that_put_the_tip_on_its_waypoints() {
+    let d = tempdir();
+    let protocol = repo().join("fixtures/protocols/tip-square.toml");
+    let log = d.path().join("tip.mcap");
+    let o = cannula(
+        d.path(),
+        &[
+            "record",
+            "--protocol",
+            protocol.to_str().unwrap(),
+            "--start-time",
+            "1767225600",
+            "--out",
+            log.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    // The commanded joints, read with mcap-ros2-support, through the arc model.
+    let v: Vec<serde_json::Value> = serde_json::from_str(&run_py(
+        "tip_protocol_check.py",
+        &[protocol.to_str().unwrap(), log.to_str().unwrap()],
+    ))
+    .unwrap();
+    assert_eq!(v.len(), 9);
+    for w in &v {
+        let t = w["t_s"].as_f64().unwrap();
+        assert_eq!(w["at_ns"].as_i64().unwrap(), (t * 1e9) as i64, "{w}");
+        let miss = w["distance_mm"].as_f64().unwrap();
+        // Home, typed to 3 decimals, is kept as home (0.14 µm off); the
+        // corners are solved to the solver's tolerance.
+        let allowed = if t > 10.0 && t < 80.0 { 1e-6 } else { 1e-3 };
+        assert!(miss <= allowed, "waypoint at {t} s: the tip is {miss} mm off");
+    }
+    // A waypoint out of reach is refused with its time and line; nothing is written.
+    let far = d.path().join("far.toml");
+    std::fs::write(
+        &far,
+        "tip_mm = [\n  [0, 1.15, 1.992, 353.8],\n  [5, 1.15, 1.992, 500],\n]\n",
+    )
+    .unwrap();
+    let out = d.path().join("far.mcap");
+    let o = cannula(
+        d.path(),
+        &[
+            "record",
+            "--protocol",
+            far.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 1);
+    let e = stderr(&o);
+    assert!(
+        e.contains("far.toml:3:3: tip_mm: the waypoint at 5 s") && e.contains("out of reach"),
+        "{e}"
+    );
+    assert!(!out.exists());
+}

@@ -39,7 +39,7 @@ mod recording;
 pub mod sources;
 
 pub use devices::{CONNECT_TIMEOUT, WAIT_REPORT_EVERY};
-pub use sources::{parse_encoder_url, parse_tracker_url, parse_udp_command};
+pub use sources::{UdpCommand, parse_encoder_url, parse_tracker_url, parse_udp_command};
 
 /// Where tracker frames come from.
 #[derive(Debug, Clone)]
@@ -119,7 +119,7 @@ impl BenchSummary {
         }
         if self.refused_commands > 0 {
             parts.push(format!(
-                "{} commands refused (outside the joint limits or unknown joints; see /cannula/events)",
+                "{} commands refused (outside the joint limits, unknown joints, malformed, or tips out of reach; see /cannula/events)",
                 self.refused_commands
             ));
         }
@@ -152,7 +152,13 @@ pub fn record_bench(
         source,
     })?;
     let udp = match &options.commands {
-        CommandSource::Udp(addr) => Some(sources::spawn_udp(addr, options.arm).map_err(RecordError::Device)?),
+        CommandSource::Udp(addr) => {
+            let arm = robot.arm(options.arm).map_err(|source| crate::ProtocolError::Limits {
+                protocol: "bench".into(),
+                source,
+            })?;
+            Some(sources::spawn_udp(addr, arm).map_err(RecordError::Device)?)
+        }
         CommandSource::Protocol(_) => None,
     };
     let mut writer = LogWriter::create(&options.out, options.overwrite)?;

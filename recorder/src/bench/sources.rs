@@ -15,16 +15,35 @@ use super::{EncoderSource, TrackerSource};
 /// Each UDP datagram line: joint commands, or why it was refused.
 pub(super) type UdpCommands = mpsc::Receiver<Result<Vec<(String, f64)>, String>>;
 
+/// One UDP command: joint values, or a tip position to reach by IK.
+#[derive(Debug, Clone, PartialEq)]
+pub enum UdpCommand {
+    /// Joint name (`arm{j}/{joint}`) → value, SI.
+    Joints(Vec<(String, f64)>),
+    /// `{"tip_mm": [x, y, z]}`: the recorded arm's tip, base frame, mm.
+    TipMm([f64; 3]),
+}
+
 /// Parses one UDP JSON command: an object of joint name → value (SI), or
-/// `{"joints": {...}}`. Names are `arm{j}/{joint}`, or a bare joint name of the
-/// recorded arm.
-pub fn parse_udp_command(text: &str, arm: usize) -> Result<Vec<(String, f64)>, String> {
+/// `{"joints": {...}}`, or `{"tip_mm": [x, y, z]}`. Names are `arm{j}/{joint}`,
+/// or a bare joint name of the recorded arm.
+pub fn parse_udp_command(text: &str, arm: usize) -> Result<UdpCommand, String> {
     let v: serde_json::Value = serde_json::from_str(text).map_err(|e| format!("not JSON: {e}"))?;
+    if let Some(tip) = v.get("tip_mm") {
+        let p: Vec<f64> = tip
+            .as_array()
+            .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
+            .unwrap_or_default();
+        return match p.as_slice() {
+            &[x, y, z] if p.iter().all(|v| v.is_finite()) => Ok(UdpCommand::TipMm([x, y, z])),
+            _ => Err(format!("tip_mm: expected [x, y, z] in mm, got {tip}")),
+        };
+    }
     let obj = v
         .get("joints")
         .unwrap_or(&v)
         .as_object()
-        .ok_or_else(|| "expected an object of joint name → value".to_owned())?;
+        .ok_or_else(|| "expected an object of joint name → value, or {\"tip_mm\": [x, y, z]}".to_owned())?;
     let mut out = Vec::new();
     for (k, val) in obj {
         if k == "t" || k == "stamp" {
@@ -34,25 +53,83 @@ pub fn parse_udp_command(text: &str, arm: usize) -> Result<Vec<(String, f64)>, S
         let name = if k.contains('/') { k.clone() } else { joint_name(arm, k) };
         out.push((name, x));
     }
-    Ok(out)
+    Ok(UdpCommand::Joints(out))
+}
+
+/// Turns UDP commands into joint commands: a tip position through IK of
+/// `arm`, from the joints it last solved (home at first), so that the arm
+/// moves as little as it can. Out of reach, the command is refused with the
+/// nearest point.
+struct TipSolver<'a> {
+    arm: &'a cannula_model::Arm,
+    solver: Option<cannula_model::ik::IkSolver<'a>>,
+    from: Vec<f64>,
+}
+
+impl<'a> TipSolver<'a> {
+    fn new(arm: &'a cannula_model::Arm) -> TipSolver<'a> {
+        let solver = cannula_model::ik::IkSolver::new(arm, cannula_model::ik::IkOptions::default()).ok();
+        let from = solver.as_ref().map(|s| s.home()).unwrap_or_default();
+        TipSolver { arm, solver, from }
+    }
+
+    fn joints(&mut self, command: UdpCommand) -> Result<Vec<(String, f64)>, String> {
+        let p = match command {
+            UdpCommand::Joints(j) => return Ok(j),
+            UdpCommand::TipMm(p) => p,
+        };
+        let solver = self
+            .solver
+            .as_ref()
+            .ok_or_else(|| format!("tip_mm: arm {} has no joints to solve for", self.arm.index))?;
+        let target = nalgebra::Vector3::new(p[0], p[1], p[2]) * 1e-3;
+        let s = solver
+            .solve(target, Some(&self.from))
+            .map_err(|e| format!("tip_mm: {e}"))?;
+        if !s.reached {
+            let n = s.position_m * 1e3;
+            return Err(format!(
+                "tip_mm [{}, {}, {}]: out of reach of arm {}; the nearest point found, ({:.3}, {:.3}, {:.3}) mm, is {:.3} mm away",
+                p[0],
+                p[1],
+                p[2],
+                self.arm.index,
+                n.x,
+                n.y,
+                n.z,
+                s.residual_m * 1e3
+            ));
+        }
+        self.from = s.q.clone();
+        Ok(self
+            .arm
+            .joints
+            .iter()
+            .zip(s.q)
+            .map(|(j, v)| (joint_name(self.arm.index, &j.name), v))
+            .collect())
+    }
 }
 
 /// Listens for JSON command lines on `addr`; every 200 ms without one, an
 /// empty command checks that the recorder is still listening.
-pub(super) fn spawn_udp(addr: &str, arm: usize) -> Result<UdpCommands, String> {
+pub(super) fn spawn_udp(addr: &str, arm: &cannula_model::Arm) -> Result<UdpCommands, String> {
+    let arm = arm.clone();
     let socket = UdpSocket::bind(addr).map_err(|e| format!("udp:{addr}: cannot listen: {e}"))?;
     socket
         .set_read_timeout(Some(Duration::from_millis(200)))
         .map_err(|e| e.to_string())?;
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
+        let mut tips = TipSolver::new(&arm);
         let mut buf = vec![0u8; 65_536];
         loop {
             match socket.recv(&mut buf) {
                 Ok(n) => {
                     let text = String::from_utf8_lossy(&buf[..n]);
                     for line in text.lines().filter(|l| !l.trim().is_empty()) {
-                        if tx.send(parse_udp_command(line, arm)).is_err() {
+                        let command = parse_udp_command(line, arm.index).and_then(|c| tips.joints(c));
+                        if tx.send(command).is_err() {
                             return;
                         }
                     }
@@ -210,10 +287,44 @@ mod tests {
     #[test]
     fn udp_commands_parse() {
         let c = parse_udp_command(r#"{"distal": 0.5, "arm2/rotation": 1}"#, 1).unwrap();
-        assert_eq!(c, vec![("arm2/rotation".into(), 1.0), ("arm1/distal".into(), 0.5)]);
+        assert_eq!(
+            c,
+            UdpCommand::Joints(vec![("arm2/rotation".into(), 1.0), ("arm1/distal".into(), 0.5)])
+        );
         let c = parse_udp_command(r#"{"t": 3, "joints": {"insertion": 0.01}}"#, 3).unwrap();
-        assert_eq!(c, vec![("arm3/insertion".into(), 0.01)]);
+        assert_eq!(c, UdpCommand::Joints(vec![("arm3/insertion".into(), 0.01)]));
         assert!(parse_udp_command("[1,2]", 1).is_err());
         assert!(parse_udp_command(r#"{"distal": "x"}"#, 1).is_err());
+        assert_eq!(
+            parse_udp_command(r#"{"tip_mm": [1, 2, 360.5]}"#, 1).unwrap(),
+            UdpCommand::TipMm([1.0, 2.0, 360.5])
+        );
+        for bad in [
+            r#"{"tip_mm": [1, 2]}"#,
+            r#"{"tip_mm": "x"}"#,
+            r#"{"tip_mm": [1, 2, null]}"#,
+        ] {
+            assert!(parse_udp_command(bad, 1).unwrap_err().contains("tip_mm"), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_tip_command_becomes_joints_whose_fk_is_the_tip() {
+        let robot = cannula_model::Robot::three_arm_tool();
+        let arm = &robot.arms[1];
+        let mut tips = TipSolver::new(arm);
+        let q = [0.012, 0.7, 0.2, -0.4];
+        let p = arm.kinematics().tip_pose(&q).translation.vector * 1e3;
+        let joints = tips.joints(UdpCommand::TipMm([p.x, p.y, p.z])).unwrap();
+        let names: Vec<&str> = joints.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            names,
+            ["arm2/insertion", "arm2/rotation", "arm2/proximal", "arm2/distal"]
+        );
+        let solved: Vec<f64> = joints.iter().map(|(_, v)| *v).collect();
+        let reached = arm.kinematics().tip_pose(&solved).translation.vector * 1e3;
+        assert!((reached - p).norm() < 1e-6, "{reached} vs {p}");
+        let far = tips.joints(UdpCommand::TipMm([0.0, 0.0, 900.0])).unwrap_err();
+        assert!(far.contains("out of reach") && far.contains("mm away"), "{far}");
     }
 }
