@@ -22,6 +22,9 @@ pub enum JointSource {
     Commanded,
     /// `/cannula/joints/measured` (encoders through the static models).
     Measured,
+    /// `/cannula/joints/desired`: what a compensated recording wanted
+    /// (`record --calibration`), its commands pre-compensated.
+    Desired,
 }
 
 impl JointSource {
@@ -30,6 +33,7 @@ impl JointSource {
         match self {
             JointSource::Commanded => "commanded",
             JointSource::Measured => "measured",
+            JointSource::Desired => "desired",
         }
     }
 }
@@ -207,6 +211,7 @@ fn read_from(
         match options.joints {
             JointSource::Commanded => topics::JOINTS_COMMANDED,
             JointSource::Measured => topics::JOINTS_MEASURED,
+            JointSource::Desired => topics::JOINTS_DESIRED,
         }
         .to_owned()
     });

@@ -37,6 +37,7 @@ fn tiny_log() -> anyhow::Result<Vec<u8>> {
         tip_waypoints: Vec::new(),
     };
     let options = RecordOptions {
+        compensation: None,
         protocol,
         arm: None,
         seed: 1,

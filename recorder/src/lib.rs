@@ -67,6 +67,9 @@ pub struct RecordOptions {
     pub twin: TwinConfig,
     /// Samples for a live view.
     pub tap: Option<std::sync::mpsc::SyncSender<LiveSample>>,
+    /// Pre-compensate the commands for this calibrated model of the recorded
+    /// arm; the protocol's joints are then logged as the desired ones.
+    pub compensation: Option<cannula_model::calibration::CalibratedArm>,
 }
 
 /// What a recording wrote.
@@ -202,65 +205,77 @@ fn record_into(
     let wall_start = Instant::now();
     let mut last_progress = -1.0;
     let mut failure: Option<RecordError> = None;
-    let twin_result = twin::run(robot, protocol, &options.twin, options.seed, |event| {
-        if stop.load(Ordering::Relaxed) {
-            summary.interrupted = true;
-            return false;
-        }
-        let t_ns = match &event {
-            TwinEvent::Joints { t_ns, .. } | TwinEvent::Tracker { t_ns, .. } => *t_ns,
-        };
-        if options.realtime {
-            let due = Duration::from_nanos(t_ns.max(0) as u64);
-            if let Some(wait) = due.checked_sub(wall_start.elapsed()) {
-                std::thread::sleep(wait);
-            }
+    let twin_result = twin::run_compensated(
+        robot,
+        protocol,
+        &options.twin,
+        options.seed,
+        options.compensation.as_ref(),
+        |event| {
             if stop.load(Ordering::Relaxed) {
                 summary.interrupted = true;
                 return false;
             }
-        }
-        let t_s = t_ns as f64 * 1e-9;
-        if t_s - last_progress >= 0.1 {
-            progress(t_s, protocol.duration_s);
-            last_progress = t_s;
-        }
-        summary.recorded_s = t_s;
-        let stamp = start + t_ns;
-        let outcome = match event {
-            TwinEvent::Joints {
-                commanded,
-                measured,
-                counts,
-                ..
-            } => out
-                .commanded(stamp, &names, &commanded)
-                .and_then(|()| out.measured(stamp, stamp, &names, counts, measured)),
-            TwinEvent::Tracker {
-                latency_ns,
-                frame_number,
-                reference,
-                tip,
-                ..
-            } => out.tracker_frame(
-                stamp + latency_ns,
-                stamp,
-                frame_number,
-                [
-                    output::from_twin("reference", 0x0A, &reference),
-                    output::from_twin("tip", 0x0B, &tip),
-                ],
-                twin::reference_from_tip(&reference, &tip),
-            ),
-        };
-        match outcome {
-            Ok(()) => true,
-            Err(e) => {
-                failure = Some(e);
-                false
+            let t_ns = match &event {
+                TwinEvent::Joints { t_ns, .. } | TwinEvent::Tracker { t_ns, .. } => *t_ns,
+            };
+            if options.realtime {
+                let due = Duration::from_nanos(t_ns.max(0) as u64);
+                if let Some(wait) = due.checked_sub(wall_start.elapsed()) {
+                    std::thread::sleep(wait);
+                }
+                if stop.load(Ordering::Relaxed) {
+                    summary.interrupted = true;
+                    return false;
+                }
             }
-        }
-    });
+            let t_s = t_ns as f64 * 1e-9;
+            if t_s - last_progress >= 0.1 {
+                progress(t_s, protocol.duration_s);
+                last_progress = t_s;
+            }
+            summary.recorded_s = t_s;
+            let stamp = start + t_ns;
+            let outcome = match event {
+                TwinEvent::Joints {
+                    commanded,
+                    desired,
+                    measured,
+                    counts,
+                    ..
+                } => out
+                    .commanded(stamp, &names, &commanded)
+                    .and_then(|()| match &desired {
+                        Some(d) => out.desired(stamp, &names, d),
+                        None => Ok(()),
+                    })
+                    .and_then(|()| out.measured(stamp, stamp, &names, counts, measured)),
+                TwinEvent::Tracker {
+                    latency_ns,
+                    frame_number,
+                    reference,
+                    tip,
+                    ..
+                } => out.tracker_frame(
+                    stamp + latency_ns,
+                    stamp,
+                    frame_number,
+                    [
+                        output::from_twin("reference", 0x0A, &reference),
+                        output::from_twin("tip", 0x0B, &tip),
+                    ],
+                    twin::reference_from_tip(&reference, &tip),
+                ),
+            };
+            match outcome {
+                Ok(()) => true,
+                Err(e) => {
+                    failure = Some(e);
+                    false
+                }
+            }
+        },
+    );
     summary.messages = std::mem::take(&mut out.tally.messages);
     summary.tracker_frames = out.tally.tracker_frames;
     summary.frames_without_tip = out.tally.frames_without_tip;

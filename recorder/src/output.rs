@@ -50,11 +50,12 @@ pub(crate) struct Out<'a> {
     /// Samples for a live view.
     pub tap: &'a Option<std::sync::mpsc::SyncSender<LiveSample>>,
     /// The joint-rate messages' names, encoded once per topic.
-    encoders: [RepeatedNamesEncoder; 3],
+    encoders: [RepeatedNamesEncoder; 4],
 }
 
 /// Which of [`Out`]'s encoders a joint-rate topic uses.
 const COMMANDED: usize = 0;
+const DESIRED: usize = 3;
 const MEASURED: usize = 1;
 const COUNTS: usize = 2;
 
@@ -123,6 +124,12 @@ impl<'a> Out<'a> {
     pub fn commanded(&mut self, stamp: i64, names: &[String], position: &[f64]) -> Result<(), RecordError> {
         let data = self.encoders[COMMANDED].joint_state(time(stamp), "", names, position, &[], &[]);
         self.write_encoded::<JointState>(topics::JOINTS_COMMANDED, stamp, stamp, data)
+    }
+
+    /// The desired joints at `stamp`, when the commands pre-compensate them.
+    pub fn desired(&mut self, stamp: i64, names: &[String], position: &[f64]) -> Result<(), RecordError> {
+        let data = self.encoders[DESIRED].joint_state(time(stamp), "", names, position, &[], &[]);
+        self.write_encoded::<JointState>(topics::JOINTS_DESIRED, stamp, stamp, data)
     }
 
     /// One encoder sample: the counts and the joints measured from them.

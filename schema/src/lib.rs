@@ -30,6 +30,9 @@ pub const ROBOT_ATTACHMENT: &str = "robot.toml";
 pub mod topics {
     /// `sensor_msgs/msg/JointState`, names `arm{j}/{joint}`: commanded joints.
     pub const JOINTS_COMMANDED: &str = "/cannula/joints/commanded";
+    /// `sensor_msgs/msg/JointState`: the joints wanted, when the commands sent
+    /// (`JOINTS_COMMANDED`) pre-compensate a calibrated model (`record --calibration`).
+    pub const JOINTS_DESIRED: &str = "/cannula/joints/desired";
     /// `sensor_msgs/msg/JointState`: joints from encoders through the static models.
     pub const JOINTS_MEASURED: &str = "/cannula/joints/measured";
     /// `cannula_msgs/msg/EncoderCounts`: raw counts per motor.

@@ -22,6 +22,8 @@ pub enum AlignArg {
 pub enum JointsArg {
     Commanded,
     Measured,
+    /// The desired joints of a compensated recording (`record --calibration`).
+    Desired,
 }
 
 #[derive(Debug, clap::Args)]
@@ -76,6 +78,7 @@ impl AnalysisArgs {
             joints: match self.joints {
                 JointsArg::Commanded => JointSource::Commanded,
                 JointsArg::Measured => JointSource::Measured,
+                JointsArg::Desired => JointSource::Desired,
             },
             joints_topic: self.joints_topic.clone(),
             tip_topic: self.tip_topic.clone(),

@@ -90,6 +90,7 @@ pub const PAPER_ROWS: [PaperRow; 11] = [
 fn record(robot: &Robot, name: &str, dir: &Path, seed: u64, twin: &TwinConfig) -> anyhow::Result<PathBuf> {
     let out = dir.join(format!("{name}.mcap"));
     let options = RecordOptions {
+        compensation: None,
         protocol: protocol::resolve(name)?,
         arm: None,
         seed,

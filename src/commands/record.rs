@@ -58,6 +58,12 @@ pub struct Args {
     /// Pace the virtual clock to the wall clock.
     #[arg(long)]
     realtime: bool,
+    /// A calibration file (`cannula calibrate --out`) of the recorded arm: the
+    /// protocol's joints become the desired ones (logged on
+    /// /cannula/joints/desired), and the commands sent pre-compensate the
+    /// fitted delay, static models, hysteresis and coupling. On the twin only.
+    #[arg(long, value_name = "CAL.toml")]
+    calibration: Option<PathBuf>,
     /// Overwrite the output if it exists.
     #[arg(long)]
     force: bool,
@@ -138,9 +144,22 @@ fn record_with(
     let on_device = !matches!(tracker, TrackerSource::Twin)
         || !matches!(encoders, EncoderSource::Twin)
         || matches!(commands, CommandSource::Udp(_));
+    if args.calibration.is_some() && on_device {
+        anyhow::bail!(
+            "--calibration pre-compensates the commands on the twin only; a bench recording sends the protocol's joints as they are"
+        );
+    }
     match commands {
         CommandSource::Protocol(protocol) if !on_device => {
+            let compensation = match super::calibrate::load(args.calibration.as_deref())? {
+                Some((cal, path)) => Some(
+                    cal.model_for(&robot, args.arm.unwrap_or(protocol.arm), &path.display().to_string())
+                        .with_context(|| format!("--calibration {}", path.display()))?,
+                ),
+                None => None,
+            };
             let mut options = RecordOptions {
+                compensation,
                 protocol,
                 arm: args.arm,
                 seed: args.seed,

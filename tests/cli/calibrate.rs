@@ -190,6 +190,57 @@ fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
     ] {
         assert!(entities.contains_key(name), "{name} missing from {:?}", entities.keys());
     }
+    // Compensated: the same held-out combined run (seed 2) recorded with the
+    // commands pre-compensated for this calibration is nearer the desired
+    // trajectory (nominal model of the desired joints) than the plain run is
+    // to its commands.
+    let compensated = d.path().join("compensated.mcap");
+    let o = cannula(
+        d.path(),
+        &[
+            "record",
+            "--protocol",
+            "combined",
+            "--seed",
+            "2",
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--out",
+            compensated.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let tip_norm = |log: &Path, joints: &str| -> f64 {
+        let o = cannula(
+            d.path(),
+            &[
+                "errors",
+                log.to_str().unwrap(),
+                "--joints",
+                joints,
+                "--format",
+                "json",
+                "--by",
+                "log",
+            ],
+        );
+        assert_code(&o, 0);
+        json(&o)
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["kind"] == "tip" && r["axis"] == "norm")
+            .unwrap()["rmse"]
+            .as_f64()
+            .unwrap()
+    };
+    let plain = tip_norm(held_out, "commanded");
+    let with = tip_norm(&compensated, "desired");
+    assert!(with < 0.8 * plain, "compensated {with} mm against plain {plain} mm");
+    // The plain run has no desired joints to give.
+    let o = cannula(d.path(), &["errors", held_out.to_str().unwrap(), "--joints", "desired"]);
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("/cannula/joints/desired"), "{}", stderr(&o));
 }
 
 #[test]

@@ -33,6 +33,7 @@ fn record_twin(
     let d = tempdir();
     let out = d.path().join("t.mcap");
     let options = RecordOptions {
+        compensation: None,
         protocol: protocol::resolve(protocol_name).unwrap(),
         arm: None,
         seed,

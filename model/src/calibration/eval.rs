@@ -43,6 +43,16 @@ impl CentredPlay {
     }
 }
 
+/// The memory of a calibrated model between samples: each joint's plays and
+/// the coupling's friction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EffectiveState {
+    plays: Vec<Vec<CentredPlay>>,
+    friction: Vec<Option<f64>>,
+    /// The last commands [`CalibratedArm::command_for`] gave.
+    last_command: Option<Vec<f64>>,
+}
+
 #[derive(Debug, Clone)]
 struct JointCorrection {
     gain: f64,
@@ -197,48 +207,125 @@ impl CalibratedArm {
     /// them): evaluate at `t − lag`.
     pub fn effective_joints(&self, q: &[Vec<f64>]) -> Vec<f64> {
         let n = self.joints.len();
-        let mut plays: Vec<Vec<CentredPlay>> = self
-            .joints
-            .iter()
-            .map(|c| c.plays.iter().map(|&(w, _)| CentredPlay::new(w)).collect())
-            .collect();
-        let mut friction: Vec<Option<f64>> = vec![None; self.from_beyond.len()];
+        let mut state = self.rest_state();
         let mut out = Vec::with_capacity(q.len() * n);
         let mut e = vec![0.0; n];
-        // Play: the play alone; PI: the input weighted by what the plays leave.
-        let input_weight: Vec<f64> = self
-            .joints
-            .iter()
-            .map(|c| match self.model {
-                HysteresisModel::Pi => 1.0 - c.plays.iter().map(|p| p.1).sum::<f64>(),
-                _ => 0.0,
-            })
-            .collect();
         for sample in q {
-            for (j, c) in self.joints.iter().enumerate() {
-                e[j] = c.gain * sample.get(j).copied().unwrap_or(0.0) + c.offset;
-            }
-            let total_bend: f64 = self.bends.iter().map(|&b| e[b].abs()).sum();
-            for (j, c) in self.joints.iter().enumerate() {
-                if c.plays.is_empty() {
-                    continue;
-                }
-                let x = e[j];
-                let mut y = x * input_weight[j];
-                let extra = if Some(j) == self.rotation {
-                    self.rotation_play_per_bend * total_bend
-                } else {
-                    0.0
-                };
-                for (play, &(w, weight)) in plays[j].iter_mut().zip(&c.plays) {
-                    y += weight * play.update_with_width(x, w + extra);
-                }
-                e[j] = y;
-            }
-            self.couple(&mut e, &mut friction);
+            self.step(&mut state, sample, &mut e);
             out.extend_from_slice(&e);
         }
         out
+    }
+
+    /// The state of the plays and the coupling's friction before the first sample.
+    pub fn rest_state(&self) -> EffectiveState {
+        EffectiveState {
+            plays: self
+                .joints
+                .iter()
+                .map(|c| c.plays.iter().map(|&(w, _)| CentredPlay::new(w)).collect())
+                .collect(),
+            friction: vec![None; self.from_beyond.len()],
+            last_command: None,
+        }
+    }
+
+    /// One sample of [`CalibratedArm::effective_joints`]: the effective joints
+    /// `e` of the joint sample `sample`, moving `state` on.
+    pub fn step(&self, state: &mut EffectiveState, sample: &[f64], e: &mut [f64]) {
+        for (j, c) in self.joints.iter().enumerate() {
+            e[j] = c.gain * sample.get(j).copied().unwrap_or(0.0) + c.offset;
+        }
+        let total_bend: f64 = self.bends.iter().map(|&b| e[b].abs()).sum();
+        for (j, c) in self.joints.iter().enumerate() {
+            if c.plays.is_empty() {
+                continue;
+            }
+            let x = e[j];
+            // Play: the play alone; PI: the input weighted by what the plays leave.
+            let mut y = match self.model {
+                HysteresisModel::Pi => x * (1.0 - c.plays.iter().map(|p| p.1).sum::<f64>()),
+                _ => 0.0,
+            };
+            let extra = self.play_extra(j, total_bend);
+            for (play, &(w, weight)) in state.plays[j].iter_mut().zip(&c.plays) {
+                y += weight * play.update_with_width(x, w + extra);
+            }
+            e[j] = y;
+        }
+        self.couple(e, &mut state.friction);
+    }
+
+    /// The widening of joint `j`'s play by the bends (the rotation's dead band).
+    fn play_extra(&self, j: usize, total_bend: f64) -> f64 {
+        if Some(j) == self.rotation {
+            self.rotation_play_per_bend * total_bend
+        } else {
+            0.0
+        }
+    }
+
+    /// The joint commands whose effective joints are `desired`, from `state`
+    /// (which they then move on): the static correction, the plays and the
+    /// coupling inverted. Each play is inverted exactly (pushed to the side
+    /// the output must move to, or held where it is); the coupling by a few
+    /// fixed-point steps. `lo`/`hi` bound the commands (the joint limits).
+    pub fn command_for(&self, state: &mut EffectiveState, desired: &[f64], lo: &[f64], hi: &[f64]) -> Vec<f64> {
+        let n = self.joints.len();
+        let mut aim = desired.to_vec();
+        let last = state.last_command.clone();
+        let mut u = last.clone().unwrap_or_else(|| desired.to_vec());
+        let mut e = vec![0.0; n];
+        for _ in 0..6 {
+            // The static-corrected value each play must see for output `aim`:
+            // the bends first, whose inputs widen the rotation's play.
+            let mut total_bend = 0.0;
+            let order = self
+                .bends
+                .iter()
+                .copied()
+                .chain((0..n).filter(|j| !self.bends.contains(j)));
+            for j in order {
+                let c = &self.joints[j];
+                let x = match (self.model, c.plays.as_slice(), state.plays[j].first()) {
+                    (HysteresisModel::Play, [(w, _)], Some(play)) => {
+                        let half = 0.5 * (w + self.play_extra(j, total_bend)).max(0.0);
+                        let still = |y: f64| (aim[j] - y).abs() <= 1e-12 * (1.0 + y.abs());
+                        match play.output {
+                            None => aim[j],
+                            // Held: any input within the band; the one nearest the last.
+                            Some(y) if still(y) => {
+                                let before = last.as_ref().map_or(y, |l| c.gain * l[j] + c.offset);
+                                before.clamp(y - half, y + half)
+                            }
+                            // Pushed to the side the output must move to.
+                            Some(y) if aim[j] > y => aim[j] + half,
+                            Some(_) => aim[j] - half,
+                        }
+                    }
+                    _ => aim[j],
+                };
+                let gain = if c.gain.abs() > 1e-9 { c.gain } else { 1.0 };
+                u[j] = ((x - c.offset) / gain).clamp(lo[j].min(hi[j]), hi[j].max(lo[j]));
+                if self.bends.contains(&j) {
+                    total_bend += (c.gain * u[j] + c.offset).abs();
+                }
+            }
+            let mut trial = state.clone();
+            self.step(&mut trial, &u, &mut e);
+            let mut worst = 0.0f64;
+            for j in 0..n {
+                let r = desired[j] - e[j];
+                worst = worst.max(r.abs());
+                aim[j] += r;
+            }
+            if worst < 1e-12 {
+                break;
+            }
+        }
+        self.step(state, &u, &mut e);
+        state.last_command = Some(u.clone());
+        u
     }
 
     /// Number of joints per sample of [`CalibratedArm::effective_joints`].
@@ -288,5 +375,70 @@ mod tests {
         assert_eq!(p.update(7.0), 6.0);
         assert_eq!(p.update(6.5), 6.0);
         assert_eq!(p.update(3.0), 4.0);
+    }
+
+    /// A calibrated arm with every joint-space effect switched on.
+    fn distorted(model: HysteresisModel) -> CalibratedArm {
+        let robot = Robot::three_arm_tool();
+        let arm = &robot.arms[0];
+        let specs = super::super::params::parameters(&robot, arm, model);
+        let values: Vec<f64> = specs
+            .iter()
+            .map(|s| match s.role {
+                Role::Gain(_) => 0.93,
+                Role::Offset(j) => 0.001 * (j as f64 + 1.0),
+                Role::PlayWidth(j) => [0.0004, 0.08, 0.04, 0.06][j.min(3)],
+                Role::PiWeight(_, _) => 0.2,
+                Role::RotationPlayPerBend => 0.1,
+                Role::BendFromBeyond(_) => 0.05,
+                Role::BendFromBeyondFriction(_) => 0.01,
+                Role::TwistPerLastBend => 0.03,
+                Role::TwistRoom => 0.02,
+                Role::PullbackPerBend => 0.0005,
+                _ => s.nominal,
+            })
+            .collect();
+        CalibratedArm::new(&robot, 1, model, &specs, &values)
+    }
+
+    #[test]
+    fn commands_for_a_trajectory_give_it_back_as_effective_joints() {
+        for model in [HysteresisModel::Play, HysteresisModel::None] {
+            let cal = distorted(model);
+            let (lo, hi) = (vec![-1.0, -10.0, -1.0, -2.0], vec![1.0, 10.0, 2.0, 2.0]);
+            // Up and down each joint, overlapping: the plays reverse, the coupling acts.
+            let desired: Vec<Vec<f64>> = (0..4000)
+                .map(|k| {
+                    let t = k as f64 * 0.01;
+                    vec![
+                        0.01 * (0.3 * t).sin().abs(),
+                        1.2 * (0.2 * t).sin(),
+                        0.25 * (0.5 * t).sin().abs(),
+                        0.6 * (0.35 * t).sin(),
+                    ]
+                })
+                .collect();
+            let mut state = cal.rest_state();
+            let sent: Vec<Vec<f64>> = desired
+                .iter()
+                .map(|d| cal.command_for(&mut state, d, &lo, &hi))
+                .collect();
+            // Replayed through the model from rest, independently of the inversion's state.
+            let effective = cal.effective_joints(&sent);
+            let worst = effective
+                .chunks_exact(4)
+                .zip(&desired)
+                .flat_map(|(e, d)| e.iter().zip(d).map(|(a, b)| (a - b).abs()))
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-9, "{model:?}: effective joints off the desired by {worst}");
+            // Without compensation the model is visibly off.
+            let plain = cal.effective_joints(&desired);
+            let off = plain
+                .chunks_exact(4)
+                .zip(&desired)
+                .flat_map(|(e, d)| e.iter().zip(d).map(|(a, b)| (a - b).abs()))
+                .fold(0.0, f64::max);
+            assert!(off > 1e-3, "{model:?}: {off}");
+        }
     }
 }

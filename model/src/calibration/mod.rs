@@ -13,7 +13,7 @@ mod params;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-pub use eval::{CalibratedArm, CentredPlay};
+pub use eval::{CalibratedArm, CentredPlay, EffectiveState};
 pub use params::{Group, HysteresisModel, ParamSpec, parameters};
 
 use crate::robot::Robot;
