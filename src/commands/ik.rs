@@ -30,6 +30,12 @@ pub struct Args {
     /// Robot description file (default: the built-in three-arm tool).
     #[arg(long)]
     robot: Option<PathBuf>,
+    /// A calibration file (`cannula calibrate --out`): solve on the calibrated
+    /// geometry, and give the joints to command, the static correction
+    /// inverted (from rest: the plays pass their input through), beside the
+    /// effective joints they become.
+    #[arg(long, value_name = "CAL.toml")]
+    calibration: Option<PathBuf>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -67,24 +73,52 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         }
     };
-    let solver = IkSolver::new(arm, IkOptions::default())?;
+    let calibrated = match super::calibrate::load(args.calibration.as_deref())? {
+        Some((cal, path)) => Some(
+            cal.model_for(&robot, arm.index, &path.display().to_string())
+                .with_context(|| format!("--calibration {}", path.display()))?,
+        ),
+        None => None,
+    };
+    // With a calibration: the calibrated geometry, within the effective
+    // joints' limits (the command limits through the static correction).
+    let effective_arm = calibrated.as_ref().map(|c| c.effective_arm());
+    let solved_arm = effective_arm.as_ref().unwrap_or(arm);
+    let solver = IkSolver::new(solved_arm, IkOptions::default())?;
     let target_m = Vector3::new(args.x_mm, args.y_mm, args.z_mm) * 1e-3;
-    let s = solver.solve(target_m, from.as_deref())?;
-    let p_mm = s.position_m * 1e3;
-    let residual_mm = s.residual_m * 1e3;
-    if args.json {
-        let joints: serde_json::Map<String, serde_json::Value> = arm
-            .joints
+    let mut s = solver.solve(target_m, from.as_deref())?;
+    // With a calibration, the solution is the effective joints; the commands
+    // are what the calibrated model turns into them.
+    let effective = calibrated.as_ref().map(|cal| {
+        let lo: Vec<f64> = arm.joints.iter().map(|j| j.min).collect();
+        let hi: Vec<f64> = arm.joints.iter().map(|j| j.max).collect();
+        let wanted = s.q.clone();
+        s.q = cal.command_for(&mut cal.rest_state(), &wanted, &lo, &hi);
+        // What the commands become, and where that puts the tip: the
+        // coupling may leave them a little off what was solved.
+        let effective = cal.effective_joints(std::slice::from_ref(&s.q));
+        s.position_m = cal.arm.kinematics().tip_pose(&effective).translation.vector;
+        s.residual_m = (s.position_m - target_m).norm();
+        s.reached = s.residual_m <= 1e-9;
+        effective
+    });
+    let shown = |q: &[f64]| -> serde_json::Map<String, serde_json::Value> {
+        arm.joints
             .iter()
-            .zip(&s.q)
+            .zip(q)
             .map(|(j, v)| {
                 (
                     format!("{}_{}", j.name, j.kind.display_unit()),
                     json!(j.kind.to_display(*v)),
                 )
             })
-            .collect();
-        let out = json!({
+            .collect()
+    };
+    let p_mm = s.position_m * 1e3;
+    let residual_mm = s.residual_m * 1e3;
+    if args.json {
+        let joints = shown(&s.q);
+        let mut out = json!({
             "arm": arm.index,
             "robot": robot.name,
             "joints": joints,
@@ -93,6 +127,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "iterations": s.iterations,
             "reached": s.reached,
         });
+        if let Some(e) = &effective {
+            out["effective_joints"] = json!(shown(e));
+            out["calibration"] = json!(args.calibration.as_ref().map(|p| p.display().to_string()));
+        }
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         println!(
@@ -111,6 +149,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 shown(j.min),
                 shown(j.max)
             );
+        }
+        if let Some(e) = &effective {
+            println!();
+            println!("  the calibrated model turns these commands into the effective joints");
+            for (j, v) in arm.joints.iter().zip(e) {
+                let unit = j.kind.display_unit();
+                println!(
+                    "  {:<12} {:>12}",
+                    j.name,
+                    format!("{} {unit}", fixed(j.kind.to_display(*v), 4))
+                );
+            }
         }
         println!();
         println!(

@@ -237,6 +237,48 @@ fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
     let plain = tip_norm(held_out, "commanded");
     let with = tip_norm(&compensated, "desired");
     assert!(with < 0.8 * plain, "compensated {with} mm against plain {plain} mm");
+    // `ik --calibration`: commands whose effective joints (through the
+    // calibrated model, from rest) put the calibrated tip on the target.
+    let o = cannula(
+        d.path(),
+        &[
+            "ik",
+            "--arm",
+            "1",
+            "--x-mm",
+            "3",
+            "--y-mm",
+            "1",
+            "--z-mm",
+            "360",
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    assert_code(&o, 0);
+    let v = json(&o);
+    let si = |m: &serde_json::Value| -> Vec<f64> {
+        ["insertion_mm", "rotation_deg", "proximal_deg", "distal_deg"]
+            .iter()
+            .map(|k| {
+                let x = m[*k].as_f64().unwrap();
+                if k.ends_with("_mm") { x * 1e-3 } else { x.to_radians() }
+            })
+            .collect()
+    };
+    let (commands, effective) = (si(&v["joints"]), si(&v["effective_joints"]));
+    let text = std::fs::read_to_string(&cal).unwrap();
+    let model = cannula_model::calibration::Calibration::from_toml_str(&text, "cal.toml")
+        .unwrap()
+        .model_for(&cannula_model::Robot::three_arm_tool(), 1, "cal.toml")
+        .unwrap();
+    let through = model.effective_joints(&[commands]);
+    for (a, b) in through.iter().zip(&effective) {
+        assert!((a - b).abs() < 1e-9, "{through:?} vs {effective:?}");
+    }
+    let tip = model.arm.kinematics().tip_pose(&effective).translation.vector * 1e3;
+    assert!((tip - nalgebra::Vector3::new(3.0, 1.0, 360.0)).norm() < 1e-6, "{tip}");
     // The plain run has no desired joints to give.
     let o = cannula(d.path(), &["errors", held_out.to_str().unwrap(), "--joints", "desired"]);
     assert_code(&o, 1);

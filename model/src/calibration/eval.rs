@@ -217,6 +217,18 @@ impl CalibratedArm {
         out
     }
 
+    /// The calibrated arm with each joint's limits moved through the static
+    /// correction (gain, offset): the effective joints that commands within
+    /// the limits reach at rest (before the plays and the coupling).
+    pub fn effective_arm(&self) -> Arm {
+        let mut arm = self.arm.clone();
+        for (j, c) in arm.joints.iter_mut().zip(&self.joints) {
+            let (a, b) = (c.gain * j.min + c.offset, c.gain * j.max + c.offset);
+            (j.min, j.max) = (a.min(b), a.max(b));
+        }
+        arm
+    }
+
     /// The state of the plays and the coupling's friction before the first sample.
     pub fn rest_state(&self) -> EffectiveState {
         EffectiveState {
