@@ -872,7 +872,7 @@ pub fn run(
 /// its home as the nominal model's tip of `desired` moves from its (nearest
 /// `desired`); `desired` itself when the geometry is the nominal one or the
 /// point is out of the calibrated reach.
-fn tip_effective(
+pub(crate) fn tip_effective(
     robot: &Robot,
     arm: usize,
     cal: &cannula_model::calibration::CalibratedArm,

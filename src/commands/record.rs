@@ -61,7 +61,7 @@ pub struct Args {
     /// A calibration file (`cannula calibrate --out`) of the recorded arm: the
     /// protocol's joints become the desired ones (logged on
     /// /cannula/joints/desired), and the commands sent pre-compensate the
-    /// fitted delay, static models, hysteresis and coupling. On the twin only.
+    /// fitted delay, geometry, static models, hysteresis and coupling.
     #[arg(long, value_name = "CAL.toml")]
     calibration: Option<PathBuf>,
     /// Overwrite the output if it exists.
@@ -144,20 +144,14 @@ fn record_with(
     let on_device = !matches!(tracker, TrackerSource::Twin)
         || !matches!(encoders, EncoderSource::Twin)
         || matches!(commands, CommandSource::Udp(_));
-    if args.calibration.is_some() && on_device {
+    if args.calibration.is_some() && matches!(commands, CommandSource::Udp(_)) {
         anyhow::bail!(
-            "--calibration pre-compensates the commands on the twin only; a bench recording sends the protocol's joints as they are"
+            "--calibration pre-compensates a protocol's or a CSV's desired joints; UDP commands are sent as they come"
         );
     }
     match commands {
         CommandSource::Protocol(protocol) if !on_device => {
-            let compensation = match super::calibrate::load(args.calibration.as_deref())? {
-                Some((cal, path)) => Some(
-                    cal.model_for(&robot, args.arm.unwrap_or(protocol.arm), &path.display().to_string())
-                        .with_context(|| format!("--calibration {}", path.display()))?,
-                ),
-                None => None,
-            };
+            let compensation = compensation_for(&args, &robot, args.arm.unwrap_or(protocol.arm))?;
             let mut options = RecordOptions {
                 compensation,
                 protocol,
@@ -236,6 +230,7 @@ fn record_with(
                 twin: (*args.twin).clone(),
                 source_text,
                 tap,
+                compensation: compensation_for(&args, &robot, arm)?,
             };
             let summary = bench::record_bench(&robot, &options, &STOP, |t, total| {
                 if let Some(bar) = &bar {
@@ -312,6 +307,21 @@ fn parse_start_time(s: &str) -> anyhow::Result<i64> {
     let days = era * 146_097 + doe - 719_468;
     anyhow::ensure!(days >= 0, "must be after 1970");
     Ok(((days * 86_400 + hh * 3600 + mm * 60) as f64 * 1e9 + ss * 1e9).round() as i64)
+}
+
+/// The calibrated model of `arm` that `--calibration` names, if it does.
+fn compensation_for(
+    args: &Args,
+    robot: &cannula_model::Robot,
+    arm: usize,
+) -> anyhow::Result<Option<cannula_model::calibration::CalibratedArm>> {
+    Ok(match super::calibrate::load(args.calibration.as_deref())? {
+        Some((cal, path)) => Some(
+            cal.model_for(robot, arm, &path.display().to_string())
+                .with_context(|| format!("--calibration {}", path.display()))?,
+        ),
+        None => None,
+    })
 }
 
 #[cfg(test)]

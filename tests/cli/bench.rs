@@ -341,6 +341,79 @@ fn udp_tip_commands_go_through_ik_and_out_of_reach_is_refused() {
 }
 
 #[test]
+fn a_bench_recording_pre_compensates_a_protocol_for_a_calibration() {
+    let dir = tempdir();
+    let protocol = short_protocol(dir.path());
+    // A calibration of the distal joint's static model and play, from a sweep.
+    let cal = dir.path().join("cal.toml");
+    let sweep = crate::util::shared_log("distal-sweep");
+    let o = cannula(
+        dir.path(),
+        &[
+            "calibrate",
+            sweep.to_str().unwrap(),
+            "--fit",
+            "lag,static,hysteresis",
+            "--hysteresis",
+            "play",
+            "--out",
+            cal.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let emu = emulate(dir.path(), "encoder-board", &[]);
+    let log = dir.path().join("comp.mcap");
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--protocol",
+            protocol.to_str().unwrap(),
+            "--encoders",
+            emu.board.as_deref().unwrap(),
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--out",
+            log.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let c = counts(dir.path(), &log);
+    assert_eq!(c["/cannula/joints/desired"], c["/cannula/joints/commanded"], "{c:?}");
+    // Read with mcap-ros2-support: the desired distal is the protocol's 30°;
+    // the commands sent are not (the fitted gain and play are inverted).
+    let max = |topic: &str| -> f64 {
+        crate::util::run_py("read_topic_max.py", &[log.to_str().unwrap(), topic, "arm1/distal"])
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    let (desired, sent) = (max("/cannula/joints/desired"), max("/cannula/joints/commanded"));
+    // (On the wall clock, the tick nearest the 3 s peak is within a few ms of it.)
+    assert!((desired - 30f64.to_radians()).abs() < 2e-3, "desired {desired}");
+    assert!((sent - desired).abs() > 0.01, "sent {sent} rad, desired {desired} rad");
+    // UDP commands are not a trajectory to compensate: refused, clearly.
+    let o = cannula(
+        dir.path(),
+        &[
+            "record",
+            "--commands",
+            "udp:127.0.0.1:9",
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--out",
+            "u.mcap",
+        ],
+    );
+    assert_code(&o, 1);
+    assert!(
+        stderr(&o).contains("UDP commands are sent as they come"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
 fn csv_commands_drive_the_twin() {
     let dir = tempdir();
     let csv = dir.path().join("cmds.csv");

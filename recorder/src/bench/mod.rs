@@ -83,6 +83,10 @@ pub struct BenchOptions {
     pub source_text: String,
     /// Samples for a live view.
     pub tap: Option<std::sync::mpsc::SyncSender<crate::LiveSample>>,
+    /// Pre-compensate a protocol's commands for this calibrated model of the
+    /// arm (as the twin recording does); the protocol's joints are then
+    /// logged as the desired ones.
+    pub compensation: Option<cannula_model::calibration::CalibratedArm>,
 }
 
 /// What a bench recording wrote, and what it lost.

@@ -36,6 +36,7 @@ type Sample = (i64, i64, Vec<i64>);
 /// Everything the loop carries from tick to tick.
 struct Bench<'o> {
     options: &'o BenchOptions,
+    robot: &'o Robot,
     codec: JointCodec,
     gate: Gate,
     plant: Plant,
@@ -51,14 +52,28 @@ struct Bench<'o> {
     sim_steps: u64,
     ticks: u64,
     tracker_every: u64,
+    compensator: Option<Compensator<'o>>,
+}
+
+/// A protocol's desired joints turned into pre-compensated commands.
+struct Compensator<'o> {
+    cal: &'o cannula_model::calibration::CalibratedArm,
+    state: cannula_model::calibration::EffectiveState,
+    solver: Option<cannula_model::ik::IkSolver<'o>>,
+    /// The calibrated arm's joint names, and their limits.
+    names: Vec<String>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// Every joint's desired value this tick, in the gate's order.
+    desired: Vec<f64>,
 }
 
 /// Records the bench into `out` until the protocol's end, the duration, or a
 /// stop. The device threads end when this returns.
-pub(super) fn bench_into(
+pub(super) fn bench_into<'o>(
     out: &mut Out<'_>,
-    robot: &Robot,
-    options: &BenchOptions,
+    robot: &'o Robot,
+    options: &'o BenchOptions,
     udp: Option<UdpCommands>,
     stop: &'static AtomicBool,
     progress: &mut impl FnMut(f64, Option<f64>),
@@ -92,6 +107,7 @@ pub(super) fn bench_into(
         devices::wait_for_devices(tracker.as_ref(), board.as_ref(), options, stop)?;
         let mut bench = Bench {
             options,
+            robot,
             gate: Gate::new(names, limits),
             plant: Plant::new(robot, &options.twin, options.seed, options.arm),
             codec,
@@ -106,6 +122,15 @@ pub(super) fn bench_into(
             sim_steps: 0,
             ticks: 0,
             tracker_every: (joint_rate / options.twin.tracker_rate_hz.max(1)).max(1) as u64,
+            compensator: options.compensation.as_ref().map(|cal| Compensator {
+                cal,
+                state: cal.rest_state(),
+                solver: cannula_model::ik::IkSolver::new(&cal.arm, cannula_model::ik::IkOptions::default()).ok(),
+                names: cal.arm.joints.iter().map(|j| j.name.clone()).collect(),
+                lo: cal.arm.joints.iter().map(|j| j.min).collect(),
+                hi: cal.arm.joints.iter().map(|j| j.max).collect(),
+                desired: Vec::new(),
+            }),
         };
         bench.run(out, stop, progress, Duration::from_secs_f64(1.0 / joint_rate as f64))
     })();
@@ -158,6 +183,9 @@ impl Bench<'_> {
             self.ticks += 1;
             self.commands(out, now_ns, t_s)?;
             out.commanded(now_ns, &self.gate.names, &self.gate.commanded)?;
+            if let Some(c) = &self.compensator {
+                out.desired(now_ns, &self.gate.names, &c.desired)?;
+            }
             let samples = self.encoder_samples(out, now_ns, &mut end)?;
             self.write_samples(out, samples)?;
             for (log_ns, stamp, frame_number, sensors, rel) in self.frames(out, now_ns, &mut end)? {
@@ -173,9 +201,26 @@ impl Bench<'_> {
         let mut wishes: Vec<(String, f64)> = Vec::new();
         match (&self.options.commands, &self.udp) {
             (CommandSource::Protocol(p), _) => {
+                // Pre-compensated: the commands whose effective joints are the
+                // desired ones a lag later (see twin::run_compensated).
+                let sent = self.compensator.as_mut().map(|c| {
+                    let ahead: Vec<f64> = c.names.iter().map(|n| p.value(n, t_s + c.cal.lag_s)).collect();
+                    let effective = crate::twin::tip_effective(self.robot, p.arm, c.cal, c.solver.as_ref(), &ahead);
+                    let sent = c.cal.command_for(&mut c.state, &effective, &c.lo, &c.hi);
+                    c.desired = self.gate.commanded.clone();
+                    (c.names.clone(), sent)
+                });
                 for (i, (arm, name)) in self.codec.joints.iter().enumerate() {
                     if *arm == p.arm && p.waypoints.contains_key(name) {
-                        wishes.push((self.gate.names[i].clone(), p.value(name, t_s)));
+                        let wanted = p.value(name, t_s);
+                        let q = match &sent {
+                            Some((names, sent)) => names.iter().position(|n| n == name).map_or(wanted, |k| sent[k]),
+                            None => wanted,
+                        };
+                        if let Some(c) = self.compensator.as_mut() {
+                            c.desired[i] = wanted;
+                        }
+                        wishes.push((self.gate.names[i].clone(), q));
                     }
                 }
             }
