@@ -245,6 +245,29 @@ fn a_device_that_is_not_there_is_a_clear_error() {
     assert!(stderr(&o).contains("tcp:HOST:PORT"), "{}", stderr(&o));
 }
 
+/// A 3 s recording of UDP commands on `port` into `log`, started and given
+/// 0.7 s to listen.
+fn udp_recording(dir: &Path, port: u16, extra: &[&str], log: &Path) -> std::process::Child {
+    let rec = Command::new(bin())
+        .args([
+            "record",
+            "--commands",
+            &format!("udp:127.0.0.1:{port}"),
+            "--duration",
+            "3",
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(log)
+        .current_dir(dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    rec
+}
+
 #[test]
 fn commands_outside_the_limits_are_refused_and_logged() {
     let dir = tempdir();
@@ -253,24 +276,7 @@ fn commands_outside_the_limits_are_refused_and_logged() {
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     // A port for the recorder to listen on, given to no other test.
     let port = free_port();
-    let rec = Command::new(bin())
-        .args([
-            "record",
-            "--commands",
-            &format!("udp:127.0.0.1:{port}"),
-            "--encoders",
-            emu.board.as_deref().unwrap(),
-            "--duration",
-            "3",
-            "--out",
-        ])
-        .arg(&log)
-        .current_dir(dir.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(700));
+    let rec = udp_recording(dir.path(), port, &["--encoders", emu.board.as_deref().unwrap()], &log);
     let to = format!("127.0.0.1:{port}");
     sock.send_to(br#"{"arm1/distal": 0.4}"#, &to).unwrap();
     sock.send_to(br#"{"distal": 9.0}"#, &to).unwrap();
@@ -299,22 +305,7 @@ fn udp_tip_commands_go_through_ik_and_out_of_reach_is_refused() {
     let log = dir.path().join("tip.mcap");
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = free_port();
-    let rec = Command::new(bin())
-        .args([
-            "record",
-            "--commands",
-            &format!("udp:127.0.0.1:{port}"),
-            "--duration",
-            "3",
-            "--out",
-        ])
-        .arg(&log)
-        .current_dir(dir.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(700));
+    let rec = udp_recording(dir.path(), port, &[], &log);
     let to = format!("127.0.0.1:{port}");
     // Arm 1's home tip raised 4 mm: 4 mm of insertion, nothing else.
     sock.send_to(br#"{"tip_mm": [1.15, 1.991858428704209, 357.8]}"#, &to)
