@@ -9,6 +9,10 @@ fn main() {
         && std::env::var("CARGO_CFG_TARGET_ENV").as_deref() == Ok("gnu");
     if linux_gnu {
         println!("cargo:rustc-link-arg-bins=-Wl,-z,pack-relative-relocs");
+        // Our crates' line tables (and std's), zlib-compressed in the file:
+        // std's backtrace reads compressed sections, so a panic still names
+        // file and line (checked by hand: `at ./file.rs:LINE:COL`).
+        println!("cargo:rustc-link-arg-bins=-Wl,--compress-debug-sections=zlib");
     }
     println!("cargo:rerun-if-changed=build.rs");
 }
