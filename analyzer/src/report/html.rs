@@ -218,6 +218,11 @@ fn log_section(h: &mut String, s: &LogReport, anchor: &str) -> Result<(), String
     }
     let whole: Vec<&ErrorRow> = s.rows.iter().filter(|r| r.segment == "all").collect();
     let segments: Vec<&ErrorRow> = s.rows.iter().filter(|r| r.segment != "all").collect();
+    let _ = writeln!(
+        h,
+        "<p class=\"rows-model\">Errors of the {} model, tracked − model:</p>",
+        s.rows_model
+    );
     rows_table(h, &whole);
     if !segments.is_empty() {
         h.push_str("<details><summary>per segment</summary>");

@@ -94,6 +94,8 @@ pub struct LogReport {
     pub arm: usize,
     pub duration_s: f64,
     pub rows: Vec<ErrorRow>,
+    /// Which model the rows are of: `nominal` or `calibrated`.
+    pub rows_model: &'static str,
     pub figures: Vec<Figure>,
     /// Things a reader should know (decimation, missing figures).
     pub notes: Vec<String>,
@@ -274,6 +276,7 @@ pub fn log_report(
         arm: data.arm,
         duration_s: t.last().copied().unwrap_or(0.0),
         rows,
+        rows_model: if calibrated.is_some() { "calibrated" } else { "nominal" },
         figures,
         notes,
     }
