@@ -88,9 +88,20 @@ pub const PAPER_ROWS: [PaperRow; 11] = [
 ];
 
 fn record(robot: &Robot, name: &str, dir: &Path, seed: u64, twin: &TwinConfig) -> anyhow::Result<PathBuf> {
-    let out = dir.join(format!("{name}.mcap"));
+    record_as(robot, name, &dir.join(format!("{name}.mcap")), seed, twin, None)
+}
+
+fn record_as(
+    robot: &Robot,
+    name: &str,
+    out: &Path,
+    seed: u64,
+    twin: &TwinConfig,
+    compensation: Option<cannula_model::calibration::CalibratedArm>,
+) -> anyhow::Result<PathBuf> {
+    let out = out.to_owned();
     let options = RecordOptions {
-        compensation: None,
+        compensation,
         protocol: protocol::resolve(name)?,
         arm: None,
         seed,
@@ -139,7 +150,15 @@ fn find<'a>(rows: &'a [ErrorRow], kind: &str, axis: &str) -> Option<&'a ErrorRow
 /// Calibrates on the eight single-joint runs of the demo's seed (commanded
 /// joints), records the tip rows' runs again with the next seed, and returns
 /// each tip row of the calibrated model on those held-out runs.
-fn calibrated_held_out(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Option<ErrorRow>>, PathBuf)> {
+/// The held-out combined run against the desired trajectory: each tip axis's
+/// row with plain commands and with commands pre-compensated for the
+/// calibration (`record --calibration`).
+type Compensation = Vec<(ErrorRow, ErrorRow)>;
+
+fn calibrated_held_out(
+    args: &Args,
+    twin: &TwinConfig,
+) -> anyhow::Result<(Vec<Option<ErrorRow>>, PathBuf, Compensation)> {
     let robot = Robot::three_arm_tool();
     let options = ReadOptions::default();
     let single: Vec<&str> = PAPER_ROWS
@@ -177,6 +196,33 @@ fn calibrated_held_out(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Op
     let cal_path = args.out.join("calibration.toml");
     std::fs::write(&cal_path, result.calibration.to_toml()?)
         .with_context(|| format!("writing {}", cal_path.display()))?;
+    // The held-out combined run again, its commands pre-compensated.
+    let compensated = record_as(
+        &robot,
+        "combined",
+        &held_dir.join("combined-compensated.mcap"),
+        args.seed + 1,
+        twin,
+        Some(result.model.clone()),
+    )?;
+    let tip_rows = |log: &Path, joints: JointSource| -> anyhow::Result<Vec<ErrorRow>> {
+        let data = cannula_analyzer::read_log(
+            log,
+            &ReadOptions {
+                joints,
+                ..Default::default()
+            },
+        )?;
+        Ok(cannula_analyzer::analyze(&data, Align::Home)?
+            .rows
+            .into_iter()
+            .filter(|r| r.segment == "all" && r.kind == "tip")
+            .collect())
+    };
+    let compensation: Compensation = tip_rows(&held_dir.join("combined.mcap"), JointSource::Commanded)?
+        .into_iter()
+        .zip(tip_rows(&compensated, JointSource::Desired)?)
+        .collect();
     let mut out: Vec<Option<ErrorRow>> = vec![None; PAPER_ROWS.len()];
     for (log, name) in held.iter().zip(&tip_protocols) {
         let data = cannula_analyzer::read_log(log, &options)?;
@@ -187,7 +233,7 @@ fn calibrated_held_out(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Op
             }
         }
     }
-    Ok((out, cal_path))
+    Ok((out, cal_path, compensation))
 }
 
 /// Records every protocol the paper's rows need, replays each to `.rrd`, and
@@ -234,11 +280,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for n in &notes {
         eprintln!("note: {n}");
     }
-    let (calibrated, cal_path) = if args.no_calibration {
-        (vec![None; PAPER_ROWS.len()], None)
+    let (calibrated, cal_path, compensation) = if args.no_calibration {
+        (vec![None; PAPER_ROWS.len()], None, Vec::new())
     } else {
-        let (rows, path) = calibrated_held_out(&args, &twin)?;
-        (rows, Some(path))
+        let (rows, path, compensation) = calibrated_held_out(&args, &twin)?;
+        (rows, Some(path), compensation)
     };
     if args.json {
         let json: Vec<serde_json::Value> = PAPER_ROWS
@@ -263,11 +309,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             v["calibrated_held_out_rmse"] = serde_json::json!(c.as_ref().map(|r| r.rmse));
             v["calibrated_held_out_mae"] = serde_json::json!(c.as_ref().map(|r| r.mae));
         }
-        println!("{}", serde_json::json!({ "seed": args.seed, "rows": json }));
+        let compensated: Vec<serde_json::Value> = compensation
+            .iter()
+            .map(|(plain, with)| {
+                serde_json::json!({
+                    "axis": plain.axis,
+                    "plain_rmse_mm": plain.rmse,
+                    "compensated_rmse_mm": with.rmse,
+                    "plain_mae_mm": plain.mae,
+                    "compensated_mae_mm": with.mae,
+                })
+            })
+            .collect();
+        println!(
+            "{}",
+            serde_json::json!({ "seed": args.seed, "rows": json, "compensated_held_out": compensated })
+        );
         return Ok(());
     }
     let report = demo_report(&args, cal_path.as_deref())?;
     print_tables(&rows, &calibrated, args.seed + 1);
+    print_compensation(&compensation, args.seed + 1);
     if let Some(p) = &cal_path {
         println!("Calibration (fitted on this seed's single-joint runs): {}", p.display());
     }
@@ -276,6 +338,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("The report with the paper's figures: {}", report.display());
     println!("Tables of any log: cannula errors {}", args.out.display());
     Ok(())
+}
+
+/// The held-out combined run with plain and compensated commands, against
+/// the desired trajectory, and the change.
+fn print_compensation(rows: &Compensation, seed: u64) {
+    if rows.is_empty() {
+        return;
+    }
+    println!();
+    println!(
+        "Compensated commands (record --calibration): Combined, seed {seed}, tip error against the desired joints, mm"
+    );
+    println!("{:<8} {:>13}   {:>13}   {:>7}", "", "plain", "compensated", "change");
+    println!(
+        "{:<8} {:>6} {:>6}   {:>6} {:>6}   {:>7}",
+        "axis", "RMSE", "MAE", "RMSE", "MAE", "RMSE"
+    );
+    for (plain, with) in rows {
+        let change = if plain.rmse > 0.0 {
+            100.0 * (with.rmse / plain.rmse - 1.0)
+        } else {
+            0.0
+        };
+        println!(
+            "{:<8} {:>6} {:>6}   {:>6} {:>6}   {:>6}%",
+            plain.axis,
+            fixed(plain.rmse, 2),
+            fixed(plain.mae, 2),
+            fixed(with.rmse, 2),
+            fixed(with.mae, 2),
+            fixed(change, 0)
+        );
+    }
 }
 
 fn print_tables(rows: &[Option<ErrorRow>], calibrated: &[Option<ErrorRow>], held_out_seed: u64) {

@@ -71,6 +71,19 @@ fn demo_rows(seed: u64) -> Vec<(String, f64, f64, f64, f64)> {
     );
     crate::util::assert_code(&o, 0);
     let v: serde_json::Value = serde_json::from_str(&crate::util::stdout(&o)).expect("demo --json is JSON");
+    // The held-out combined run with pre-compensated commands is nearer the
+    // desired trajectory than with plain ones (issue 16's must-hold).
+    let norm = v["compensated_held_out"]
+        .as_array()
+        .expect("compensated_held_out")
+        .iter()
+        .find(|r| r["axis"] == "norm")
+        .expect("a norm row");
+    let (plain, with) = (
+        norm["plain_rmse_mm"].as_f64().unwrap(),
+        norm["compensated_rmse_mm"].as_f64().unwrap(),
+    );
+    assert!(with < plain, "seed {seed}: compensated {with} mm, plain {plain} mm");
     v["rows"]
         .as_array()
         .expect("rows")
