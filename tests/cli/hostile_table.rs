@@ -90,6 +90,13 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             ("p.toml", b"[joints]\ndistal_deg = [[0, 0], [5, 10], [4, 0]]\n".to_vec())
         }
         "existing output file" => ("exists.mcap", b"precious".to_vec()),
+        "protocol file with a tip waypoint out of reach" => (
+            "p.toml",
+            b"tip_mm = [\n  [0, 1.15, 1.992, 353.8],\n  [5, 1.15, 1.992, 500],\n]\n".to_vec(),
+        ),
+        "protocol file with a tip waypoint of three numbers" => ("p.toml", b"tip_mm = [[0, 1, 2]]\n".to_vec()),
+        "report of a text file named `.mcap`" => ("text.mcap", b"hello, not a log".to_vec()),
+        "compensated recording of UDP commands" => ("cal.toml", b"unused".to_vec()),
         "log whose JointState channel carries PoseStamped bytes" => {
             use cannula_schema::RosMessage;
             let mut buf = std::io::Cursor::new(Vec::new());
@@ -171,7 +178,11 @@ fn make(input: &str, dir: &Path) -> PathBuf {
         }
         "good log, tip topic that is not there"
         | "good log, arm that does not exist"
-        | "joint value outside its limit" => {
+        | "joint value outside its limit"
+        | "IK target that is not a number"
+        | "IK target out of reach"
+        | "IK start outside the limits"
+        | "report into a directory that is not there" => {
             return PathBuf::new();
         }
         other => panic!("tests/hostile-inputs.md names an input this test cannot make: {other}"),
