@@ -4,6 +4,7 @@
 //! at `start_time_ns` (Unix epoch ns), paced to the wall clock on request.
 
 pub mod bench;
+mod compensate;
 pub mod emulator;
 mod output;
 pub mod protocol;

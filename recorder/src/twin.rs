@@ -868,40 +868,9 @@ pub fn run(
     run_compensated(robot, protocol, config, seed, None, sink)
 }
 
-/// The effective joints whose tip under the calibrated geometry moves from
-/// its home as the nominal model's tip of `desired` moves from its (nearest
-/// `desired`); `desired` itself when the geometry is the nominal one or the
-/// point is out of the calibrated reach.
-pub(crate) fn tip_effective(
-    robot: &Robot,
-    arm: usize,
-    cal: &cannula_model::calibration::CalibratedArm,
-    solver: Option<&cannula_model::ik::IkSolver<'_>>,
-    desired: &[f64],
-) -> Vec<f64> {
-    let (Ok(nominal), Some(solver)) = (robot.arm(arm), solver) else {
-        return desired.to_vec();
-    };
-    // Both models are registered at home (as `--align home` does): the
-    // calibrated tip is to move from its home as the nominal one moves from its.
-    let home = solver.home();
-    let tip = |arm: &cannula_model::Arm, q: &[f64]| arm.kinematics().tip_pose(q).translation.vector;
-    let target = tip(&cal.arm, &home) + tip(nominal, desired) - tip(nominal, &home);
-    if (tip(&cal.arm, desired) - target).norm() < 1e-12 {
-        return desired.to_vec();
-    }
-    let mut from = desired.to_vec();
-    cal.arm.clamp(&mut from);
-    match solver.solve(target, Some(&from)) {
-        Ok(s) if s.reached => s.q,
-        _ => desired.to_vec(),
-    }
-}
-
 /// As [`run`]; with `compensation`, the protocol gives the desired joints and
-/// the commands sent are those whose effective joints under the calibrated
-/// model are the desired ones a lag later (led by the fitted delay, with the
-/// static correction, the plays and the coupling inverted).
+/// the commands sent are pre-compensated for the calibrated model
+/// ([`crate::compensate`]).
 pub fn run_compensated(
     robot: &Robot,
     protocol: &Protocol,
@@ -926,38 +895,18 @@ pub fn run_compensated(
     let steps = (protocol.duration_s * config.sim_rate_hz as f64).round() as u64;
     let mut commanded = vec![0.0; codec.len()];
     let mut desired = compensation.map(|_| vec![0.0; codec.len()]);
-    // The calibrated model's arm joints, by name, in its order, and their limits.
-    let compensated = compensation.map(|cal| {
-        let names: Vec<String> = cal.arm.joints.iter().map(|j| j.name.clone()).collect();
-        let lo: Vec<f64> = cal.arm.joints.iter().map(|j| j.min).collect();
-        let hi: Vec<f64> = cal.arm.joints.iter().map(|j| j.max).collect();
-        (cal, names, lo, hi)
-    });
-    let mut state = compensation.map(|c| c.rest_state());
-    // Position IK on the calibrated geometry, for the effective joints that
-    // put its tip where the nominal model puts the desired joints' tip.
-    let solver = compensation
-        .and_then(|c| cannula_model::ik::IkSolver::new(&c.arm, cannula_model::ik::IkOptions::default()).ok());
+    let mut compensator = compensation.map(|cal| crate::compensate::Compensator::new(robot, protocol.arm, cal));
 
     for step in 0..=steps {
         let t = step as f64 * dt;
         let t_ns = (step as i128 * 1_000_000_000 / config.sim_rate_hz as i128) as i64;
         // Commands change at the joint rate, as a host would send them.
         if step % joint_every == 0 {
-            let sent: Option<Vec<f64>> = match (&compensated, state.as_mut()) {
-                (Some((cal, names, lo, hi)), Some(state)) => {
-                    let ahead: Vec<f64> = names.iter().map(|n| protocol.value(n, t + cal.lag_s)).collect();
-                    let effective = tip_effective(robot, protocol.arm, cal, solver.as_ref(), &ahead);
-                    Some(cal.command_for(state, &effective, lo, hi))
-                }
-                _ => None,
-            };
+            let sent = compensator.as_mut().map(|c| c.commands(protocol, t));
             for (i, name) in &driven {
                 let wanted = protocol.value(name, t);
-                let q = match (&sent, &compensated) {
-                    (Some(sent), Some((_, names, _, _))) => {
-                        names.iter().position(|n| n == name).map_or(wanted, |k| sent[k])
-                    }
+                let q = match (&sent, &compensator) {
+                    (Some(sent), Some(c)) => c.index(name).map_or(wanted, |k| sent[k]),
                     _ => wanted,
                 };
                 if let Some(d) = desired.as_mut() {

@@ -36,7 +36,6 @@ type Sample = (i64, i64, Vec<i64>);
 /// Everything the loop carries from tick to tick.
 struct Bench<'o> {
     options: &'o BenchOptions,
-    robot: &'o Robot,
     codec: JointCodec,
     gate: Gate,
     plant: Plant,
@@ -55,16 +54,10 @@ struct Bench<'o> {
     compensator: Option<Compensator<'o>>,
 }
 
-/// A protocol's desired joints turned into pre-compensated commands.
+/// A protocol's desired joints turned into pre-compensated commands, and
+/// every joint's desired value this tick, in the gate's order.
 struct Compensator<'o> {
-    cal: &'o cannula_model::calibration::CalibratedArm,
-    state: cannula_model::calibration::EffectiveState,
-    solver: Option<cannula_model::ik::IkSolver<'o>>,
-    /// The calibrated arm's joint names, and their limits.
-    names: Vec<String>,
-    lo: Vec<f64>,
-    hi: Vec<f64>,
-    /// Every joint's desired value this tick, in the gate's order.
+    commands: crate::compensate::Compensator<'o>,
     desired: Vec<f64>,
 }
 
@@ -107,7 +100,6 @@ pub(super) fn bench_into<'o>(
         devices::wait_for_devices(tracker.as_ref(), board.as_ref(), options, stop)?;
         let mut bench = Bench {
             options,
-            robot,
             gate: Gate::new(names, limits),
             plant: Plant::new(robot, &options.twin, options.seed, options.arm),
             codec,
@@ -123,12 +115,7 @@ pub(super) fn bench_into<'o>(
             ticks: 0,
             tracker_every: (joint_rate / options.twin.tracker_rate_hz.max(1)).max(1) as u64,
             compensator: options.compensation.as_ref().map(|cal| Compensator {
-                cal,
-                state: cal.rest_state(),
-                solver: cannula_model::ik::IkSolver::new(&cal.arm, cannula_model::ik::IkOptions::default()).ok(),
-                names: cal.arm.joints.iter().map(|j| j.name.clone()).collect(),
-                lo: cal.arm.joints.iter().map(|j| j.min).collect(),
-                hi: cal.arm.joints.iter().map(|j| j.max).collect(),
+                commands: crate::compensate::Compensator::new(robot, options.arm, cal),
                 desired: Vec::new(),
             }),
         };
@@ -204,22 +191,19 @@ impl Bench<'_> {
                 // Pre-compensated: the commands whose effective joints are the
                 // desired ones a lag later (see twin::run_compensated).
                 let sent = self.compensator.as_mut().map(|c| {
-                    let ahead: Vec<f64> = c.names.iter().map(|n| p.value(n, t_s + c.cal.lag_s)).collect();
-                    let effective = crate::twin::tip_effective(self.robot, p.arm, c.cal, c.solver.as_ref(), &ahead);
-                    let sent = c.cal.command_for(&mut c.state, &effective, &c.lo, &c.hi);
                     c.desired = self.gate.commanded.clone();
-                    (c.names.clone(), sent)
+                    c.commands.commands(p, t_s)
                 });
                 for (i, (arm, name)) in self.codec.joints.iter().enumerate() {
                     if *arm == p.arm && p.waypoints.contains_key(name) {
                         let wanted = p.value(name, t_s);
-                        let q = match &sent {
-                            Some((names, sent)) => names.iter().position(|n| n == name).map_or(wanted, |k| sent[k]),
-                            None => wanted,
+                        let q = match (&sent, self.compensator.as_mut()) {
+                            (Some(sent), Some(c)) => {
+                                c.desired[i] = wanted;
+                                c.commands.index(name).map_or(wanted, |k| sent[k])
+                            }
+                            _ => wanted,
                         };
-                        if let Some(c) = self.compensator.as_mut() {
-                            c.desired[i] = wanted;
-                        }
                         wishes.push((self.gate.names[i].clone(), q));
                     }
                 }
