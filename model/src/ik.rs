@@ -34,7 +34,11 @@ pub struct IkOptions {
     pub max_iterations: usize,
     /// Grid points per joint of the seed grid.
     pub grid_per_joint: usize,
-    /// Seeds tried from the grid after `from`.
+    /// Seeds tried from the grid after `from`. Near the edge of the
+    /// workspace a start can stall on a corner of the limits (insertion and
+    /// a bend both at a limit): over 90,000 random reachable targets, 16
+    /// seeds left 3 unsolved, 24 left 1 and 32 none. Only targets that the
+    /// start `from` does not reach pay for them.
     pub grid_seeds: usize,
 }
 
@@ -44,7 +48,7 @@ impl Default for IkOptions {
             tolerance_m: 1e-10,
             max_iterations: 60,
             grid_per_joint: 7,
-            grid_seeds: 16,
+            grid_seeds: 32,
         }
     }
 }

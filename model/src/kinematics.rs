@@ -11,6 +11,7 @@
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::robot::{Segment, SegmentKind};
+use crate::trig::{sin_cos, sin_cos_sinc};
 
 /// A twist ξ = (v, ω) in the base frame at home. `ω = 0` for a prismatic joint.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -98,24 +99,36 @@ enum Factor {
 #[derive(Debug, Clone, Copy)]
 struct Revolute {
     axis: Unit<Vector3<f64>>,
-    /// ω × v; for a pure rotation about a line through q this is the foot of q
-    /// on the plane through the origin normal to ω, so `p = (I − R)·wxv`.
-    wxv: Vector3<f64>,
+    /// ω × (ω × v) and ω × (ω × (ω × v)). ω × v is the foot of the axis'
+    /// point on the plane through the origin normal to ω, and the
+    /// translation is `p = (I − R)(ω × v)`; by Rodrigues,
+    /// `R a = a + sin θ (ω × a) + (1 − cos θ) ω × (ω × a)`, so
+    /// `p = −sin θ · ω×(ω×v) − (1 − cos θ) · ω×(ω×(ω×v))`.
+    w_wxv: Vector3<f64>,
+    w_w_wxv: Vector3<f64>,
 }
 
 impl Revolute {
     fn new(t: &Twist) -> Revolute {
+        let axis = Unit::new_normalize(t.w);
+        let wxv = axis.cross(&t.v);
+        let w_wxv = axis.cross(&wxv);
         Revolute {
-            axis: Unit::new_normalize(t.w),
-            wxv: t.w.cross(&t.v),
+            axis,
+            w_wxv,
+            w_w_wxv: axis.cross(&w_wxv),
         }
     }
 
     #[inline]
     fn exp(&self, theta: f64) -> Isometry3<f64> {
         // ω·v = 0 for the zero-pitch twists we generate, so no ωωᵀvθ term.
-        let r = UnitQuaternion::from_axis_angle(&self.axis, theta);
-        Isometry3::from_parts(Translation3::from(self.wxv - r * self.wxv), r)
+        let (s, c) = sin_cos(theta / 2.0);
+        let w = self.axis;
+        let r = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(c, w.x * s, w.y * s, w.z * s));
+        // sin θ = 2 s c, 1 − cos θ = 2 s².
+        let p = self.w_wxv * (-2.0 * s * c) - self.w_w_wxv * (2.0 * s * s);
+        Isometry3::from_parts(Translation3::from(p), r)
     }
 }
 
@@ -140,9 +153,10 @@ struct BendStep {
     twists: [Twist; 3],
     /// Unit tilt direction d = ω × z at home.
     tilt: Vector3<f64>,
-    /// The section's start and end on the arm axis at home, m.
-    start_m: Vector3<f64>,
-    end_m: Vector3<f64>,
+    /// With e the section's end at home: ω × e and ω × (ω × e), for
+    /// `R e = e + sin θ (ω × e) + (1 − cos θ) ω × (ω × e)` (Rodrigues).
+    w_end: Vector3<f64>,
+    w_w_end: Vector3<f64>,
 }
 
 impl BendStep {
@@ -151,18 +165,17 @@ impl BendStep {
     /// end of the arc. One `sin_cos`, against three exponentials.
     #[inline]
     fn motion(&self, theta: f64) -> Isometry3<f64> {
-        let (s, c) = (theta / 2.0).sin_cos();
+        let (s, c, sinc) = sin_cos_sinc(theta / 2.0);
         let w = self.axis;
         let rotation = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(c, w.x * s, w.y * s, w.z * s));
         let l = self.length_m;
-        let (u, along) = if theta.abs() < 1e-4 {
-            let t2 = theta * theta;
-            (l * theta * (0.5 - t2 / 24.0), l * (1.0 - t2 / 6.0))
-        } else {
-            // 1 − cos θ = 2 sin²(θ/2), sin θ = 2 sin(θ/2) cos(θ/2).
-            (l * 2.0 * s * s / theta, l * 2.0 * s * c / theta)
-        };
-        let t = self.start_m + self.tilt * u + Vector3::z() * along - rotation * self.end_m;
+        // 1 − cos θ = 2 sin²(θ/2), sin θ = 2 sin(θ/2) cos(θ/2); with
+        // σ = sin(θ/2)/(θ/2), (1 − cos θ)/θ = s σ and sin θ / θ = c σ.
+        let (sin, one_minus_cos) = (2.0 * s * c, 2.0 * s * s);
+        let (u, along) = (l * s * sinc, l * c * sinc);
+        // start + u·d + along·z − R e, where e = start + l·z.
+        let mut t = self.tilt * u - self.w_end * sin - self.w_w_end * one_minus_cos;
+        t.z += along - l;
         Isometry3::from_parts(Translation3::from(t), rotation)
     }
 }
@@ -207,6 +220,7 @@ impl ArmKinematics {
                     let first = Twist::revolute(axis, base + z_axis * z0);
                     let chord = Twist::prismatic(z_axis);
                     let second = Twist::revolute(axis, base + z_axis * (z0 + b.length_m));
+                    let w_end = axis.cross(&(base + z_axis * (z0 + b.length_m)));
                     steps.push(Step::Bend(BendStep {
                         joint: b.joint,
                         start_z_m: z0,
@@ -214,8 +228,8 @@ impl ArmKinematics {
                         axis,
                         twists: [first, chord, second],
                         tilt: axis.cross(&z_axis),
-                        start_m: base + z_axis * z0,
-                        end_m: base + z_axis * (z0 + b.length_m),
+                        w_end,
+                        w_w_end: axis.cross(&w_end),
                     }));
                 }
                 SegmentKind::Straight { .. } | SegmentKind::Tip { .. } => steps.push(Step::Straight { end_z_m: end_z }),
@@ -254,12 +268,52 @@ impl ArmKinematics {
     #[inline]
     pub fn tip_pose(&self, q: &[f64]) -> Isometry3<f64> {
         let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
+        // First every factor's motion, which depends on its joint only (so
+        // the processor overlaps their sines and cosines), then the product.
+        const INLINE: usize = 8;
+        if self.steps.len() > INLINE {
+            return self.tip_pose_chained(q);
+        }
+        let mut motions = [Isometry3::identity(); INLINE];
+        for (m, step) in motions.iter_mut().zip(&self.steps) {
+            match step {
+                Step::Insertion { joint, direction } => m.translation.vector = direction * get(*joint),
+                Step::Rotation { joint, fast, .. } => *m = fast.exp(get(*joint)),
+                Step::Bend(b) => *m = b.motion(get(b.joint)),
+                Step::Straight { .. } => {}
+            }
+        }
+        // Until the first rotation, g is a translation: a factor then only
+        // adds its translation (the arm's insertion, then its rotation).
+        let mut g = Isometry3::identity();
+        let mut rotated = false;
+        for (m, step) in motions.iter().zip(&self.steps) {
+            match step {
+                Step::Straight { .. } => {}
+                Step::Insertion { .. } if rotated => g.translation.vector += g.rotation * m.translation.vector,
+                Step::Insertion { .. } => g.translation.vector += m.translation.vector,
+                _ if rotated => g *= m,
+                _ => {
+                    g = Isometry3::from_parts(
+                        Translation3::from(g.translation.vector + m.translation.vector),
+                        m.rotation,
+                    );
+                    rotated = true;
+                }
+            }
+        }
+        // g0 is a translation.
+        let tip = g.translation.vector + g.rotation * self.home.translation.vector;
+        Isometry3::from_parts(Translation3::from(tip), g.rotation)
+    }
+
+    /// [`ArmKinematics::tip_pose`] for a chain of more than eight segments.
+    fn tip_pose_chained(&self, q: &[f64]) -> Isometry3<f64> {
+        let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
         let mut g = Isometry3::identity();
         for step in &self.steps {
             match step {
-                Step::Insertion { joint, direction } => {
-                    g.translation.vector += g.rotation * (direction * get(*joint));
-                }
+                Step::Insertion { joint, direction } => g.translation.vector += g.rotation * (direction * get(*joint)),
                 Step::Rotation { joint, fast, .. } => g *= fast.exp(get(*joint)),
                 Step::Bend(b) => g *= b.motion(get(b.joint)),
                 Step::Straight { .. } => {}

@@ -15,6 +15,7 @@ pub mod calibration;
 pub mod ik;
 mod kinematics;
 mod robot;
+mod trig;
 mod workspace;
 
 pub use actuation::{ActuationChain, ActuationError, NotchGeometry, Play, Transmission, neutral_axis_offset_m};

@@ -363,3 +363,53 @@ proptest! {
         prop_assert!(a.rotation.angle_to(&b.rotation) < 1e-12);
     }
 }
+
+/// A chain longer than the eight factors `tip_pose` keeps on the stack
+/// (three bends, two insertions, a rotation between them) takes its other
+/// path; both equal the literal product.
+#[test]
+fn a_long_chain_equals_the_literal_product() {
+    let notch = "notch = { outer_diameter_mm = 1.93, inner_diameter_mm = 1.49, depth_of_cut_mm = 1.60, count = 20, height_mm = 0.4 }, actuation = { gear_ratio = 379.17, spool_radius_mm = 2.0 }";
+    let screw = "actuation = { gear_ratio = 100.37, lead_screw_pitch_mm = 0.5 }";
+    let text = format!(
+        r#"name = "long-chain"
+[tool]
+arm_count = 1
+phi0_deg = 0.0
+w0_mm = 1.5
+l_s_mm = 100.0
+[[arm]]
+segments = [
+  {{ kind = "insertion", joint = "insertion", min_mm = 0.0, max_mm = 25.0, {screw} }},
+  {{ kind = "rotation", joint = "rotation", min_deg = -360.0, max_deg = 360.0, actuation = {{ gear_ratio = 50.0 }} }},
+  {{ kind = "bend", joint = "a", length_mm = 8.0, min_deg = -80.0, max_deg = 80.0, bend_toward_deg = 0.0, {notch} }},
+  {{ kind = "straight", length_mm = 4.0 }},
+  {{ kind = "bend", joint = "b", length_mm = 6.0, min_deg = -80.0, max_deg = 80.0, bend_toward_deg = 90.0, {notch} }},
+  {{ kind = "straight", length_mm = 3.0 }},
+  {{ kind = "bend", joint = "c", length_mm = 5.0, min_deg = -80.0, max_deg = 80.0, bend_toward_deg = 200.0, {notch} }},
+  {{ kind = "straight", length_mm = 2.0 }},
+  {{ kind = "bend", joint = "d", length_mm = 4.0, min_deg = -80.0, max_deg = 80.0, bend_toward_deg = 45.0, {notch} }},
+  {{ kind = "tip", length_mm = 5.0 }},
+]
+"#
+    );
+    let robot = match Robot::from_toml_str(&text, "long-chain.toml") {
+        Ok(r) => r,
+        Err(e) => panic!("{e}"),
+    };
+    let k = robot.arms[0].kinematics();
+    let mut seed = 5u64;
+    for _ in 0..2_000 {
+        let q: Vec<f64> = robot.arms[0]
+            .joints
+            .iter()
+            .map(|j| {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                j.min + (j.max - j.min) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
+            })
+            .collect();
+        let (a, b) = (k.tip_pose(&q), k.tip_pose_poe(&q));
+        assert!((a.translation.vector - b.translation.vector).norm() < 1e-12, "{q:?}");
+        assert!(a.rotation.angle_to(&b.rotation) < 1e-12, "{q:?}");
+    }
+}
