@@ -3,7 +3,7 @@
 
 use std::io::Write;
 
-use polars::prelude::{Column, CsvWriter, DataFrame, ParquetWriter, PolarsError, SerWriter};
+use polars::prelude::{Column, DataFrame, ParquetWriter, PolarsError};
 
 use crate::metrics::ErrorRow;
 
@@ -45,10 +45,7 @@ pub fn to_dataframe(rows: &[ErrorRow]) -> Result<DataFrame, PolarsError> {
 /// Writes `rows` in `format`.
 pub fn write(rows: &[ErrorRow], format: Format, out: &mut dyn Write) -> Result<(), TableError> {
     match format {
-        Format::Csv => {
-            let mut df = to_dataframe(rows)?;
-            CsvWriter::new(out).include_header(true).finish(&mut df)?;
-        }
+        Format::Csv => write_csv(rows, out)?,
         Format::Parquet => {
             let mut df = to_dataframe(rows)?;
             ParquetWriter::new(out).finish(&mut df)?;
@@ -60,6 +57,62 @@ pub fn write(rows: &[ErrorRow], format: Format, out: &mut dyn Write) -> Result<(
         Format::Table | Format::Markdown => write_text(rows, format == Format::Markdown, out)?,
     }
     Ok(())
+}
+
+/// The columns of [`to_dataframe`], in its order.
+const COLUMNS: [&str; 13] = [
+    "log", "protocol", "segment", "arm", "joints", "align", "kind", "axis", "unit", "rmse", "mae", "max", "samples",
+];
+
+/// The CSV polars' `CsvWriter` writes for [`to_dataframe`] (the test holds
+/// the two byte-equal), without polars: its writer zeroes an 8 MiB buffer
+/// on first use, a tenth of a short `errors` run. Strings are quoted when
+/// they hold a comma, a quote or a line break (quotes doubled), and an empty
+/// one is `""`; floats are the shortest text that reads back the same
+/// (`zmij`, as polars).
+fn write_csv(rows: &[ErrorRow], out: &mut dyn Write) -> std::io::Result<()> {
+    fn text(buf: &mut Vec<u8>, s: &str) {
+        if s.is_empty() {
+            buf.extend_from_slice(b"\"\"");
+            return;
+        }
+        let quoted = s.bytes().any(|b| matches!(b, b',' | b'"' | b'\n' | b'\r'));
+        if !quoted {
+            buf.extend_from_slice(s.as_bytes());
+            return;
+        }
+        buf.push(b'"');
+        for b in s.bytes() {
+            if b == b'"' {
+                buf.push(b'"');
+            }
+            buf.push(b);
+        }
+        buf.push(b'"');
+    }
+    let mut float = zmij::Buffer::new();
+    let mut buf = Vec::with_capacity(128 * (rows.len() + 1));
+    buf.extend_from_slice(COLUMNS.join(",").as_bytes());
+    buf.push(b'\n');
+    for r in rows {
+        for s in [&r.log, &r.protocol, &r.segment] {
+            text(&mut buf, s);
+            buf.push(b',');
+        }
+        buf.extend_from_slice(r.arm.to_string().as_bytes());
+        for s in [&r.joints, &r.align, &r.kind, &r.axis, &r.unit] {
+            buf.push(b',');
+            text(&mut buf, s);
+        }
+        for x in [r.rmse, r.mae, r.max] {
+            buf.push(b',');
+            buf.extend_from_slice(float.format(x).as_bytes());
+        }
+        buf.push(b',');
+        buf.extend_from_slice(r.samples.to_string().as_bytes());
+        buf.push(b'\n');
+    }
+    out.write_all(&buf)
 }
 
 /// The person-readable table; registration and joint source in the header.
@@ -161,4 +214,83 @@ pub enum TableError {
     Polars(#[from] polars::prelude::PolarsError),
     #[error("{0}")]
     Json(#[from] serde_json::Error),
+}
+
+#[cfg(test)]
+mod tests {
+    use polars::prelude::{CsvWriter, SerWriter};
+
+    use super::*;
+
+    fn row(log: &str, axis: &str, x: f64, samples: u64) -> ErrorRow {
+        ErrorRow {
+            log: log.to_owned(),
+            protocol: "combined".to_owned(),
+            segment: String::new(),
+            arm: 2,
+            joints: "commanded".to_owned(),
+            align: "rigid".to_owned(),
+            kind: "tip".to_owned(),
+            axis: axis.to_owned(),
+            unit: "mm".to_owned(),
+            rmse: x,
+            mae: -x / 3.0,
+            max: x * 1e300,
+            samples,
+        }
+    }
+
+    /// Our CSV against polars' writer, byte for byte: names that need
+    /// quoting, an empty field, and floats from 0 and NaN to the extremes.
+    #[test]
+    fn the_csv_is_the_one_polars_writes() {
+        let mut rows = Vec::new();
+        for (i, x) in [
+            0.0,
+            -0.0,
+            1.0,
+            0.1,
+            0.179_260_320_764_558_8,
+            1e-20,
+            123_456_789.125,
+            f64::MIN_POSITIVE,
+            5e-324,
+            f64::NAN,
+            f64::INFINITY,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            rows.push(row(
+                [
+                    "run.mcap",
+                    "a,b.mcap",
+                    "say \"hi\".mcap",
+                    "two\nlines.mcap",
+                    "cr\r.mcap",
+                    "ü ünïcode.mcap",
+                ][i % 6],
+                ["x", "norm", "arm2_distal_joint", ""][i % 4],
+                x,
+                i as u64 * 1_000_003,
+            ));
+        }
+        let mut ours = Vec::new();
+        write_csv(&rows, &mut ours).unwrap();
+        let mut theirs = Vec::new();
+        let mut df = to_dataframe(&rows).unwrap();
+        CsvWriter::new(&mut theirs)
+            .include_header(true)
+            .finish(&mut df)
+            .unwrap();
+        assert_eq!(String::from_utf8_lossy(&ours), String::from_utf8_lossy(&theirs));
+        let mut none = Vec::new();
+        write_csv(&[], &mut none).unwrap();
+        let mut theirs = Vec::new();
+        CsvWriter::new(&mut theirs)
+            .include_header(true)
+            .finish(&mut to_dataframe(&[]).unwrap())
+            .unwrap();
+        assert_eq!(none, theirs);
+    }
 }

@@ -204,7 +204,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => Box::new(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
         )),
-        None => Box::new(std::io::stdout().lock()),
+        // Stdout is line-buffered: one write per line of the table without this.
+        None => Box::new(std::io::BufWriter::with_capacity(64 * 1024, std::io::stdout().lock())),
     };
     let written = table::write(&rows, format, &mut out)
         .map_err(anyhow::Error::from)
