@@ -105,6 +105,9 @@ pub enum RecordError {
     /// removed, since it held nothing but its metadata.
     #[error("{0}")]
     NothingRecorded(String),
+    /// A recording loop used its output out of order (a bug, not the input).
+    #[error("internal error: {0}")]
+    Internal(&'static str),
 }
 
 fn time(ns: i64) -> Time {
@@ -203,6 +206,7 @@ fn record_into(
         .iter()
         .flat_map(|a| a.joints.iter().map(move |j| joint_name(a.index, &j.name)))
         .collect();
+    out.set_joint_names(&names)?;
     let wall_start = Instant::now();
     let mut last_progress = -1.0;
     let mut failure: Option<RecordError> = None;
@@ -245,12 +249,12 @@ fn record_into(
                     counts,
                     ..
                 } => out
-                    .commanded(stamp, &names, &commanded)
+                    .commanded(stamp, &commanded)
                     .and_then(|()| match &desired {
-                        Some(d) => out.desired(stamp, &names, d),
+                        Some(d) => out.desired(stamp, d),
                         None => Ok(()),
                     })
-                    .and_then(|()| out.measured(stamp, stamp, &names, counts, measured)),
+                    .and_then(|()| out.measured(stamp, stamp, counts, measured)),
                 TwinEvent::Tracker {
                     latency_ns,
                     frame_number,

@@ -49,8 +49,9 @@ pub(crate) struct Out<'a> {
     pub start: i64,
     /// Samples for a live view.
     pub tap: &'a Option<std::sync::mpsc::SyncSender<LiveSample>>,
-    /// The joint-rate messages' names, encoded once per topic.
-    encoders: [RepeatedNamesEncoder; 4],
+    /// The joint-rate messages' names, encoded once per topic
+    /// ([`Out::set_joint_names`]).
+    encoders: Option<[RepeatedNamesEncoder; 4]>,
 }
 
 /// Which of [`Out`]'s encoders a joint-rate topic uses.
@@ -77,7 +78,30 @@ impl<'a> Out<'a> {
             tally: Tally::default(),
             start,
             tap,
-            encoders: Default::default(),
+            encoders: None,
+        }
+    }
+
+    /// The joint names of the joint-rate topics (commanded, desired,
+    /// measured, encoder counts), in their order, for the whole recording:
+    /// encoded here once.
+    pub fn set_joint_names(&mut self, names: &[String]) -> Result<(), RecordError> {
+        let enc = || {
+            RepeatedNamesEncoder::with_names("", names).map_err(|source| WriteError::Encode {
+                type_name: <JointState as cannula_schema::RosMessage>::TYPE_NAME,
+                source,
+            })
+        };
+        self.encoders = Some([enc()?, enc()?, enc()?, enc()?]);
+        Ok(())
+    }
+
+    fn encoder(&self, which: usize) -> Result<&RepeatedNamesEncoder, RecordError> {
+        match &self.encoders {
+            Some(e) => Ok(&e[which]),
+            None => Err(RecordError::Internal(
+                "the joint names were not set before the first joint message",
+            )),
         }
     }
 
@@ -121,15 +145,15 @@ impl<'a> Out<'a> {
     }
 
     /// The commanded joints at `stamp`.
-    pub fn commanded(&mut self, stamp: i64, names: &[String], position: &[f64]) -> Result<(), RecordError> {
-        let data = self.encoders[COMMANDED].joint_state(time(stamp), "", names, position, &[], &[]);
-        self.write_encoded::<JointState>(topics::JOINTS_COMMANDED, stamp, stamp, data)
+    pub fn commanded(&mut self, stamp: i64, position: &[f64]) -> Result<(), RecordError> {
+        let data = self.encoder(COMMANDED)?.joint_state_of(time(stamp), position, &[], &[]);
+        self.write_encoded::<JointState>(topics::JOINTS_COMMANDED, stamp, stamp, Ok(data))
     }
 
     /// The desired joints at `stamp`, when the commands pre-compensate them.
-    pub fn desired(&mut self, stamp: i64, names: &[String], position: &[f64]) -> Result<(), RecordError> {
-        let data = self.encoders[DESIRED].joint_state(time(stamp), "", names, position, &[], &[]);
-        self.write_encoded::<JointState>(topics::JOINTS_DESIRED, stamp, stamp, data)
+    pub fn desired(&mut self, stamp: i64, position: &[f64]) -> Result<(), RecordError> {
+        let data = self.encoder(DESIRED)?.joint_state_of(time(stamp), position, &[], &[]);
+        self.write_encoded::<JointState>(topics::JOINTS_DESIRED, stamp, stamp, Ok(data))
     }
 
     /// One encoder sample: the counts and the joints measured from them.
@@ -137,7 +161,6 @@ impl<'a> Out<'a> {
         &mut self,
         log_ns: i64,
         stamp: i64,
-        names: &[String],
         counts: Vec<i64>,
         measured: Vec<f64>,
     ) -> Result<(), RecordError> {
@@ -146,10 +169,10 @@ impl<'a> Out<'a> {
             stamp_ns: stamp,
             measured: measured.clone(),
         });
-        let data = self.encoders[COUNTS].encoder_counts(time(stamp), "", names, &counts);
-        self.write_encoded::<EncoderCounts>(topics::ENCODERS, log_ns, stamp, data)?;
-        let data = self.encoders[MEASURED].joint_state(time(stamp), "", names, &measured, &[], &[]);
-        self.write_encoded::<JointState>(topics::JOINTS_MEASURED, log_ns, stamp, data)
+        let data = self.encoder(COUNTS)?.encoder_counts_of(time(stamp), &counts);
+        self.write_encoded::<EncoderCounts>(topics::ENCODERS, log_ns, stamp, Ok(data))?;
+        let data = self.encoder(MEASURED)?.joint_state_of(time(stamp), &measured, &[], &[]);
+        self.write_encoded::<JointState>(topics::JOINTS_MEASURED, log_ns, stamp, Ok(data))
     }
 
     /// One tracker frame (received at `log_ns`, measured at `stamp`) and the

@@ -7,6 +7,9 @@
 //! second overlap in time, which MCAP allows, and the summary's chunk indexes
 //! say which channel each holds, so a reader that needs two topics of six
 //! skips the other chunks without decompressing them.
+//!
+//! Compression and the file are on a thread of their own (`log-writer`),
+//! fed a second at a time, so the recording loop does not wait for zstd.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{File, OpenOptions};
@@ -122,20 +125,108 @@ pub enum WriteError {
     Encode { type_name: &'static str, source: CdrError },
     #[error("timestamp {ns} ns is before 1970 and cannot go in an MCAP log")]
     NegativeTime { ns: i64 },
+    #[error("writing {path}: the writer stopped ({why})")]
+    WriterStopped { path: PathBuf, why: &'static str },
 }
 
 /// Seconds of log time after which an open chunk is closed.
 const CHUNK_SPAN_NS: i64 = 1_000_000_000;
 
-/// A log being written.
+/// Seconds of messages that may wait for the writer thread. The recording
+/// loop blocks when the thread falls behind, so memory stays bounded. A
+/// recorder killed outright loses the open second and what waits here; on
+/// the wall clock nothing waits (a second's messages take the thread about
+/// a millisecond), so a bench recording still loses at most the last second.
+const QUEUED_SECONDS: usize = 2;
+
+/// One channel's messages of one second: their headers, and their data
+/// end to end in one buffer. The writer thread gets a few buffers a second,
+/// not a few hundred messages to free (freeing another thread's allocations
+/// contends for the allocator's lock: it had doubled `record`'s CPU time).
+#[derive(Default)]
+struct ChannelSecond {
+    headers: Vec<(mcap::records::MessageHeader, usize)>,
+    data: Vec<u8>,
+}
+
+/// One second of messages, per channel in channel order.
+type Second = BTreeMap<u16, ChannelSecond>;
+
+/// What the writer thread is asked to do, in order.
+enum Job {
+    /// Writes each channel's messages as a chunk of its own.
+    Second(Second),
+    Channel {
+        type_name: &'static str,
+        schema: String,
+        topic: String,
+        reply: std::sync::mpsc::Sender<Result<u16, mcap::McapError>>,
+    },
+    Metadata(mcap::records::Metadata),
+    Attachment(mcap::Attachment<'static>),
+    Flush(std::sync::mpsc::Sender<Result<(), mcap::McapError>>),
+}
+
+type Inner = mcap::Writer<BufWriter<File>>;
+
+/// The writer thread: compression (zstd, the larger part of a twin
+/// recording's time) and the file, off the recording loop's thread. Ends
+/// at the first error, which `join` returns, or when the log is finished.
+fn write_jobs(mut inner: Inner, jobs: std::sync::mpsc::Receiver<Job>) -> Result<Inner, mcap::McapError> {
+    for job in jobs {
+        match job {
+            Job::Second(second) => {
+                for (_, messages) in second {
+                    let mut start = 0;
+                    for (header, end) in &messages.headers {
+                        inner.write_to_known_channel(header, &messages.data[start..*end])?;
+                        start = *end;
+                    }
+                    // Closes the chunk (and hands it to the operating system).
+                    inner.flush()?;
+                }
+            }
+            Job::Channel {
+                type_name,
+                schema,
+                topic,
+                reply,
+            } => {
+                let id = inner
+                    .add_schema(type_name, "ros2msg", schema.as_bytes())
+                    .and_then(|schema_id| inner.add_channel(schema_id, &topic, "cdr", &BTreeMap::new()));
+                let failed = id.is_err();
+                let _ = reply.send(id);
+                if failed {
+                    break;
+                }
+            }
+            Job::Metadata(record) => inner.write_metadata(&record)?,
+            Job::Attachment(attachment) => inner.attach(&attachment)?,
+            Job::Flush(reply) => {
+                let r = inner.flush();
+                let failed = r.is_err();
+                let _ = reply.send(r);
+                if failed {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(inner)
+}
+
+/// A log being written. Messages are held per channel for a second of log
+/// time, then handed to a thread of its own that compresses and writes them.
 pub struct LogWriter {
-    inner: mcap::Writer<BufWriter<File>>,
+    jobs: Option<std::sync::mpsc::SyncSender<Job>>,
+    thread: Option<std::thread::JoinHandle<Result<Inner, mcap::McapError>>>,
     path: PathBuf,
     channels: HashMap<String, u16>,
     sequences: HashMap<u16, u32>,
     chunk_start_ns: Option<i64>,
     /// The messages of the open second, per channel (in channel order).
-    pending: BTreeMap<u16, Vec<(mcap::records::MessageHeader, Vec<u8>)>>,
+    pending: Second,
 }
 
 impl std::fmt::Debug for LogWriter {
@@ -179,8 +270,17 @@ impl LogWriter {
                 path: path.to_owned(),
                 source,
             })?;
+        let (jobs, queue) = std::sync::mpsc::sync_channel(QUEUED_SECONDS);
+        let thread = std::thread::Builder::new()
+            .name("log-writer".to_owned())
+            .spawn(move || write_jobs(inner, queue))
+            .map_err(|source| WriteError::Create {
+                path: path.to_owned(),
+                source,
+            })?;
         Ok(LogWriter {
-            inner,
+            jobs: Some(jobs),
+            thread: Some(thread),
             path: path.to_owned(),
             channels: HashMap::new(),
             sequences: HashMap::new(),
@@ -197,21 +297,52 @@ impl LogWriter {
         }
     }
 
+    /// The writer thread's result once it has ended: its error, or what
+    /// stopped it.
+    fn stopped(&mut self) -> WriteError {
+        self.jobs = None;
+        match self.thread.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(Err(source))) => self.mcap_err()(source),
+            Some(Err(_)) => WriteError::WriterStopped {
+                path: self.path.clone(),
+                why: "its thread panicked",
+            },
+            Some(Ok(Ok(_))) | None => WriteError::WriterStopped {
+                path: self.path.clone(),
+                why: "an earlier write failed",
+            },
+        }
+    }
+
+    /// Hands `job` to the writer thread (waiting while a second is queued).
+    fn send(&mut self, job: Job) -> Result<(), WriteError> {
+        let sent = match &self.jobs {
+            Some(jobs) => jobs.send(job).is_ok(),
+            None => false,
+        };
+        if sent { Ok(()) } else { Err(self.stopped()) }
+    }
+
     /// The channel for `topic` carrying `T`, added on first use.
     fn channel<T: RosMessage>(&mut self, topic: &str) -> Result<u16, WriteError> {
         if let Some(&id) = self.channels.get(topic) {
             return Ok(id);
         }
-        let schema = T::schema();
-        let err = self.mcap_err();
-        let schema_id = self
-            .inner
-            .add_schema(T::TYPE_NAME, "ros2msg", schema.as_bytes())
-            .map_err(&err)?;
-        let id = self
-            .inner
-            .add_channel(schema_id, topic, "cdr", &BTreeMap::new())
-            .map_err(err)?;
+        let (reply, answer) = std::sync::mpsc::channel();
+        self.send(Job::Channel {
+            type_name: T::TYPE_NAME,
+            schema: T::schema(),
+            topic: topic.to_owned(),
+            reply,
+        })?;
+        let id = match answer.recv() {
+            Ok(Ok(id)) => id,
+            Ok(Err(source)) => {
+                let _ = self.stopped();
+                return Err(self.mcap_err()(source));
+            }
+            Err(_) => return Err(self.stopped()),
+        };
         self.channels.insert(topic.to_owned(), id);
         Ok(id)
     }
@@ -238,17 +369,13 @@ impl LogWriter {
         self.hold(channel_id, log_time_ns, publish_time_ns, data)
     }
 
-    /// Writes the held messages, one chunk per channel.
+    /// Hands the held messages to the writer thread, one chunk per channel.
     fn write_pending(&mut self) -> Result<(), WriteError> {
-        let err = self.mcap_err();
-        for (_, messages) in std::mem::take(&mut self.pending) {
-            for (header, data) in &messages {
-                self.inner.write_to_known_channel(header, data).map_err(&err)?;
-            }
-            // Closes the chunk (and hands it to the operating system).
-            self.inner.flush().map_err(&err)?;
+        if self.pending.is_empty() {
+            return Ok(());
         }
-        Ok(())
+        let second = std::mem::take(&mut self.pending);
+        self.send(Job::Second(second))
     }
 
     /// Writes one message already encoded as CDR (by [`crate::RepeatedNamesEncoder`],
@@ -293,7 +420,9 @@ impl LogWriter {
             log_time: log_time_ns as u64,
             publish_time: publish_time_ns as u64,
         };
-        self.pending.entry(channel_id).or_default().push((header, data));
+        let held = self.pending.entry(channel_id).or_default();
+        held.data.extend_from_slice(&data);
+        held.headers.push((header, held.data.len()));
         Ok(())
     }
 
@@ -306,8 +435,7 @@ impl LogWriter {
             name: METADATA_NAME.to_owned(),
             metadata: meta.to_map(),
         };
-        let err = self.mcap_err();
-        self.inner.write_metadata(&record).map_err(err)
+        self.send(Job::Metadata(record))
     }
 
     /// Attaches the robot file's text.
@@ -318,35 +446,67 @@ impl LogWriter {
             create_time: t,
             name: ROBOT_ATTACHMENT.to_owned(),
             media_type: "application/toml".to_owned(),
-            data: std::borrow::Cow::Borrowed(toml_text.as_bytes()),
+            data: std::borrow::Cow::Owned(toml_text.as_bytes().to_vec()),
         };
-        let err = self.mcap_err();
-        self.inner.attach(&attachment).map_err(err)
+        self.send(Job::Attachment(attachment))
     }
 
     /// Closes the open chunk and pushes everything to the operating system.
     pub fn flush(&mut self) -> Result<(), WriteError> {
         self.chunk_start_ns = None;
         self.write_pending()?;
-        let err = self.mcap_err();
-        self.inner.flush().map_err(err)
+        let (reply, answer) = std::sync::mpsc::channel();
+        self.send(Job::Flush(reply))?;
+        match answer.recv() {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(source)) => {
+                let _ = self.stopped();
+                Err(self.mcap_err()(source))
+            }
+            Err(_) => Err(self.stopped()),
+        }
     }
 
     /// Writes the summary, indexes and footer, and syncs the file.
     pub fn finish(mut self) -> Result<(), WriteError> {
         self.write_pending()?;
+        // The thread writes what is queued and returns the writer.
+        self.jobs = None;
+        let mut inner = match self.thread.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(Ok(inner))) => inner,
+            Some(Ok(Err(source))) => return Err(self.mcap_err()(source)),
+            Some(Err(_)) | None => {
+                return Err(WriteError::WriterStopped {
+                    path: self.path.clone(),
+                    why: "its thread panicked",
+                });
+            }
+        };
         let path = self.path.clone();
         let err = |source| WriteError::Mcap {
             path: path.clone(),
             source,
         };
-        self.inner.finish().map_err(err)?;
-        let buf = self.inner.into_inner();
+        inner.finish().map_err(err)?;
+        let buf = inner.into_inner();
         let file = buf.into_inner().map_err(|e| WriteError::Create {
             path: path.clone(),
             source: e.into_error(),
         })?;
         file.sync_all().map_err(|source| WriteError::Create { path, source })?;
         Ok(())
+    }
+}
+
+impl Drop for LogWriter {
+    /// A writer dropped unfinished (an error in the recording loop) still
+    /// leaves a readable file: the thread writes what was queued, and the
+    /// `mcap` writer writes the summary when it is dropped. The open second
+    /// is lost, as it was before the thread.
+    fn drop(&mut self) {
+        self.jobs = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
     }
 }

@@ -73,6 +73,7 @@ pub(super) fn bench_into<'o>(
 ) -> Result<BenchEnd, RecordError> {
     let codec = JointCodec::new(robot);
     let names: Vec<String> = codec.joints.iter().map(|(a, j)| joint_name(*a, j)).collect();
+    out.set_joint_names(&names)?;
     let limits: Vec<(f64, f64)> = robot
         .arms
         .iter()
@@ -169,9 +170,9 @@ impl Bench<'_> {
             }
             self.ticks += 1;
             self.commands(out, now_ns, t_s)?;
-            out.commanded(now_ns, &self.gate.names, &self.gate.commanded)?;
+            out.commanded(now_ns, &self.gate.commanded)?;
             if let Some(c) = &self.compensator {
-                out.desired(now_ns, &self.gate.names, &c.desired)?;
+                out.desired(now_ns, &c.desired)?;
             }
             let samples = self.encoder_samples(out, now_ns, &mut end)?;
             self.write_samples(out, samples)?;
@@ -286,7 +287,7 @@ impl Bench<'_> {
                 .enumerate()
                 .map(|(i, &c)| self.codec.joint_from_counts(i, c))
                 .collect();
-            out.measured(log_ns, stamp, &self.gate.names, counts, measured)?;
+            out.measured(log_ns, stamp, counts, measured)?;
         }
         Ok(())
     }
