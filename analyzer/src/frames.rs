@@ -1,13 +1,13 @@
 //! Reading a log (ours or any ROS 2 MCAP with a JointState and a PoseStamped
 //! topic) into time-sorted joint and tip samples, and into polars DataFrames.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use cannula_model::Robot;
 use cannula_schema::{
     JointState, LogMetadata, LogReader, PoseStamped, ReadReport, RosMessage, TfMessage, decode, decode_joint_positions,
-    joint_name, topics,
+    decode_pose_stamped, joint_name, topics,
 };
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use polars::prelude::{Column, DataFrame, NamedFrom, PolarsError, Series};
@@ -261,7 +261,7 @@ fn read_from(
         Tf,
         Other,
     }
-    let mut roles: HashMap<u16, Role> = HashMap::new();
+    let mut roles: cannula_schema::ChannelMap<Role> = Default::default();
     // Only these topics are read; a log of ours keeps each topic in chunks of
     // its own, and the chunks of the others are skipped unread.
     let read_topic = |topic: &str, _: &str| topic == joints_topic || topic == tip_topic || topic == topics::TF_STATIC;
@@ -318,7 +318,7 @@ fn read_from(
             if name_index.iter().any(|i| i.is_none()) {
                 return;
             }
-            let get = |i: usize| js.position.get(i).copied().filter(|v| v.is_finite());
+            let get = |i: usize| js.position(i).filter(|v| v.is_finite());
             let q: Option<Vec<f64>> = name_index.iter().map(|i| i.and_then(get)).collect();
             let Some(q) = q else {
                 fail("a joint position is missing or not finite".to_owned());
@@ -351,11 +351,11 @@ fn read_from(
             if m.schema_name != PoseStamped::TYPE_NAME {
                 return;
             }
-            match decode::<PoseStamped>(m.data) {
-                Ok(p) => match iso_from_pose(&p.pose) {
+            match decode_pose_stamped(m.data) {
+                Ok((stamp, pose)) => match iso_from_pose(&pose) {
                     Some(iso) => {
                         n_tips += 1;
-                        let t_ns = stamp_or(m.log_time_ns, p.header.stamp.as_nanos());
+                        let t_ns = stamp_or(m.log_time_ns, stamp.as_nanos());
                         match sink.as_mut() {
                             Some(sink) => sink(Sample::Tip {
                                 t_ns,

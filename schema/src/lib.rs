@@ -11,7 +11,9 @@ pub mod schemas;
 pub mod writer;
 
 pub use messages::*;
-pub use reader::{DamagedChunk, LogHeader, LogInfo, LogReader, ReadError, ReadReport, TopicInfo};
+pub use reader::{
+    ChannelIdHasher, ChannelMap, DamagedChunk, LogHeader, LogInfo, LogReader, ReadError, ReadReport, TopicInfo,
+};
 pub use recover::{RecoverError, RecoverReport, recover};
 pub use writer::{LogMetadata, LogWriter, Segment as ProtocolSegment, WriteError};
 

@@ -409,7 +409,37 @@ pub struct JointPositions<'a> {
     pub stamp: Time,
     /// The name sequence's bytes as encoded (its count and every string).
     pub names_cdr: &'a [u8],
-    pub position: Vec<f64>,
+    /// The positions as encoded, eight bytes each; read with
+    /// [`JointPositions::position`] (no allocation per message).
+    positions_cdr: &'a [u8],
+    big_endian: bool,
+}
+
+impl JointPositions<'_> {
+    /// The number of positions.
+    pub fn len(&self) -> usize {
+        self.positions_cdr.len() / 8
+    }
+
+    /// No positions.
+    pub fn is_empty(&self) -> bool {
+        self.positions_cdr.is_empty()
+    }
+
+    /// Position `i`, if there is one.
+    pub fn position(&self, i: usize) -> Option<f64> {
+        let b: [u8; 8] = self.positions_cdr.get(i * 8..i * 8 + 8)?.try_into().ok()?;
+        Some(if self.big_endian {
+            f64::from_be_bytes(b)
+        } else {
+            f64::from_le_bytes(b)
+        })
+    }
+
+    /// All positions.
+    pub fn positions(&self) -> Vec<f64> {
+        (0..self.len()).filter_map(|i| self.position(i)).collect()
+    }
 }
 
 /// A cursor over a CDR body that aligns each primitive to its size.
@@ -495,23 +525,64 @@ pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrErro
     }
     let names_cdr = &c.body[names_start..c.at];
     let n = c.count(8)?;
-    let mut position = Vec::with_capacity(n);
-    if n > 0 {
+    let positions_cdr = if n > 0 {
         c.align(8);
-        for chunk in c.take(n * 8)?.chunks_exact(8) {
-            let b: [u8; 8] = chunk.try_into().map_err(|_| CdrError::Truncated { at: 0 })?;
-            position.push(if big_endian {
-                f64::from_be_bytes(b)
-            } else {
-                f64::from_le_bytes(b)
-            });
-        }
-    }
+        c.take(n * 8)?
+    } else {
+        &[]
+    };
     Ok(JointPositions {
         stamp: Time { sec, nanosec },
         names_cdr,
-        position,
+        positions_cdr,
+        big_endian,
     })
+}
+
+/// Decodes a `geometry_msgs/msg/PoseStamped`'s stamp and pose, in either
+/// byte order, without its frame id (no allocation). The tests hold it
+/// equal to the full serde decode.
+pub fn decode_pose_stamped(data: &[u8]) -> Result<(Time, Pose), CdrError> {
+    if data.len() < 4 {
+        return Err(CdrError::TooShort { len: data.len() });
+    }
+    let big_endian = match (data[0], data[1]) {
+        (0x00, 0x01) => false,
+        (0x00, 0x00) => true,
+        (kind, options) => return Err(CdrError::Encapsulation { kind, options }),
+    };
+    let mut c = CdrCursor {
+        body: &data[4..],
+        at: 0,
+        big_endian,
+    };
+    let sec = c.u32()? as i32;
+    let nanosec = c.u32()?;
+    c.skip_string()?; // frame_id
+    c.align(8);
+    let mut v = [0.0; 7];
+    for x in &mut v {
+        let b: [u8; 8] = c.take(8)?.try_into().map_err(|_| CdrError::Truncated { at: c.at })?;
+        *x = if big_endian {
+            f64::from_be_bytes(b)
+        } else {
+            f64::from_le_bytes(b)
+        };
+    }
+    let pose = Pose {
+        position: Point {
+            x: v[0],
+            y: v[1],
+            z: v[2],
+        },
+        orientation: Quaternion {
+            x: v[3],
+            y: v[4],
+            z: v[5],
+            w: v[6],
+        },
+    };
+    Ok((Time { sec, nanosec }, pose))
 }
 
 #[cfg(test)]
@@ -580,7 +651,7 @@ mod tests {
                     let full: JointState = decode(&bytes).unwrap();
                     let lite = decode_joint_positions(&bytes).unwrap();
                     assert_eq!(
-                        (lite.stamp, &lite.position),
+                        (lite.stamp, &lite.positions()),
                         (full.header.stamp, &full.position),
                         "{k} {n}"
                     );
@@ -598,12 +669,59 @@ mod tests {
                     let r = decode_joint_positions(&bytes[..cut]);
                     let right = match &r {
                         Err(_) => true,
-                        Ok(l) => l.position == m.position,
+                        Ok(l) => l.positions() == m.position,
                     };
                     assert!(right, "cut at {cut}: {r:?}");
                 }
             }
         }
+    }
+
+    #[test]
+    fn pose_stamped_matches_the_full_decode_in_both_byte_orders() {
+        // Frame ids of every length modulo 8 (the padding before the f64s).
+        for k in 0..17usize {
+            let m = PoseStamped {
+                header: Header {
+                    stamp: Time {
+                        sec: 1_767_225_600 + k as i32,
+                        nanosec: 999_999_999 - k as u32,
+                    },
+                    frame_id: "r".repeat(k),
+                },
+                pose: Pose {
+                    position: Point {
+                        x: 0.1 * k as f64,
+                        y: -2.5e-3,
+                        z: 1e300,
+                    },
+                    orientation: Quaternion {
+                        x: 0.5,
+                        y: -0.5,
+                        z: 0.5,
+                        w: f64::MIN_POSITIVE,
+                    },
+                },
+            };
+            let le = encode(&m).unwrap();
+            let mut be = vec![0x00, 0x00, 0x00, 0x00];
+            be.extend(cdr_encoding::to_vec::<_, byteorder::BigEndian>(&m).unwrap());
+            for bytes in [le, be] {
+                let full: PoseStamped = decode(&bytes).unwrap();
+                assert_eq!(
+                    decode_pose_stamped(&bytes).unwrap(),
+                    (full.header.stamp, full.pose),
+                    "{k}"
+                );
+                for cut in 0..bytes.len() {
+                    match decode_pose_stamped(&bytes[..cut]) {
+                        Err(_) => {}
+                        Ok(got) => assert_eq!(got, (m.header.stamp, m.pose.clone()), "cut at {cut}"),
+                    }
+                }
+            }
+        }
+        assert!(decode_pose_stamped(&[0, 7, 0, 0, 1, 2, 3]).is_err());
     }
 
     #[test]

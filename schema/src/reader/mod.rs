@@ -42,6 +42,31 @@ pub enum ReadError {
     Corrupt { path: PathBuf, reason: String },
 }
 
+/// Hashes a channel id (a `u16`) by one multiplication: the maps looked up
+/// once per message are keyed by it, and SipHash was a few percent of a pass.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct ChannelIdHasher(u64);
+
+impl std::hash::Hasher for ChannelIdHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ u64::from(*b)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+
+    fn write_u16(&mut self, id: u16) {
+        // Fibonacci hashing: the high bits, which the table probes by, vary.
+        self.0 = u64::from(id).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+/// A map keyed by channel id, with [`ChannelIdHasher`].
+pub type ChannelMap<V> = std::collections::HashMap<u16, V, std::hash::BuildHasherDefault<ChannelIdHasher>>;
+
 /// A message as it is in the log.
 #[derive(Debug, Clone, Copy)]
 pub struct RawMessage<'a> {

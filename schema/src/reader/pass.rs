@@ -42,7 +42,7 @@ struct Pending<'a> {
 /// What a pass keeps while it walks: the channels, the summary, the report.
 struct Pass<'s, F> {
     schemas: HashMap<u16, String>,
-    channels: HashMap<u16, ChannelEntry>,
+    channels: super::ChannelMap<ChannelEntry>,
     summary: &'s Summary,
     wanted: &'s dyn Fn(&str, &str) -> bool,
     report: ReadReport,
