@@ -13,6 +13,16 @@ fn main() {
         // std's backtrace reads compressed sections, so a panic still names
         // file and line (checked by hand: `at ./file.rs:LINE:COL`).
         println!("cargo:rustc-link-arg-bins=-Wl,--compress-debug-sections=zlib");
+        // Not position-independent: the linker then resolves what the loader
+        // relocated at every start (and copied on write, page by page):
+        // `cannula --version` 2.4 → 1.5 ms, 575 → 149 page faults, and a
+        // millisecond off every command. The cost is that the executable's
+        // own image is not address-randomized (its libraries still are);
+        // CANNULA_PIE=1 at build time keeps a PIE, for packagers that require it.
+        if std::env::var_os("CANNULA_PIE").is_none_or(|v| v.is_empty() || v == "0") {
+            println!("cargo:rustc-link-arg-bins=-no-pie");
+        }
     }
     println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-env-changed=CANNULA_PIE");
 }
