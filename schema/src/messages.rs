@@ -497,10 +497,9 @@ impl<'a> CdrCursor<'a> {
     }
 }
 
-/// Decodes the stamp, the encoded names and the positions of a JointState
-/// message, in either byte order. The tests hold it equal to the full serde
-/// decode.
-pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrError> {
+/// A cursor after a message's `std_msgs/Header` (its frame id skipped), and
+/// the header's stamp, in either byte order.
+fn after_header(data: &[u8]) -> Result<(CdrCursor<'_>, Time), CdrError> {
     if data.len() < 4 {
         return Err(CdrError::TooShort { len: data.len() });
     }
@@ -517,6 +516,15 @@ pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrErro
     let sec = c.u32()? as i32;
     let nanosec = c.u32()?;
     c.skip_string()?; // frame_id
+    Ok((c, Time { sec, nanosec }))
+}
+
+/// Decodes the stamp, the encoded names and the positions of a JointState
+/// message, in either byte order. The tests hold it equal to the full serde
+/// decode.
+pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrError> {
+    let (mut c, stamp) = after_header(data)?;
+    let big_endian = c.big_endian;
     c.align(4);
     let names_start = c.at;
     let names = c.count(4)?;
@@ -532,7 +540,7 @@ pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrErro
         &[]
     };
     Ok(JointPositions {
-        stamp: Time { sec, nanosec },
+        stamp,
         names_cdr,
         positions_cdr,
         big_endian,
@@ -543,22 +551,8 @@ pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrErro
 /// byte order, without its frame id (no allocation). The tests hold it
 /// equal to the full serde decode.
 pub fn decode_pose_stamped(data: &[u8]) -> Result<(Time, Pose), CdrError> {
-    if data.len() < 4 {
-        return Err(CdrError::TooShort { len: data.len() });
-    }
-    let big_endian = match (data[0], data[1]) {
-        (0x00, 0x01) => false,
-        (0x00, 0x00) => true,
-        (kind, options) => return Err(CdrError::Encapsulation { kind, options }),
-    };
-    let mut c = CdrCursor {
-        body: &data[4..],
-        at: 0,
-        big_endian,
-    };
-    let sec = c.u32()? as i32;
-    let nanosec = c.u32()?;
-    c.skip_string()?; // frame_id
+    let (mut c, stamp) = after_header(data)?;
+    let big_endian = c.big_endian;
     c.align(8);
     let mut v = [0.0; 7];
     for x in &mut v {
@@ -582,7 +576,7 @@ pub fn decode_pose_stamped(data: &[u8]) -> Result<(Time, Pose), CdrError> {
             w: v[6],
         },
     };
-    Ok((Time { sec, nanosec }, pose))
+    Ok((stamp, pose))
 }
 
 #[cfg(test)]
