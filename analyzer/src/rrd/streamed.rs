@@ -199,16 +199,20 @@ pub fn write_replay_streamed(
     let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
     let red = rerun::Color::from_rgb(255, 80, 80);
     let cyan = rerun::Color::from_rgb(80, 220, 255);
+    // The two paths are the whole log's: the largest things a streamed
+    // replay holds. Each is handed over (not copied), and written out before
+    // the next is built, so the peak holds one path and its chunk, not four.
     for (entity, path, color) in [
-        ("world/tip/tracked_path", &w.tracked_path, red),
-        ("world/tip/model_path", &w.model_path, cyan),
+        ("world/tip/tracked_path", std::mem::take(&mut w.tracked_path), red),
+        ("world/tip/model_path", std::mem::take(&mut w.model_path), cyan),
     ] {
         re(rec.log_static(
             entity,
-            &rerun::LineStrips3D::new([path.clone()])
+            &rerun::LineStrips3D::new([path])
                 .with_radii([0.05f32])
                 .with_colors([color]),
         ))?;
+        rec.flush_blocking().map_err(|x| e(x.to_string()))?;
     }
     let mut md = Vec::new();
     table::write(&rows, table::Format::Markdown, &mut md).map_err(|x| e(x.to_string()))?;
