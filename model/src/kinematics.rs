@@ -79,12 +79,10 @@ pub fn chord_minus_length_rate(length: f64, theta: f64) -> f64 {
 /// Offsets (along the tilt direction, along the start tangent) of the end of
 /// a constant-curvature arc of length `length` bent by `theta`.
 fn arc_offsets(length: f64, theta: f64) -> (f64, f64) {
-    if theta.abs() < 1e-9 {
-        return (length * theta / 2.0, length);
-    }
-    let r = length / theta;
-    // 1 − cos θ = 2 sin²(θ/2) keeps its digits for small θ.
-    (2.0 * r * (theta / 2.0).sin().powi(2), r * theta.sin())
+    // With h = θ/2 and σ = sin h / h: (1 − cos θ)/θ = sin h · σ and
+    // sin θ / θ = cos h · σ, both exact at θ = 0 (σ = 1).
+    let (s, c, sinc) = sin_cos_sinc(theta / 2.0);
+    (length * s * sinc, length * c * sinc)
 }
 
 /// How a joint value enters a factor of the product.
