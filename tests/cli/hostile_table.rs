@@ -171,6 +171,9 @@ fn make(input: &str, dir: &Path) -> PathBuf {
         ),
         "existing calibration file" => ("cal.toml", b"precious".to_vec()),
         "good log (fk-distal: only the distal moves)" => return PathBuf::new(),
+        // Linux's device that takes no bytes: every write fails with ENOSPC,
+        // on the log's writer thread.
+        "a disk that is full (`/dev/full`)" => return PathBuf::from("/dev/full"),
         "encoder board URL without a port"
         | "Aurora URL with a baud rate the Aurora lacks"
         | "emulator fault that does not parse" => {
