@@ -85,8 +85,47 @@ fn main() -> ExitCode {
                 eprintln!("warning: {skipped}");
                 return ExitCode::from(3);
             }
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", chain_text(&err));
             ExitCode::from(1)
         }
+    }
+}
+
+/// The error and its causes joined by ": ", as `{:#}` does, without the
+/// causes whose text the message before already ends with (an error whose
+/// own text includes its source's, as `mcap`'s I/O errors do, repeated it).
+fn chain_text(err: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in err.chain() {
+        let part = cause.to_string();
+        if text.ends_with(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::chain_text;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("I/O error from writing: {0}")]
+    struct Inner(#[source] std::io::Error);
+
+    #[test]
+    fn a_cause_the_message_already_ends_with_is_said_once() {
+        let io = std::io::Error::other("No space left on device");
+        let err = anyhow::Error::new(Inner(io)).context("writing /dev/full");
+        assert_eq!(
+            chain_text(&err),
+            "writing /dev/full: I/O error from writing: No space left on device"
+        );
+        let plain = anyhow::anyhow!("no log could be analyzed").context("errors");
+        assert_eq!(chain_text(&plain), "errors: no log could be analyzed");
     }
 }
