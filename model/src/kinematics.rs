@@ -266,58 +266,44 @@ impl ArmKinematics {
     #[inline]
     pub fn tip_pose(&self, q: &[f64]) -> Isometry3<f64> {
         let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
-        // First every factor's motion, which depends on its joint only (so
-        // the processor overlaps their sines and cosines), then the product.
-        const INLINE: usize = 8;
-        if self.steps.len() > INLINE {
-            return self.tip_pose_chained(q);
-        }
-        let mut motions = [Isometry3::identity(); INLINE];
-        for (m, step) in motions.iter_mut().zip(&self.steps) {
-            match step {
-                Step::Insertion { joint, direction } => m.translation.vector = direction * get(*joint),
-                Step::Rotation { joint, fast, .. } => *m = fast.exp(get(*joint)),
-                Step::Bend(b) => *m = b.motion(get(b.joint)),
-                Step::Straight { .. } => {}
-            }
-        }
+        // Eight factors at a time (a chain of the paper's arms is one
+        // batch): first every factor's motion, which depends on its joint
+        // only (so the processor overlaps their sines and cosines), then
+        // their product.
+        const BATCH: usize = 8;
+        let mut g = Isometry3::identity();
         // Until the first rotation, g is a translation: a factor then only
         // adds its translation (the arm's insertion, then its rotation).
-        let mut g = Isometry3::identity();
         let mut rotated = false;
-        for (m, step) in motions.iter().zip(&self.steps) {
-            match step {
-                Step::Straight { .. } => {}
-                Step::Insertion { .. } if rotated => g.translation.vector += g.rotation * m.translation.vector,
-                Step::Insertion { .. } => g.translation.vector += m.translation.vector,
-                _ if rotated => g *= m,
-                _ => {
-                    g = Isometry3::from_parts(
-                        Translation3::from(g.translation.vector + m.translation.vector),
-                        m.rotation,
-                    );
-                    rotated = true;
+        for steps in self.steps.chunks(BATCH) {
+            let mut motions = [Isometry3::identity(); BATCH];
+            for (m, step) in motions.iter_mut().zip(steps) {
+                match step {
+                    Step::Insertion { joint, direction } => m.translation.vector = direction * get(*joint),
+                    Step::Rotation { joint, fast, .. } => *m = fast.exp(get(*joint)),
+                    Step::Bend(b) => *m = b.motion(get(b.joint)),
+                    Step::Straight { .. } => {}
+                }
+            }
+            for (m, step) in motions.iter().zip(steps) {
+                match step {
+                    Step::Straight { .. } => {}
+                    Step::Insertion { .. } if rotated => g.translation.vector += g.rotation * m.translation.vector,
+                    Step::Insertion { .. } => g.translation.vector += m.translation.vector,
+                    _ if rotated => g *= m,
+                    _ => {
+                        g = Isometry3::from_parts(
+                            Translation3::from(g.translation.vector + m.translation.vector),
+                            m.rotation,
+                        );
+                        rotated = true;
+                    }
                 }
             }
         }
         // g0 is a translation.
         let tip = g.translation.vector + g.rotation * self.home.translation.vector;
         Isometry3::from_parts(Translation3::from(tip), g.rotation)
-    }
-
-    /// [`ArmKinematics::tip_pose`] for a chain of more than eight segments.
-    fn tip_pose_chained(&self, q: &[f64]) -> Isometry3<f64> {
-        let get = |i: usize| q.get(i).copied().unwrap_or(0.0);
-        let mut g = Isometry3::identity();
-        for step in &self.steps {
-            match step {
-                Step::Insertion { joint, direction } => g.translation.vector += g.rotation * (direction * get(*joint)),
-                Step::Rotation { joint, fast, .. } => g *= fast.exp(get(*joint)),
-                Step::Bend(b) => g *= b.motion(get(b.joint)),
-                Step::Straight { .. } => {}
-            }
-        }
-        g * self.home
     }
 
     /// The paper's product of exponentials, literally:

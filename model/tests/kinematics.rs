@@ -364,9 +364,9 @@ proptest! {
     }
 }
 
-/// A chain longer than the eight factors `tip_pose` keeps on the stack
-/// (three bends, two insertions, a rotation between them) takes its other
-/// path; both equal the literal product.
+/// A chain longer than the eight factors `tip_pose` takes at a time (an
+/// insertion, a rotation, four bends with straights between them and a tip:
+/// ten segments) spans two of its batches, and equals the literal product.
 #[test]
 fn a_long_chain_equals_the_literal_product() {
     let notch = "notch = { outer_diameter_mm = 1.93, inner_diameter_mm = 1.49, depth_of_cut_mm = 1.60, count = 20, height_mm = 0.4 }, actuation = { gear_ratio = 379.17, spool_radius_mm = 2.0 }";
