@@ -124,12 +124,8 @@ impl<'a> Out<'a> {
         topic: &str,
         log_ns: i64,
         stamp: i64,
-        data: Result<Vec<u8>, cannula_schema::CdrError>,
+        data: Vec<u8>,
     ) -> Result<(), RecordError> {
-        let data = data.map_err(|source| WriteError::Encode {
-            type_name: M::TYPE_NAME,
-            source,
-        })?;
         self.writer.write_encoded::<M>(topic, log_ns, stamp, data)?;
         self.count(topic);
         Ok(())
@@ -147,13 +143,13 @@ impl<'a> Out<'a> {
     /// The commanded joints at `stamp`.
     pub fn commanded(&mut self, stamp: i64, position: &[f64]) -> Result<(), RecordError> {
         let data = self.encoder(COMMANDED)?.joint_state_of(time(stamp), position, &[], &[]);
-        self.write_encoded::<JointState>(topics::JOINTS_COMMANDED, stamp, stamp, Ok(data))
+        self.write_encoded::<JointState>(topics::JOINTS_COMMANDED, stamp, stamp, data)
     }
 
     /// The desired joints at `stamp`, when the commands pre-compensate them.
     pub fn desired(&mut self, stamp: i64, position: &[f64]) -> Result<(), RecordError> {
         let data = self.encoder(DESIRED)?.joint_state_of(time(stamp), position, &[], &[]);
-        self.write_encoded::<JointState>(topics::JOINTS_DESIRED, stamp, stamp, Ok(data))
+        self.write_encoded::<JointState>(topics::JOINTS_DESIRED, stamp, stamp, data)
     }
 
     /// One encoder sample: the counts and the joints measured from them.
@@ -170,9 +166,9 @@ impl<'a> Out<'a> {
             measured: measured.clone(),
         });
         let data = self.encoder(COUNTS)?.encoder_counts_of(time(stamp), &counts);
-        self.write_encoded::<EncoderCounts>(topics::ENCODERS, log_ns, stamp, Ok(data))?;
+        self.write_encoded::<EncoderCounts>(topics::ENCODERS, log_ns, stamp, data)?;
         let data = self.encoder(MEASURED)?.joint_state_of(time(stamp), &measured, &[], &[]);
-        self.write_encoded::<JointState>(topics::JOINTS_MEASURED, log_ns, stamp, Ok(data))
+        self.write_encoded::<JointState>(topics::JOINTS_MEASURED, log_ns, stamp, data)
     }
 
     /// One tracker frame (received at `log_ns`, measured at `stamp`) and the

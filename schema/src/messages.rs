@@ -242,57 +242,37 @@ pub fn encode<T: RosMessage>(message: &T) -> Result<Vec<u8>, CdrError> {
     Ok(out)
 }
 
-/// Encodes messages whose header frame id and name list repeat from one
-/// message to the next (a recording's JointStates and EncoderCounts): those
-/// parts are encoded once and copied, and only the stamp and the numbers are
-/// written per message. The bytes equal [`encode`]'s; the tests hold them equal.
-#[derive(Debug, Default, Clone)]
+/// Encodes messages whose header frame id and name list stay the same for a
+/// whole recording (its JointStates and EncoderCounts): those parts are
+/// encoded once, by [`RepeatedNamesEncoder::with_names`], and copied; only
+/// the stamp and the numbers are written per message, and the names are not
+/// compared each time (a recording's twelve names, 150,000 times, were 7 % of
+/// `record`). The bytes equal [`encode`]'s; the tests hold them equal.
+#[derive(Debug, Clone)]
 pub struct RepeatedNamesEncoder {
-    frame_id: String,
-    names: Vec<String>,
     /// The body from the frame id to the end of the names (offset 8 on), padded to 4.
     fixed: Vec<u8>,
 }
 
 impl RepeatedNamesEncoder {
-    /// The fixed part for `frame_id` and `names`, encoded again only when they change.
-    fn fixed(&mut self, frame_id: &str, names: &[String]) -> Result<&[u8], CdrError> {
-        if self.fixed.is_empty() || self.frame_id != frame_id || self.names != names {
-            let probe = EncoderCounts {
-                header: Header {
-                    stamp: Time::default(),
-                    frame_id: frame_id.to_owned(),
-                },
-                name: names.to_vec(),
-                counts: Vec::new(),
-            };
-            let bytes = encode(&probe)?;
-            // Header (4), stamp (8), then the fixed part, then one empty count (4).
-            self.fixed = bytes[12..bytes.len() - 4].to_vec();
-            self.frame_id = frame_id.to_owned();
-            self.names = names.to_vec();
-        }
-        Ok(&self.fixed)
-    }
-
-    /// An encoder for one frame id and name list, encoded here once. Its
-    /// [`RepeatedNamesEncoder::joint_state_of`] and
-    /// [`RepeatedNamesEncoder::encoder_counts_of`] then write messages with
-    /// those names without comparing them each time (a recording's twelve
-    /// names, 150,000 times, were 7 % of `record`).
+    /// An encoder for messages with `frame_id` and `names`.
     pub fn with_names(frame_id: &str, names: &[String]) -> Result<RepeatedNamesEncoder, CdrError> {
-        let mut enc = RepeatedNamesEncoder::default();
-        enc.fixed(frame_id, names)?;
-        Ok(enc)
+        let probe = EncoderCounts {
+            header: Header {
+                stamp: Time::default(),
+                frame_id: frame_id.to_owned(),
+            },
+            name: names.to_vec(),
+            counts: Vec::new(),
+        };
+        let bytes = encode(&probe)?;
+        // Header (4), stamp (8), then the fixed part, then one empty count (4).
+        Ok(RepeatedNamesEncoder {
+            fixed: bytes[12..bytes.len() - 4].to_vec(),
+        })
     }
 
-    /// The start of a message: CDR header, stamp, frame id and names.
-    fn start(&mut self, stamp: Time, frame_id: &str, names: &[String], capacity: usize) -> Result<Vec<u8>, CdrError> {
-        let fixed = self.fixed(frame_id, names)?;
-        Ok(start_with(fixed, stamp, capacity))
-    }
-
-    /// A `sensor_msgs/msg/JointState` with the names of [`RepeatedNamesEncoder::with_names`].
+    /// A `sensor_msgs/msg/JointState`.
     pub fn joint_state_of(&self, stamp: Time, position: &[f64], velocity: &[f64], effort: &[f64]) -> Vec<u8> {
         let n = position.len() + velocity.len() + effort.len();
         let mut out = start_with(&self.fixed, stamp, 32 + 8 * n);
@@ -302,42 +282,11 @@ impl RepeatedNamesEncoder {
         out
     }
 
-    /// A `cannula_msgs/msg/EncoderCounts` with the names of [`RepeatedNamesEncoder::with_names`].
+    /// A `cannula_msgs/msg/EncoderCounts`.
     pub fn encoder_counts_of(&self, stamp: Time, counts: &[i64]) -> Vec<u8> {
         let mut out = start_with(&self.fixed, stamp, 16 + 8 * counts.len());
         put_counts(&mut out, counts);
         out
-    }
-
-    /// A `sensor_msgs/msg/JointState`.
-    pub fn joint_state(
-        &mut self,
-        stamp: Time,
-        frame_id: &str,
-        names: &[String],
-        position: &[f64],
-        velocity: &[f64],
-        effort: &[f64],
-    ) -> Result<Vec<u8>, CdrError> {
-        let n = position.len() + velocity.len() + effort.len();
-        let mut out = self.start(stamp, frame_id, names, 32 + 8 * n)?;
-        for seq in [position, velocity, effort] {
-            put_f64_seq(&mut out, seq);
-        }
-        Ok(out)
-    }
-
-    /// A `cannula_msgs/msg/EncoderCounts`.
-    pub fn encoder_counts(
-        &mut self,
-        stamp: Time,
-        frame_id: &str,
-        names: &[String],
-        counts: &[i64],
-    ) -> Result<Vec<u8>, CdrError> {
-        let mut out = self.start(stamp, frame_id, names, 16 + 8 * counts.len())?;
-        put_counts(&mut out, counts);
-        Ok(out)
     }
 }
 
@@ -720,10 +669,9 @@ mod tests {
 
     #[test]
     fn repeated_names_encoder_writes_the_bytes_of_the_serde_encoder() {
-        let mut enc = RepeatedNamesEncoder::default();
         let names = ["a", "bc", "def", "ghij", "arm1/insertion"];
-        // Names and frame ids of every length modulo 4, changing between
-        // messages, and sequences of 0 to 3 values.
+        // Names and frame ids of every length modulo 4, and sequences of 0
+        // to 3 values.
         for k in 0..24usize {
             let name: Vec<String> = names[..k % 6].iter().map(|s| s.to_string()).collect();
             let frame_id = names[k % 5];
@@ -742,24 +690,18 @@ mod tests {
                 velocity: v(k % 3),
                 effort: v(k % 2),
             };
-            let fast = enc
-                .joint_state(stamp, frame_id, &name, &js.position, &js.velocity, &js.effort)
-                .unwrap();
-            assert_eq!(fast, encode(&js).unwrap(), "JointState {k}");
             let ec = EncoderCounts {
                 header: js.header.clone(),
                 name: name.clone(),
                 counts: (0..k % 4).map(|i| i as i64 * -1000 + k as i64).collect(),
             };
-            let fast = enc.encoder_counts(stamp, frame_id, &name, &ec.counts).unwrap();
-            assert_eq!(fast, encode(&ec).unwrap(), "EncoderCounts {k}");
-            let fixed = RepeatedNamesEncoder::with_names(frame_id, &name).unwrap();
-            let js_bytes = fixed.joint_state_of(stamp, &js.position, &js.velocity, &js.effort);
-            assert_eq!(js_bytes, encode(&js).unwrap(), "JointState {k}, names fixed");
+            let enc = RepeatedNamesEncoder::with_names(frame_id, &name).unwrap();
+            let js_bytes = enc.joint_state_of(stamp, &js.position, &js.velocity, &js.effort);
+            assert_eq!(js_bytes, encode(&js).unwrap(), "JointState {k}");
             assert_eq!(
-                fixed.encoder_counts_of(stamp, &ec.counts),
+                enc.encoder_counts_of(stamp, &ec.counts),
                 encode(&ec).unwrap(),
-                "EncoderCounts {k}, names fixed"
+                "EncoderCounts {k}"
             );
         }
     }
