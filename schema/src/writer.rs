@@ -169,6 +169,14 @@ enum Job {
 
 type Inner = mcap::Writer<BufWriter<File>>;
 
+/// Sends `result` back to [`LogWriter::ask`]; false when it is an error,
+/// after which the thread stops.
+fn answer<T>(reply: &std::sync::mpsc::Sender<Result<T, mcap::McapError>>, result: Result<T, mcap::McapError>) -> bool {
+    let ok = result.is_ok();
+    let _ = reply.send(result);
+    ok
+}
+
 /// The writer thread: compression (zstd, the larger part of a twin
 /// recording's time) and the file, off the recording loop's thread. Ends
 /// at the first error, which `join` returns, or when the log is finished.
@@ -195,19 +203,14 @@ fn write_jobs(mut inner: Inner, jobs: std::sync::mpsc::Receiver<Job>) -> Result<
                 let id = inner
                     .add_schema(type_name, "ros2msg", schema.as_bytes())
                     .and_then(|schema_id| inner.add_channel(schema_id, &topic, "cdr", &BTreeMap::new()));
-                let failed = id.is_err();
-                let _ = reply.send(id);
-                if failed {
+                if !answer(&reply, id) {
                     break;
                 }
             }
             Job::Metadata(record) => inner.write_metadata(&record)?,
             Job::Attachment(attachment) => inner.attach(&attachment)?,
             Job::Flush(reply) => {
-                let r = inner.flush();
-                let failed = r.is_err();
-                let _ = reply.send(r);
-                if failed {
+                if !answer(&reply, inner.flush()) {
                     break;
                 }
             }
@@ -297,20 +300,51 @@ impl LogWriter {
         }
     }
 
-    /// The writer thread's result once it has ended: its error, or what
-    /// stopped it.
-    fn stopped(&mut self) -> WriteError {
+    /// Ends the writer thread (after what is queued) and takes back the
+    /// `mcap` writer, or the error that ended the thread.
+    fn join(&mut self) -> Result<Inner, WriteError> {
         self.jobs = None;
         match self.thread.take().map(std::thread::JoinHandle::join) {
-            Some(Ok(Err(source))) => self.mcap_err()(source),
-            Some(Err(_)) => WriteError::WriterStopped {
+            Some(Ok(Ok(inner))) => Ok(inner),
+            Some(Ok(Err(source))) => Err(self.mcap_err()(source)),
+            Some(Err(_)) => Err(WriteError::WriterStopped {
                 path: self.path.clone(),
                 why: "its thread panicked",
-            },
-            Some(Ok(Ok(_))) | None => WriteError::WriterStopped {
+            }),
+            None => Err(WriteError::WriterStopped {
+                path: self.path.clone(),
+                why: "an earlier write failed",
+            }),
+        }
+    }
+
+    /// Why the writer thread stopped taking jobs. One that ended without an
+    /// error of its own stopped after a failure it already answered.
+    fn stopped(&mut self) -> WriteError {
+        match self.join() {
+            Err(e) => e,
+            Ok(_) => WriteError::WriterStopped {
                 path: self.path.clone(),
                 why: "an earlier write failed",
             },
+        }
+    }
+
+    /// Sends the job that `make` builds around a reply channel and waits for
+    /// the answer. The thread stops after a failed answer; this joins it.
+    fn ask<T>(
+        &mut self,
+        make: impl FnOnce(std::sync::mpsc::Sender<Result<T, mcap::McapError>>) -> Job,
+    ) -> Result<T, WriteError> {
+        let (reply, answer) = std::sync::mpsc::channel();
+        self.send(make(reply))?;
+        match answer.recv() {
+            Ok(Ok(t)) => Ok(t),
+            Ok(Err(source)) => {
+                let _ = self.join();
+                Err(self.mcap_err()(source))
+            }
+            Err(_) => Err(self.stopped()),
         }
     }
 
@@ -328,21 +362,12 @@ impl LogWriter {
         if let Some(&id) = self.channels.get(topic) {
             return Ok(id);
         }
-        let (reply, answer) = std::sync::mpsc::channel();
-        self.send(Job::Channel {
+        let id = self.ask(|reply| Job::Channel {
             type_name: T::TYPE_NAME,
             schema: T::schema(),
             topic: topic.to_owned(),
             reply,
         })?;
-        let id = match answer.recv() {
-            Ok(Ok(id)) => id,
-            Ok(Err(source)) => {
-                let _ = self.stopped();
-                return Err(self.mcap_err()(source));
-            }
-            Err(_) => return Err(self.stopped()),
-        };
         self.channels.insert(topic.to_owned(), id);
         Ok(id)
     }
@@ -455,33 +480,14 @@ impl LogWriter {
     pub fn flush(&mut self) -> Result<(), WriteError> {
         self.chunk_start_ns = None;
         self.write_pending()?;
-        let (reply, answer) = std::sync::mpsc::channel();
-        self.send(Job::Flush(reply))?;
-        match answer.recv() {
-            Ok(Ok(())) => Ok(()),
-            Ok(Err(source)) => {
-                let _ = self.stopped();
-                Err(self.mcap_err()(source))
-            }
-            Err(_) => Err(self.stopped()),
-        }
+        self.ask(Job::Flush)
     }
 
     /// Writes the summary, indexes and footer, and syncs the file.
     pub fn finish(mut self) -> Result<(), WriteError> {
         self.write_pending()?;
         // The thread writes what is queued and returns the writer.
-        self.jobs = None;
-        let mut inner = match self.thread.take().map(std::thread::JoinHandle::join) {
-            Some(Ok(Ok(inner))) => inner,
-            Some(Ok(Err(source))) => return Err(self.mcap_err()(source)),
-            Some(Err(_)) | None => {
-                return Err(WriteError::WriterStopped {
-                    path: self.path.clone(),
-                    why: "its thread panicked",
-                });
-            }
-        };
+        let mut inner = self.join()?;
         let path = self.path.clone();
         let err = |source| WriteError::Mcap {
             path: path.clone(),
@@ -504,9 +510,6 @@ impl Drop for LogWriter {
     /// `mcap` writer writes the summary when it is dropped. The open second
     /// is lost, as it was before the thread.
     fn drop(&mut self) {
-        self.jobs = None;
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
+        let _ = self.join();
     }
 }
