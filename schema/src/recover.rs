@@ -239,7 +239,7 @@ pub fn recover(input: &Path, output: &Path, overwrite: bool) -> Result<RecoverRe
             op => match mcap::read::parse_record(op, raw.body) {
                 Ok(Record::Chunk { header, data }) => {
                     let span = (header.message_start_time as i64, header.message_end_time as i64);
-                    match chunk_records(&header, &data) {
+                    match chunk_records(&header, &data, Vec::new()) {
                         Ok(records) => {
                             for rec in mcap::read::LinearReader::sans_magic(&records) {
                                 match rec {

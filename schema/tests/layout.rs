@@ -222,3 +222,83 @@ fn a_damaged_chunk_costs_that_chunk_only() {
         }
     }
 }
+
+/// A log of large chunks (about 300 kB each, so a batch holds one), in one
+/// chunk stream, its messages of varying length and content.
+fn large_chunk_log() -> Vec<u8> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .chunk_size(Some(300 * 1024))
+        .create(&mut buf)
+        .unwrap();
+    let schema = w.add_schema("sensor_msgs/msg/JointState", "ros2msg", b"").unwrap();
+    let ids: Vec<u16> = TOPICS
+        .iter()
+        .map(|t| w.add_channel(schema, t, "cdr", &BTreeMap::new()).unwrap())
+        .collect();
+    for k in 0..6000u64 {
+        let header = mcap::records::MessageHeader {
+            channel_id: ids[(k % 3) as usize],
+            sequence: k as u32,
+            log_time: 1_000_000_000 + k * 1_000_000,
+            publish_time: 0,
+        };
+        // A reused buffer that kept a longer chunk's bytes would show here.
+        let data: Vec<u8> = (0..(200 + (k * 37) % 900)).map(|i| (k * 31 + i * 7) as u8).collect();
+        w.write_to_known_channel(&header, &data).unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    buf.into_inner()
+}
+
+#[test]
+fn large_chunks_read_the_same_on_the_decoder_thread_and_inside_a_pool() {
+    // Outside a pool the pass decompresses on a thread of its own, batches
+    // ahead, into reused buffers; inside one (an archive's worker) it
+    // decompresses each batch as it comes. Both against the mcap crate.
+    let clean = large_chunk_log();
+    let summary = mcap::Summary::read(&clean).unwrap().unwrap();
+    assert!(
+        summary.chunk_indexes.len() >= 12,
+        "{} chunks",
+        summary.chunk_indexes.len()
+    );
+    let theirs = mcap_messages(&clean);
+    assert_eq!(theirs.len(), 6000);
+    // Damage the data of a chunk in the middle: it alone is lost.
+    let mut chunks: Vec<&mcap::records::ChunkIndex> = summary.chunk_indexes.iter().collect();
+    chunks.sort_by_key(|ci| ci.chunk_start_offset);
+    let victim = chunks[chunks.len() / 2];
+    let mut broken = clean.clone();
+    let data_at = victim.chunk_start_offset as usize + 9 + 40 + victim.compression.len();
+    for b in &mut broken[data_at + 100..data_at + 164] {
+        *b ^= 0xa5;
+    }
+    let survivors: Vec<_> = theirs
+        .iter()
+        .filter(|m| !(victim.message_start_time..=victim.message_end_time).contains(&m.1))
+        .cloned()
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    for (bytes, want, damaged) in [(&clean, &theirs, 0), (&broken, &survivors, 1)] {
+        let path = dir.path().join("large.mcap");
+        std::fs::write(&path, bytes).unwrap();
+        let read = |reader: &LogReader, label: &str| {
+            let (got, report) = ours(reader, None);
+            same(&got, want, label);
+            assert_eq!(report.damaged.len(), damaged, "{label}: {:?}", report.damaged);
+            assert_eq!(report.complete, damaged == 0, "{label}");
+            assert_eq!(report.chunks as usize, chunks.len() - damaged, "{label}");
+        };
+        for reader in [
+            LogReader::open(&path).unwrap(),
+            LogReader::from_bytes(&path, bytes.clone()).unwrap(),
+        ] {
+            read(&reader, "on the decoder thread");
+            pool.install(|| read(&reader, "inside a pool"));
+        }
+    }
+}

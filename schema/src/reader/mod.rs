@@ -14,6 +14,7 @@ use crate::writer::LogMetadata;
 use crate::{FORMAT_MAJOR, METADATA_NAME, ROBOT_ATTACHMENT};
 
 mod pass;
+mod pin;
 mod summary;
 mod walk;
 
@@ -232,6 +233,10 @@ pub struct LogHeader {
 pub struct LogReader {
     path: PathBuf,
     source: Source,
+    /// Where the summary starts (from the footer), read once.
+    summary_start: std::sync::OnceLock<Option<u64>>,
+    /// The summary, read and parsed once.
+    summary: std::sync::OnceLock<Option<summary::Summary>>,
 }
 
 #[derive(Debug)]
@@ -243,13 +248,13 @@ enum Source {
     },
 }
 /// A top-level record, borrowed from memory or read from the file.
-struct Rec<'a> {
+pub(super) struct Rec<'a> {
     offset: u64,
     op: u8,
     body: std::borrow::Cow<'a, [u8]>,
 }
 
-type Records<'a> = Box<dyn Iterator<Item = Result<Rec<'a>, String>> + 'a>;
+pub(super) type Records<'a> = Box<dyn Iterator<Item = Result<Rec<'a>, String>> + 'a>;
 
 impl LogReader {
     /// Opens a log and checks it is MCAP.
@@ -271,6 +276,8 @@ impl LogReader {
         Ok(LogReader {
             path: path.to_owned(),
             source: Source::File { len },
+            summary_start: Default::default(),
+            summary: Default::default(),
         })
     }
 
@@ -285,6 +292,8 @@ impl LogReader {
         Ok(LogReader {
             path: path.to_owned(),
             source: Source::Bytes(data),
+            summary_start: Default::default(),
+            summary: Default::default(),
         })
     }
 
@@ -327,7 +336,8 @@ impl LogReader {
                 Box::new(
                     FileTopLevel {
                         // Small when skipping chunks (seeks), large when reading them.
-                        file: std::io::BufReader::with_capacity(if skip_chunks { 8 * 1024 } else { 256 * 1024 }, file),
+                        // Small: a chunk's body is read straight into its own buffer.
+                        file: std::io::BufReader::with_capacity(if skip_chunks { 8 * 1024 } else { 32 * 1024 }, file),
                         pos: MAGIC.len() as u64,
                         len: *len,
                         done: false,
@@ -348,27 +358,32 @@ impl LogReader {
 
     /// The record at `offset`: its opcode and body; `None` if it does not fit the file.
     fn record_at(&self, offset: u64) -> Option<(u8, Vec<u8>)> {
-        let read = |at: u64, n: u64| -> Option<Vec<u8>> {
-            match &self.source {
-                Source::Bytes(d) => d
-                    .get(at as usize..usize::try_from(at.checked_add(n)?).ok()?)
-                    .map(<[u8]>::to_vec),
-                Source::File { .. } => {
-                    use std::io::{Read, Seek, SeekFrom};
-                    let mut f = std::fs::File::open(&self.path).ok()?;
-                    f.seek(SeekFrom::Start(at)).ok()?;
-                    let mut v = Vec::new();
-                    f.take(n).read_to_end(&mut v).ok()?;
-                    (v.len() as u64 == n).then_some(v)
-                }
-            }
+        let len_of = |head: &[u8]| -> Option<u64> {
+            let len = u64::from_le_bytes(head.get(1..9)?.try_into().ok()?);
+            (len <= MAX_RECORD).then_some(len)
         };
-        let head = read(offset, 9)?;
-        let len = u64::from_le_bytes(head[1..9].try_into().ok()?);
-        if len > MAX_RECORD {
-            return None;
+        match &self.source {
+            Source::Bytes(d) => {
+                let at = usize::try_from(offset).ok()?;
+                let head = d.get(at..at.checked_add(9)?)?;
+                let len = usize::try_from(len_of(head)?).ok()?;
+                Some((head[0], d.get(at + 9..(at + 9).checked_add(len)?)?.to_vec()))
+            }
+            Source::File { len: file_len } => {
+                use std::io::{Read, Seek, SeekFrom};
+                let mut f = std::fs::File::open(&self.path).ok()?;
+                f.seek(SeekFrom::Start(offset)).ok()?;
+                let mut head = [0u8; 9];
+                f.read_exact(&mut head).ok()?;
+                let len = len_of(&head)?;
+                if len > file_len.saturating_sub(offset.saturating_add(9)) {
+                    return None;
+                }
+                let mut body = Vec::with_capacity(usize::try_from(len).ok()?);
+                f.take(len).read_to_end(&mut body).ok()?;
+                (body.len() as u64 == len).then_some((head[0], body))
+            }
         }
-        Some((head[0], read(offset + 9, len)?))
     }
 
     /// Header, metadata and robot file of a complete log, read where its

@@ -1,5 +1,6 @@
 //! One pass over a log's messages, in file order. Chunks are decompressed in
-//! parallel batches and their records handed on in order. A damaged chunk (or
+//! batches on a thread of their own, a batch ahead of the one whose records
+//! are being handed on, in order. A damaged chunk (or
 //! record) whose length field is intact costs that chunk only: it is named in
 //! the report with its time range, and the pass goes on after it. A pass that
 //! asks for some topics only skips, unread, the chunks the summary says hold
@@ -10,19 +11,24 @@ use std::collections::{HashMap, HashSet};
 
 use mcap::records::{ChunkHeader, Record};
 
+use super::pin::Pinned;
 use super::summary::Summary;
 use super::{
     DamagedChunk, LogReader, MAX_CHUNK_UNCOMPRESSED, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE, OP_MESSAGE_INDEX,
     RawMessage, ReadError, ReadReport, chunk_records,
 };
 
-/// Chunks decompressed at once (in parallel): at most this many, and at most
+/// Chunks decompressed as one batch: at most this many, and at most
 /// [`BATCH_BYTES`] of them uncompressed, which bounds the memory a read takes.
-/// Small chunks (a second of one topic) go in large batches, so the workers
-/// are woken once per batch, not once per few chunks.
+/// Small chunks (a second of one topic) go in large batches, so the decoder
+/// is woken once per batch, not once per few chunks.
 const CHUNK_BATCH: usize = 256;
 /// The uncompressed bytes a batch may claim (a chunk larger than this is a batch alone).
 const BATCH_BYTES: u64 = 1 << 20;
+/// Batches in flight: while the caller reads one, the decoder decompresses
+/// the next. Two keep both cores busy; more would only take memory (each
+/// holds a buffer of up to [`BATCH_BYTES`], or one larger chunk).
+const QUEUED_BATCHES: usize = 2;
 
 struct ChannelEntry {
     topic: String,
@@ -160,24 +166,10 @@ impl<F: FnMut(RawMessage<'_>)> Pass<'_, F> {
         self.report.complete = false;
     }
 
-    /// Decompresses the batch in parallel and hands its records on in file order.
-    fn flush(&mut self, batch: &mut Vec<Pending<'_>>) {
-        use rayon::prelude::*;
-        let taken = std::mem::take(batch);
-        let decoded: Vec<Result<Cow<'_, [u8]>, String>> = taken
-            .par_iter()
-            .map(|p| {
-                // The chunk's data follows its fixed fields (start, end, size, CRC:
-                // 28 bytes), the compression string (4 + n) and the data length (8).
-                let at = 40 + p.header.compression.len();
-                let n = usize::try_from(p.header.compressed_size).unwrap_or(usize::MAX);
-                match p.body.get(at..at.saturating_add(n)) {
-                    Some(data) => chunk_records(&p.header, data),
-                    None => Err("its data is longer than its record".to_owned()),
-                }
-            })
-            .collect();
-        for (p, records) in taken.iter().zip(decoded) {
+    /// Hands on the records of a decompressed batch, in file order, and
+    /// gives their buffers back to be reused.
+    fn hand_on(&mut self, decoded: Decoded<'_>) {
+        for (p, records) in decoded {
             let times = Some((clamp(p.header.message_start_time), clamp(p.header.message_end_time)));
             let records = match records {
                 Ok(r) => r,
@@ -192,8 +184,207 @@ impl<F: FnMut(RawMessage<'_>)> Pass<'_, F> {
                 // before the bad record was handed on.
                 Err(e) => self.damaged(p.offset, times, format!("a record inside it cannot be read: {e}")),
             }
+            if let Cow::Owned(buf) = records {
+                give_spare(buf);
+            }
         }
     }
+}
+
+/// A batch's chunks, each with its records or why they cannot be read.
+type Decoded<'a> = Vec<(Pending<'a>, Result<Cow<'a, [u8]>, String>)>;
+
+/// Buffers of chunks already handed on, for the next ones to be decompressed
+/// into: memory once touched is reused, not faulted in anew for every chunk
+/// (a fresh page costs more than decompressing into it). The pool is the
+/// process's, so that the next pass (the second of a streamed analysis, the
+/// next log of an archive) reuses them too; it keeps a few, of bounded size:
+/// at most [`SPARE_KEEP`], none over [`SPARE_KEEP_BYTES`].
+static SPARE: std::sync::Mutex<Vec<Vec<u8>>> = std::sync::Mutex::new(Vec::new());
+/// The chunks in flight need no more.
+const SPARE_KEEP: usize = 4;
+const SPARE_KEEP_BYTES: usize = 16 << 20;
+
+fn take_spare() -> Vec<u8> {
+    SPARE.lock().ok().and_then(|mut v| v.pop()).unwrap_or_default()
+}
+
+fn give_spare(buf: Vec<u8>) {
+    if buf.capacity() <= SPARE_KEEP_BYTES
+        && let Ok(mut v) = SPARE.lock()
+        && v.len() < SPARE_KEEP
+    {
+        v.push(buf);
+    }
+}
+
+/// Decompresses one chunk of a batch, into a spare buffer.
+fn decompress<'a>(p: &Pending<'a>) -> Result<Cow<'a, [u8]>, String> {
+    // The chunk's data follows its fixed fields (start, end, size, CRC:
+    // 28 bytes), the compression string (4 + n) and the data length (8).
+    let at = 40 + p.header.compression.len();
+    let n = usize::try_from(p.header.compressed_size).unwrap_or(usize::MAX);
+    match &p.body {
+        Cow::Borrowed(body) => match <&'a [u8]>::clone(body).get(at..at.saturating_add(n)) {
+            Some(data) => chunk_records(&p.header, data, take_spare()),
+            None => Err("its data is longer than its record".to_owned()),
+        },
+        // An owned body's records are copied out if it is stored uncompressed.
+        Cow::Owned(body) => match body.get(at..at.saturating_add(n)) {
+            Some(data) => chunk_records(&p.header, data, take_spare()).map(|r| Cow::Owned(r.into_owned())),
+            None => Err("its data is longer than its record".to_owned()),
+        },
+    }
+}
+
+/// Decompresses a batch.
+fn decode_batch(batch: Vec<Pending<'_>>) -> Decoded<'_> {
+    batch
+        .into_iter()
+        .map(|p| {
+            let records = decompress(&p);
+            (p, records)
+        })
+        .collect()
+}
+
+/// Batches decompressed on a thread of their own while the caller reads the
+/// ones before them: the pass hands on one batch as the next is
+/// decompressed. At most [`QUEUED_BATCHES`] are in flight, which bounds the
+/// memory a pass takes. Without a thread (a pass inside a pool that is
+/// already busy with other logs), each batch is decompressed as it comes.
+struct Ahead<'a> {
+    /// To the decompressing thread; `None` when there is none.
+    jobs: Option<std::sync::mpsc::SyncSender<Vec<Pending<'a>>>>,
+    done: std::sync::mpsc::Receiver<Decoded<'a>>,
+    in_flight: usize,
+}
+
+impl<'a> Ahead<'a> {
+    /// Sends `batch` to be decompressed, once the batches before it leave
+    /// room for it (the oldest are handed on first, so that their buffers
+    /// are reused).
+    fn push<F: FnMut(RawMessage<'_>)>(&mut self, pass: &mut Pass<'_, F>, batch: Vec<Pending<'a>>) {
+        if batch.is_empty() {
+            return;
+        }
+        self.settle(pass, QUEUED_BATCHES - 1);
+        let batch = match &self.jobs {
+            Some(jobs) => match jobs.send(batch) {
+                Ok(()) => {
+                    self.in_flight += 1;
+                    return;
+                }
+                // The thread is gone (it cannot be, short of a panic, which
+                // the scope re-raises): decompress here.
+                Err(std::sync::mpsc::SendError(batch)) => batch,
+            },
+            None => batch,
+        };
+        pass.hand_on(decode_batch(batch));
+    }
+
+    /// Hands on the oldest batches, waiting for each, until at most `keep`
+    /// are in flight.
+    fn settle<F: FnMut(RawMessage<'_>)>(&mut self, pass: &mut Pass<'_, F>, keep: usize) {
+        while self.in_flight > keep {
+            self.in_flight -= 1;
+            match self.done.recv() {
+                Ok(decoded) => pass.hand_on(decoded),
+                Err(_) => {
+                    // Only a panic on the thread ends it early; the scope re-raises it.
+                    pass.report.problem = Some("the chunk decoder stopped".to_owned());
+                    self.in_flight = 0;
+                }
+            }
+        }
+    }
+}
+
+/// Walks the top-level records, batching chunks for the decoder and handing
+/// their records on in file order; true if it reached the data's end.
+fn walk<'a, F: FnMut(RawMessage<'_>)>(
+    pass: &mut Pass<'_, F>,
+    ahead: &mut Ahead<'a>,
+    records: super::Records<'a>,
+    skip: &HashSet<u64>,
+) -> bool {
+    let mut batch: Vec<Pending<'a>> = Vec::with_capacity(CHUNK_BATCH);
+    let mut batch_bytes = 0u64;
+    for record in records {
+        let raw = match record {
+            Ok(r) => r,
+            Err(reason) => {
+                pass.report.problem = Some(format!("the log is cut off or damaged: {reason}"));
+                ahead.push(pass, batch);
+                return true;
+            }
+        };
+        match raw.op {
+            OP_MESSAGE_INDEX => {}
+            OP_DATA_END | OP_FOOTER => {
+                ahead.push(pass, batch);
+                return true;
+            }
+            OP_CHUNK if skip.contains(&raw.offset) => pass.report.unread_chunks += 1,
+            OP_CHUNK => match mcap::read::parse_record(OP_CHUNK, &raw.body) {
+                Ok(Record::Chunk { header, .. }) if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED => {
+                    let times = (clamp(header.message_start_time), clamp(header.message_end_time));
+                    let reason = format!(
+                        "it claims {} bytes uncompressed, more than the {} MiB cap",
+                        header.uncompressed_size,
+                        MAX_CHUNK_UNCOMPRESSED >> 20
+                    );
+                    // Named in file order, after the chunks before it.
+                    ahead.push(pass, std::mem::take(&mut batch));
+                    batch_bytes = 0;
+                    ahead.settle(pass, 0);
+                    pass.damaged(raw.offset, Some(times), reason);
+                }
+                Ok(Record::Chunk { header, .. }) => {
+                    if !batch.is_empty() && batch_bytes + header.uncompressed_size > BATCH_BYTES {
+                        ahead.push(pass, std::mem::take(&mut batch));
+                        batch_bytes = 0;
+                    }
+                    batch_bytes += header.uncompressed_size;
+                    batch.push(Pending {
+                        offset: raw.offset,
+                        header,
+                        body: raw.body,
+                    });
+                    // A full batch goes at once: waiting for the next chunk's
+                    // header would delay its decompression by a read.
+                    if batch.len() == CHUNK_BATCH || batch_bytes >= BATCH_BYTES {
+                        ahead.push(pass, std::mem::take(&mut batch));
+                        batch_bytes = 0;
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    ahead.push(pass, std::mem::take(&mut batch));
+                    batch_bytes = 0;
+                    ahead.settle(pass, 0);
+                    pass.damaged(raw.offset, None, format!("its header cannot be read: {e}"));
+                }
+            },
+            op => match mcap::read::parse_record(op, &raw.body) {
+                Ok(other) => {
+                    // Records between chunks must come after the chunks before them.
+                    ahead.push(pass, std::mem::take(&mut batch));
+                    batch_bytes = 0;
+                    ahead.settle(pass, 0);
+                    pass.handle(other);
+                }
+                Err(e) => pass.damaged(
+                    raw.offset,
+                    None,
+                    format!("a record (opcode 0x{op:02x}) there cannot be read: {e}"),
+                ),
+            },
+        }
+    }
+    ahead.push(pass, batch);
+    false
 }
 
 fn clamp(t: u64) -> i64 {
@@ -219,7 +410,8 @@ impl LogReader {
         f: impl FnMut(RawMessage<'_>),
     ) -> Result<ReadReport, ReadError> {
         let complete = self.is_complete();
-        let summary = if complete { self.summary() } else { None }.unwrap_or_default();
+        let no_summary = Summary::default();
+        let summary = if complete { self.summary() } else { None }.unwrap_or(&no_summary);
         // A chunk is skipped only if every channel it holds is known and unwanted.
         let skip: HashSet<u64> = summary
             .chunks
@@ -248,7 +440,7 @@ impl LogReader {
         let mut pass = Pass {
             schemas: HashMap::new(),
             channels,
-            summary: &summary,
+            summary,
             wanted,
             report: ReadReport {
                 complete,
@@ -262,70 +454,42 @@ impl LogReader {
             },
             f,
         };
-        let mut batch: Vec<Pending<'_>> = Vec::with_capacity(CHUNK_BATCH);
-        let mut batch_bytes = 0u64;
-        let mut ended = false;
-        for record in self.records(false, skip.clone())? {
-            let raw = match record {
-                Ok(r) => r,
-                Err(reason) => {
-                    pass.report.problem = Some(format!("the log is cut off or damaged: {reason}"));
-                    ended = true;
-                    break;
-                }
+        let records = self.records(false, skip.clone())?;
+        // A decoder thread decompresses ahead while this one hands records on;
+        // not in a pool's worker (the pool is busy with other logs then), nor
+        // where there is no other CPU for it.
+        let pinned = if rayon::current_thread_index().is_none() {
+            Pinned::here()
+        } else {
+            None
+        };
+        let ended = std::thread::scope(|scope| {
+            let (jobs, todo) = std::sync::mpsc::sync_channel::<Vec<Pending<'_>>>(QUEUED_BATCHES);
+            let (finished, done) = std::sync::mpsc::sync_channel(QUEUED_BATCHES);
+            let jobs = pinned.as_ref().and_then(|pinned| {
+                std::thread::Builder::new()
+                    .name("chunk-decoder".to_owned())
+                    .spawn_scoped(scope, move || {
+                        pinned.keep_off();
+                        for batch in todo {
+                            if finished.send(decode_batch(batch)).is_err() {
+                                break;
+                            }
+                        }
+                    })
+                    .ok()
+                    .map(|_| jobs)
+            });
+            let mut ahead = Ahead {
+                jobs,
+                done,
+                in_flight: 0,
             };
-            match raw.op {
-                OP_MESSAGE_INDEX => {}
-                OP_DATA_END | OP_FOOTER => {
-                    ended = true;
-                    break;
-                }
-                OP_CHUNK if skip.contains(&raw.offset) => pass.report.unread_chunks += 1,
-                OP_CHUNK => match mcap::read::parse_record(OP_CHUNK, &raw.body) {
-                    Ok(Record::Chunk { header, .. }) if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED => {
-                        let times = (clamp(header.message_start_time), clamp(header.message_end_time));
-                        let reason = format!(
-                            "it claims {} bytes uncompressed, more than the {} MiB cap",
-                            header.uncompressed_size,
-                            MAX_CHUNK_UNCOMPRESSED >> 20
-                        );
-                        pass.damaged(raw.offset, Some(times), reason);
-                    }
-                    Ok(Record::Chunk { header, .. }) => {
-                        if !batch.is_empty() && batch_bytes + header.uncompressed_size > BATCH_BYTES {
-                            pass.flush(&mut batch);
-                            batch_bytes = 0;
-                        }
-                        batch_bytes += header.uncompressed_size;
-                        batch.push(Pending {
-                            offset: raw.offset,
-                            header,
-                            body: raw.body,
-                        });
-                        if batch.len() == CHUNK_BATCH {
-                            pass.flush(&mut batch);
-                            batch_bytes = 0;
-                        }
-                    }
-                    Ok(_) => {}
-                    Err(e) => pass.damaged(raw.offset, None, format!("its header cannot be read: {e}")),
-                },
-                op => match mcap::read::parse_record(op, &raw.body) {
-                    Ok(other) => {
-                        // Records between chunks must come after the chunks before them.
-                        pass.flush(&mut batch);
-                        batch_bytes = 0;
-                        pass.handle(other);
-                    }
-                    Err(e) => pass.damaged(
-                        raw.offset,
-                        None,
-                        format!("a record (opcode 0x{op:02x}) there cannot be read: {e}"),
-                    ),
-                },
-            }
-        }
-        pass.flush(&mut batch);
+            let ended = walk(&mut pass, &mut ahead, records, &skip);
+            ahead.settle(&mut pass, 0);
+            ended
+        });
+        drop(pinned);
         let mut report = pass.report;
         report.damaged.sort_by_key(|d| d.offset);
         if report.problem.is_some() {

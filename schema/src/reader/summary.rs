@@ -13,6 +13,8 @@ use super::{LogReader, MAGIC, MAX_RECORD, OP_FOOTER, Source};
 pub(super) struct Summary {
     /// From the statistics record.
     pub(super) message_count: Option<u64>,
+    /// From the statistics record: messages per channel id.
+    pub(super) channel_counts: Option<HashMap<u16, u64>>,
     /// Channel id → (topic, schema name, message encoding).
     pub(super) channels: HashMap<u16, (String, String, String)>,
     /// Chunk offset → the channels it holds, and its first and last log times (ns).
@@ -46,6 +48,10 @@ impl LogReader {
 
     /// Where the summary section starts, from a well-formed footer.
     pub(super) fn summary_start(&self) -> Option<u64> {
+        *self.summary_start.get_or_init(|| self.read_summary_start())
+    }
+
+    fn read_summary_start(&self) -> Option<u64> {
         let t = self.tail()?;
         if !t.ends_with(MAGIC) || t[0] != OP_FOOTER || t[1..9] != 20u64.to_le_bytes() {
             return None;
@@ -57,9 +63,27 @@ impl LogReader {
         self.len_bytes() >= 2 * MAGIC.len() && self.summary_start().is_some()
     }
 
-    /// The summary section, parsed; `None` for a log without one (cut off),
-    /// a damaged one, or one whose CRC does not match.
-    pub(super) fn summary(&self) -> Option<Summary> {
+    /// The summary section, parsed (once); `None` for a log without one (cut
+    /// off), a damaged one, or one whose CRC does not match.
+    pub(super) fn summary(&self) -> Option<&Summary> {
+        self.summary.get_or_init(|| self.read_summary()).as_ref()
+    }
+
+    /// Messages the summary says the log holds on `topic`; `None` without a
+    /// summary or its statistics.
+    pub fn expected_messages_on(&self, topic: &str) -> Option<u64> {
+        let summary = self.summary()?;
+        summary.channel_counts.as_ref().map(|counts| {
+            summary
+                .channels
+                .iter()
+                .filter(|(_, (t, ..))| t == topic)
+                .map(|(id, _)| counts.get(id).copied().unwrap_or(0))
+                .fold(0u64, u64::saturating_add)
+        })
+    }
+
+    fn read_summary(&self) -> Option<Summary> {
         let start = self.summary_start()?;
         if start == 0 {
             return None;
@@ -101,6 +125,7 @@ impl LogReader {
             match mcap::read::parse_record(op, body) {
                 Ok(Record::Statistics(st)) => {
                     summary.message_count = Some(st.message_count);
+                    summary.channel_counts = Some(st.channel_message_counts.into_iter().collect());
                     summary.counts = Some((st.metadata_count, st.attachment_count));
                 }
                 Ok(Record::MetadataIndex(m)) => summary.metadata.push((m.name, m.offset, m.length)),

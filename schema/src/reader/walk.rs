@@ -108,13 +108,16 @@ pub(crate) fn decoder<'a>(compression: &str, data: &'a [u8]) -> Result<Option<Bo
 /// claims is never allocated up front.
 const BULK_MAX: u64 = 16 << 20;
 
-/// The records of a chunk, decompressed and checked against the chunk's CRC.
-/// Memory grows with the data actually decompressed (or, up to 16 MiB, with
-/// the size the chunk claims), never with a larger claim.
+/// The records of a chunk, decompressed (into `buf`, whose memory is reused)
+/// and checked against the chunk's CRC. Memory grows with the data actually
+/// decompressed (or, up to 16 MiB, with the size the chunk claims), never
+/// with a larger claim.
 pub(crate) fn chunk_records<'a>(
     header: &mcap::records::ChunkHeader,
     data: &'a [u8],
+    mut buf: Vec<u8>,
 ) -> Result<std::borrow::Cow<'a, [u8]>, String> {
+    buf.clear();
     use std::io::Read;
     let claimed = header.uncompressed_size;
     let bulk = header.compression == "zstd" && claimed <= BULK_MAX;
@@ -130,7 +133,7 @@ pub(crate) fn chunk_records<'a>(
                 static DCTX: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> =
                     const { std::cell::RefCell::new(None) };
             }
-            let mut buf = Vec::with_capacity(claimed as usize);
+            buf.reserve(claimed as usize);
             DCTX.with(|cell| -> Result<usize, String> {
                 let mut cell = cell.borrow_mut();
                 if cell.is_none() {
@@ -145,7 +148,7 @@ pub(crate) fn chunk_records<'a>(
         }
         None => std::borrow::Cow::Borrowed(data),
         Some(decoder) => {
-            let mut buf = Vec::with_capacity((claimed as usize).min(data.len().saturating_mul(32)).min(64 << 20));
+            buf.reserve((claimed as usize).min(data.len().saturating_mul(32)).min(64 << 20));
             decoder
                 .take(claimed)
                 .read_to_end(&mut buf)
@@ -257,7 +260,8 @@ impl Iterator for FileTopLevel {
                 MAX_RECORD >> 20
             )));
         }
-        let mut body = Vec::new();
+        // `len` is within the file and the cap: its buffer is made once, whole.
+        let mut body = Vec::with_capacity(len as usize);
         match (&mut self.file).take(len).read_to_end(&mut body) {
             Ok(n) if n as u64 == len => Some(Ok((start, op, body))),
             Ok(n) => {
