@@ -5,6 +5,7 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaterni
 
 use crate::AnalyzeError;
 use crate::frames::LogData;
+use crate::rows::Rows;
 
 /// How the tracker's reference frame is registered to the robot base.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -42,18 +43,20 @@ pub struct Association {
     /// Index into the log's tip samples.
     pub tip_index: Vec<usize>,
     /// The arm's joints interpolated at each stamp, SI.
-    pub q: Vec<Vec<f64>>,
+    pub q: Rows,
     /// Model tip frame in the base frame.
     pub base_from_tip_model: Vec<Isometry3<f64>>,
     /// Tracked samples outside the joint stream's time span, dropped.
     pub dropped: usize,
 }
 
-/// Linear interpolation of the joint stream at `t` (inside its span).
-fn interpolate(t_ns: &[i64], q: &[Vec<f64>], t: i64, hint: &mut usize) -> Option<Vec<f64>> {
-    if t_ns.is_empty() || t < t_ns[0] || t > t_ns[t_ns.len() - 1] {
-        return None;
+/// Linear interpolation of the joint stream at `t`, into `out`; false (and
+/// `out` untouched) outside the stream's span.
+fn interpolate(t_ns: &[i64], q: &Rows, t: i64, hint: &mut usize, out: &mut Vec<f64>) -> bool {
+    if t_ns.is_empty() || t_ns.len() > q.len() || t < t_ns[0] || t > t_ns[t_ns.len() - 1] {
+        return false;
     }
+    out.clear();
     // Tracker stamps arrive sorted: walk forward from the last position.
     while *hint + 1 < t_ns.len() && t_ns[*hint + 1] <= t {
         *hint += 1;
@@ -63,10 +66,12 @@ fn interpolate(t_ns: &[i64], q: &[Vec<f64>], t: i64, hint: &mut usize) -> Option
     }
     let i = *hint;
     if i + 1 >= t_ns.len() || t_ns[i + 1] == t_ns[i] {
-        return Some(q[i].clone());
+        out.extend_from_slice(q.row(i));
+        return true;
     }
     let w = (t - t_ns[i]) as f64 / (t_ns[i + 1] - t_ns[i]) as f64;
-    Some(q[i].iter().zip(&q[i + 1]).map(|(a, b)| a + (b - a) * w).collect())
+    out.extend(q.row(i).iter().zip(q.row(i + 1)).map(|(a, b)| a + (b - a) * w));
+    true
 }
 
 /// The tracked samples whose stamps lie within the joint stream's time
@@ -88,19 +93,20 @@ pub fn associate(data: &LogData) -> Association {
     let mut out = Association {
         t_ns: Vec::with_capacity(tip_index.len()),
         tip_index: Vec::with_capacity(tip_index.len()),
-        q: Vec::with_capacity(tip_index.len()),
+        q: Rows::with_capacity(data.joint_q.width(), tip_index.len()),
         base_from_tip_model: Vec::with_capacity(tip_index.len()),
         dropped: data.tip_t_ns.len() - tip_index.len(),
     };
     let mut hint = 0;
+    let mut q = Vec::with_capacity(data.joint_q.width());
     for i in tip_index {
         let t = data.tip_t_ns[i];
         // Inside the span, so the interpolation has a value.
-        if let Some(q) = interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint) {
+        if interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint, &mut q) {
             out.base_from_tip_model.push(kin.tip_pose(&q));
             out.t_ns.push(t);
             out.tip_index.push(i);
-            out.q.push(q);
+            out.q.push(&q);
         }
     }
     out
@@ -191,19 +197,17 @@ pub fn register(data: &LogData, assoc: &Association, align: Align) -> Result<Iso
                 .to_owned(),
         }),
         Align::Rigid => {
-            let from: Vec<Point3<f64>> = assoc
-                .tip_index
-                .iter()
-                .map(|&i| Point3::from(data.reference_from_tip[i].translation.vector))
-                .collect();
-            let to: Vec<Point3<f64>> = assoc
-                .base_from_tip_model
-                .iter()
-                .map(|g| Point3::from(g.translation.vector))
-                .collect();
-            rigid_fit(&from, &to).ok_or_else(|| AnalyzeError::Registration {
+            // The running sums `rigid_fit` makes, without the two point lists.
+            let mut sums = RigidSums::default();
+            for (&i, model) in assoc.tip_index.iter().zip(&assoc.base_from_tip_model) {
+                sums.add(
+                    &data.reference_from_tip[i].translation.vector,
+                    &model.translation.vector,
+                );
+            }
+            sums.fit().ok_or_else(|| AnalyzeError::Registration {
                 path,
-                reason: format!("a rigid fit needs at least 3 associated samples, got {}", from.len()),
+                reason: format!("a rigid fit needs at least 3 associated samples, got {}", sums.n),
             })
         }
         Align::Home => {
@@ -295,55 +299,81 @@ fn wrap(a: f64) -> f64 {
 }
 
 /// Recovers joints from a tracked tip frame `tracked` (base frame), near the
-/// model's joints `q` and model tip `model`.
-///
-/// For an arm with a rotation and bends in one plane the tip rotation is
-/// `Rz(ψ+θ_r)·Rx(b)·Rz(−ψ)` with `b = Σ s_k θ_k`: ZXZ Euler angles give `b`
-/// and `θ_r`. A single bend is recovered when the other bends are at zero in
-/// the model; insertion from the position along the arm axis.
+/// model's joints `q` and model tip `model`: [`JointRecovery::recover`] for
+/// one sample (make a [`JointRecovery`] once for many).
 pub fn recover_joints(arm: &Arm, q: &[f64], model: &Isometry3<f64>, tracked: &Isometry3<f64>) -> RecoveredJoints {
-    let mut out = RecoveredJoints::default();
-    let small = 0.5f64.to_radians();
-    for (k, j) in arm.joints.iter().enumerate().take(8) {
-        if j.kind == JointKind::Insertion {
+    JointRecovery::new(arm).recover(q, model, tracked)
+}
+
+/// What joint recovery needs of an arm, worked out once: its insertion and
+/// rotation joints and its bending plane.
+#[derive(Debug, Clone)]
+pub struct JointRecovery {
+    insertion: Vec<usize>,
+    rotation: Option<usize>,
+    plane: Option<(f64, Vec<(usize, f64)>)>,
+}
+
+impl JointRecovery {
+    pub fn new(arm: &Arm) -> JointRecovery {
+        JointRecovery {
+            insertion: (0..arm.joints.len().min(8))
+                .filter(|&k| arm.joints[k].kind == JointKind::Insertion)
+                .collect(),
+            rotation: arm.joints.iter().position(|j| j.kind == JointKind::Rotation),
+            plane: bend_plane(arm),
+        }
+    }
+
+    /// The joints recovered from `tracked`, near `q` and the model's `model`.
+    ///
+    /// For an arm with a rotation and bends in one plane the tip rotation is
+    /// `Rz(ψ+θ_r)·Rx(b)·Rz(−ψ)` with `b = Σ s_k θ_k`: ZXZ Euler angles give `b`
+    /// and `θ_r`. A single bend is recovered when the other bends are at zero in
+    /// the model; insertion from the position along the arm axis.
+    pub fn recover(&self, q: &[f64], model: &Isometry3<f64>, tracked: &Isometry3<f64>) -> RecoveredJoints {
+        let mut out = RecoveredJoints::default();
+        let small = 0.5f64.to_radians();
+        for &k in &self.insertion {
             out.values[k] = Some(q[k] + (tracked.translation.z - model.translation.z));
         }
-    }
-    let Some((psi, signs)) = bend_plane(arm) else {
-        return out;
-    };
-    let r = tracked.rotation.to_rotation_matrix();
-    let m = r.matrix();
-    let rotation_joint = arm.joints.iter().position(|j| j.kind == JointKind::Rotation);
-    let model_a = psi + rotation_joint.map_or(0.0, |i| q[i]);
-    let model_b: f64 = signs.iter().map(|(j, s)| s * q[*j]).sum();
-    // ZXZ: R22 = cos b, R02 = sin a sin b, R12 = −cos a sin b.
-    let b_abs = m[(2, 2)].clamp(-1.0, 1.0).acos();
-    let (a, b) = if b_abs > 3f64.to_radians() {
-        let a1 = m[(0, 2)].atan2(-m[(1, 2)]);
-        // The twin solution (a + π, −b): take the one nearer the model.
-        if wrap(a1 - model_a).abs() <= wrap(a1 + std::f64::consts::PI - model_a).abs() {
-            (a1, b_abs)
+        let Some((psi, signs)) = &self.plane else {
+            return out;
+        };
+        let psi = *psi;
+        let r = tracked.rotation.to_rotation_matrix();
+        let m = r.matrix();
+        let rotation_joint = self.rotation;
+        let model_a = psi + rotation_joint.map_or(0.0, |i| q[i]);
+        let model_b: f64 = signs.iter().map(|(j, s)| s * q[*j]).sum();
+        // ZXZ: R22 = cos b, R02 = sin a sin b, R12 = −cos a sin b.
+        let b_abs = m[(2, 2)].clamp(-1.0, 1.0).acos();
+        let (a, b) = if b_abs > 3f64.to_radians() {
+            let a1 = m[(0, 2)].atan2(-m[(1, 2)]);
+            // The twin solution (a + π, −b): take the one nearer the model.
+            if wrap(a1 - model_a).abs() <= wrap(a1 + std::f64::consts::PI - model_a).abs() {
+                (a1, b_abs)
+            } else {
+                (a1 + std::f64::consts::PI, -b_abs)
+            }
         } else {
-            (a1 + std::f64::consts::PI, -b_abs)
+            // Nearly straight: only a + c = ψ + θ_r − ψ is defined.
+            (
+                m[(1, 0)].atan2(m[(0, 0)]) + psi,
+                if model_b >= 0.0 { b_abs } else { -b_abs },
+            )
+        };
+        if let Some(i) = rotation_joint.filter(|&i| i < 8) {
+            out.values[i] = Some(q[i] + wrap(a - model_a));
         }
-    } else {
-        // Nearly straight: only a + c = ψ + θ_r − ψ is defined.
-        (
-            m[(1, 0)].atan2(m[(0, 0)]) + psi,
-            if model_b >= 0.0 { b_abs } else { -b_abs },
-        )
-    };
-    if let Some(i) = rotation_joint.filter(|&i| i < 8) {
-        out.values[i] = Some(q[i] + wrap(a - model_a));
-    }
-    for (j, s) in &signs {
-        let others_still = signs.iter().all(|(o, _)| o == j || q[*o].abs() < small);
-        if others_still && *j < 8 {
-            out.values[*j] = Some(s * b);
+        for (j, s) in signs {
+            let others_still = signs.iter().all(|(o, _)| o == j || q[*o].abs() < small);
+            if others_still && *j < 8 {
+                out.values[*j] = Some(s * b);
+            }
         }
+        out
     }
-    out
 }
 
 #[cfg(test)]
@@ -388,12 +418,16 @@ mod tests {
     #[test]
     fn interpolation_is_linear_and_refuses_outside_the_span() {
         let t = [0, 10, 20];
-        let q = vec![vec![0.0, 1.0], vec![1.0, 1.0], vec![3.0, 0.0]];
+        let q = Rows::from_rows(2, &[vec![0.0, 1.0], vec![1.0, 1.0], vec![3.0, 0.0]]);
         let mut hint = 0;
-        assert_eq!(interpolate(&t, &q, 5, &mut hint), Some(vec![0.5, 1.0]));
-        assert_eq!(interpolate(&t, &q, 15, &mut hint), Some(vec![2.0, 0.5]));
-        assert_eq!(interpolate(&t, &q, 20, &mut hint), Some(vec![3.0, 0.0]));
-        assert_eq!(interpolate(&t, &q, 21, &mut hint), None);
-        assert_eq!(interpolate(&t, &q, -1, &mut hint), None);
+        let mut at = |t_ns: i64| {
+            let mut out = vec![f64::NAN];
+            interpolate(&t, &q, t_ns, &mut hint, &mut out).then_some(out)
+        };
+        assert_eq!(at(5), Some(vec![0.5, 1.0]));
+        assert_eq!(at(15), Some(vec![2.0, 0.5]));
+        assert_eq!(at(20), Some(vec![3.0, 0.0]));
+        assert_eq!(at(21), None);
+        assert_eq!(at(-1), None);
     }
 }

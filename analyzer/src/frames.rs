@@ -13,6 +13,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use polars::prelude::{Column, DataFrame, NamedFrom, PolarsError, Series};
 
 use crate::AnalyzeError;
+use crate::rows::Rows;
 
 /// Which joint stream drives the model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -71,7 +72,7 @@ pub struct LogData {
     /// Log (receive) times of the joint samples, ns.
     pub joint_log_t_ns: Vec<i64>,
     /// Per joint sample, the analyzed arm's joints (SI, robot order).
-    pub joint_q: Vec<Vec<f64>>,
+    pub joint_q: Rows,
     /// Per joint sample, every arm's joints (for drawing), when
     /// [`ReadOptions::keep_all_arms`] asks for them; otherwise empty.
     pub all_arms_q: Vec<Vec<Vec<f64>>>,
@@ -205,6 +206,7 @@ fn read_from(
             None => Robot::three_arm_tool(),
         },
     };
+
     let arm_index = options.arm.or(metadata.as_ref().and_then(|m| m.arm)).unwrap_or(1);
     let arm = robot.arm(arm_index).map_err(AnalyzeError::Robot)?;
     let joints_topic = options.joints_topic.clone().unwrap_or_else(|| {
@@ -262,6 +264,26 @@ fn read_from(
         Other,
     }
     let mut roles: cannula_schema::ChannelMap<Role> = Default::default();
+    // The analyzed arm's joints of the message at hand.
+    let mut q: Vec<f64> = Vec::with_capacity(wanted.len());
+    if sink.is_none() {
+        // Room for the samples the summary announces, so that the vectors
+        // are not moved as they grow (bounded by the file's size, whatever
+        // the summary says).
+        let bound = reader.len_bytes() / 8;
+        let expected = |topic: &str| {
+            reader
+                .expected_messages_on(topic)
+                .map_or(0, |n| (n as usize).min(bound))
+        };
+        let (joints, tips) = (expected(&joints_topic), expected(&tip_topic));
+        data.joint_t_ns.reserve_exact(joints);
+        data.joint_log_t_ns.reserve_exact(joints);
+        data.joint_q = Rows::with_capacity(wanted.len(), joints);
+        data.tip_t_ns.reserve_exact(tips);
+        data.tip_log_t_ns.reserve_exact(tips);
+        data.reference_from_tip.reserve_exact(tips);
+    }
     // Only these topics are read; a log of ours keeps each topic in chunks of
     // its own, and the chunks of the others are skipped unread.
     let read_topic = |topic: &str, _: &str| topic == joints_topic || topic == tip_topic || topic == topics::TF_STATIC;
@@ -319,11 +341,16 @@ fn read_from(
                 return;
             }
             let get = |i: usize| js.position(i).filter(|v| v.is_finite());
-            let q: Option<Vec<f64>> = name_index.iter().map(|i| i.and_then(get)).collect();
-            let Some(q) = q else {
-                fail("a joint position is missing or not finite".to_owned());
-                return;
-            };
+            q.clear();
+            for i in &name_index {
+                match i.and_then(get) {
+                    Some(v) => q.push(v),
+                    None => {
+                        fail("a joint position is missing or not finite".to_owned());
+                        return;
+                    }
+                }
+            }
             n_joints += 1;
             let t_ns = stamp_or(m.log_time_ns, js.stamp.as_nanos());
             let all = || -> Vec<Vec<f64>> {
@@ -336,14 +363,14 @@ fn read_from(
                 sink(Sample::Joints {
                     t_ns,
                     log_t_ns: m.log_time_ns,
-                    q,
+                    q: q.clone(),
                     all: if options.keep_all_arms { all() } else { Vec::new() },
                 });
                 return;
             }
             data.joint_t_ns.push(t_ns);
             data.joint_log_t_ns.push(m.log_time_ns);
-            data.joint_q.push(q);
+            data.joint_q.push(&q);
             if options.keep_all_arms {
                 data.all_arms_q.push(all());
             }
@@ -462,7 +489,7 @@ fn read_from(
         let order = stamp_order(&data.joint_t_ns);
         permute(&order, &mut data.joint_t_ns);
         permute(&order, &mut data.joint_log_t_ns);
-        permute(&order, &mut data.joint_q);
+        data.joint_q = data.joint_q.permuted(&order);
         if !data.all_arms_q.is_empty() {
             permute(&order, &mut data.all_arms_q);
         }
@@ -492,6 +519,7 @@ impl LogData {
         joint_source: JointSource,
         metadata: Option<LogMetadata>,
     ) -> LogData {
+        let width = robot.arms.get(arm.wrapping_sub(1)).map_or(0, |a| a.joints.len());
         LogData {
             path: path.to_owned(),
             start_ns: metadata.as_ref().map_or(0, |m| m.start_time_ns),
@@ -501,7 +529,7 @@ impl LogData {
             joint_source,
             joint_t_ns: Vec::new(),
             joint_log_t_ns: Vec::new(),
-            joint_q: Vec::new(),
+            joint_q: Rows::with_capacity(width, 0),
             all_arms_q: Vec::new(),
             tip_t_ns: Vec::new(),
             tip_log_t_ns: Vec::new(),

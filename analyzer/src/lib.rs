@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod frames;
 pub mod metrics;
 pub mod report;
+pub mod rows;
 pub mod rrd;
 pub mod stream;
 pub mod table;
@@ -15,7 +16,8 @@ use std::path::{Path, PathBuf};
 
 pub use analysis::Align;
 pub use frames::{JointSource, LogData, ReadOptions, read_log, read_log_bytes};
-pub use metrics::{ErrorRow, LogAnalysis, Stats, analyze, analyze_with};
+pub use metrics::{ErrorRow, LogAnalysis, Stats, analyze, analyze_with, error_rows_with};
+pub use rows::Rows;
 pub use table::Format;
 
 /// Errors of analysis, each naming the log.

@@ -6,9 +6,10 @@ use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 use crate::AnalyzeError;
+use cannula_model::Arm;
 use cannula_model::calibration::CalibratedArm;
 
-use crate::analysis::{Align, Association, associate, recover_joints, register, tips_within_joint_span};
+use crate::analysis::{Align, Association, JointRecovery, associate, register, tips_within_joint_span};
 use crate::frames::LogData;
 
 /// One row of an error table: one (log, segment, quantity).
@@ -90,13 +91,13 @@ pub fn analyze(data: &LogData, align: Align) -> Result<LogAnalysis, AnalyzeError
 fn associate_calibrated(data: &LogData, cal: &CalibratedArm) -> Association {
     let tip_index = tips_within_joint_span(data);
     let t_ns: Vec<i64> = tip_index.iter().map(|&i| data.tip_t_ns[i]).collect();
-    let effective = cal.effective_joints(&data.joint_q);
+    let effective = cal.effective_joints_of(&data.joint_q);
     let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &t_ns);
     let n = cal.joint_count().max(1);
     Association {
         dropped: data.tip_t_ns.len() - tip_index.len(),
         base_from_tip_model: crate::calibrate::model::sensor_poses(cal, &q),
-        q: q.chunks_exact(n).map(<[f64]>::to_vec).collect(),
+        q: crate::Rows::from_flat(n, q),
         t_ns,
         tip_index,
     }
@@ -110,10 +111,7 @@ fn register_calibrated(
 ) -> Result<Isometry3<f64>, AnalyzeError> {
     use crate::calibrate::model::{Registration, base_from_reference};
     let registration = Registration::of(data, align)?;
-    let first = data
-        .joint_q
-        .first()
-        .map(|q| cal.effective_joints(std::slice::from_ref(q)));
+    let first = data.joint_q.first().map(|q| cal.effective_joints_of([q]));
     let home = cal.base_from_sensor(first.as_deref().unwrap_or(&[]));
     let tracked: Vec<Vector3<f64>> = association
         .tip_index
@@ -128,14 +126,13 @@ fn register_calibrated(
     })
 }
 
-/// Associates, registers and measures one log, with the calibrated model
-/// when `calibration` is given (then the model's tip is the tip sensor's
-/// frame, and joint errors are against the effective joints).
-pub fn analyze_with(
+/// The association and registration of one log, with the calibrated model
+/// when `calibration` is given.
+fn associate_and_register(
     data: &LogData,
     align: Align,
     calibration: Option<&CalibratedArm>,
-) -> Result<LogAnalysis, AnalyzeError> {
+) -> Result<(Association, Isometry3<f64>), AnalyzeError> {
     let association = match calibration {
         Some(cal) => associate_calibrated(data, cal),
         None => associate(data),
@@ -149,33 +146,94 @@ pub fn analyze_with(
         Some(cal) => register_calibrated(data, &association, align, cal)?,
         None => register(data, &association, align)?,
     };
-    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
-    let mut tracked = Vec::with_capacity(association.t_ns.len());
-    let mut tip_error_m = Vec::with_capacity(association.t_ns.len());
-    let mut joint_error = Vec::with_capacity(association.t_ns.len());
+    Ok((association, base_from_reference))
+}
+
+/// Called with an associated sample's tracked frame, tip error and joint
+/// errors (by joint index).
+type EachSample<'a> = dyn FnMut(Isometry3<f64>, Vector3<f64>, &dyn Fn(usize) -> Option<f64>) + 'a;
+
+/// Each associated sample's tracked frame (base frame), tip error and
+/// recovered joints, into `tables`, and to `each` (sample index, tracked
+/// frame, tip error, joint errors by joint).
+fn measure_samples(
+    data: &LogData,
+    association: &Association,
+    base_from_reference: &Isometry3<f64>,
+    arm: &Arm,
+    tables: &mut Tables<'_>,
+    each: &mut EachSample<'_>,
+) {
+    let recovery = JointRecovery::new(arm);
     for (k, &i) in association.tip_index.iter().enumerate() {
         let t = base_from_reference * data.reference_from_tip[i];
         let model = &association.base_from_tip_model[k];
-        tip_error_m.push(t.translation.vector - model.translation.vector);
-        let rec = recover_joints(arm, &association.q[k], model, &t);
-        joint_error.push(
-            (0..arm.joints.len())
-                .map(|j| rec.values.get(j).copied().flatten().map(|v| v - association.q[k][j]))
-                .collect(),
-        );
-        tracked.push(t);
+        let error = t.translation.vector - model.translation.vector;
+        let q = association.q.row(k);
+        let rec = recovery.recover(q, model, &t);
+        let joint_error = |j: usize| rec.values.get(j).copied().flatten().map(|v| v - q[j]);
+        tables.add(association.t_ns[k], &error, &joint_error);
+        each(t, error, &joint_error);
     }
-    let mut analysis = LogAnalysis {
+}
+
+/// Associates, registers and measures one log, with the calibrated model
+/// when `calibration` is given (then the model's tip is the tip sensor's
+/// frame, and joint errors are against the effective joints).
+pub fn analyze_with(
+    data: &LogData,
+    align: Align,
+    calibration: Option<&CalibratedArm>,
+) -> Result<LogAnalysis, AnalyzeError> {
+    let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
+    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
+    let n = association.t_ns.len();
+    let mut tracked = Vec::with_capacity(n);
+    let mut tip_error_m = Vec::with_capacity(n);
+    let mut joint_error = Vec::with_capacity(n);
+    let mut tables = Tables::new(data);
+    measure_samples(
+        data,
+        &association,
+        &base_from_reference,
+        arm,
+        &mut tables,
+        &mut |t, e, joint| {
+            tracked.push(t);
+            tip_error_m.push(e);
+            joint_error.push((0..arm.joints.len()).map(joint).collect());
+        },
+    );
+    Ok(LogAnalysis {
         association,
         align,
         base_from_reference,
         base_from_tip_tracked: tracked,
         tip_error_m,
         joint_error,
-        rows: Vec::new(),
-    };
-    analysis.rows = rows(data, &analysis);
-    Ok(analysis)
+        rows: tables.rows(data, align),
+    })
+}
+
+/// The rows [`analyze_with`] gives, without keeping what it computes per
+/// sample: what `cannula errors` needs of a log in memory.
+pub fn error_rows_with(
+    data: &LogData,
+    align: Align,
+    calibration: Option<&CalibratedArm>,
+) -> Result<Vec<ErrorRow>, AnalyzeError> {
+    let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
+    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
+    let mut tables = Tables::new(data);
+    measure_samples(
+        data,
+        &association,
+        &base_from_reference,
+        arm,
+        &mut tables,
+        &mut |_, _, _| {},
+    );
+    Ok(tables.rows(data, align))
 }
 
 /// The display name of a log in tables: its file name.
@@ -205,48 +263,221 @@ pub(crate) fn error_row(data: &LogData, align: Align, segment: &str, what: (&str
     }
 }
 
-fn rows(data: &LogData, a: &LogAnalysis) -> Vec<ErrorRow> {
-    let arm = &data.robot.arms[data.arm - 1];
-    let mut segments: Vec<(String, f64, f64)> = vec![("all".to_owned(), f64::NEG_INFINITY, f64::INFINITY)];
-    if let Some(m) = &data.metadata {
-        segments.extend(m.segments.iter().map(|s| (s.name.clone(), s.start_s, s.end_s)));
+/// RMSE, MAE and max |e|, accumulated one error at a time (the same sums,
+/// in the same order, as [`Stats::of`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Acc {
+    sq: f64,
+    abs: f64,
+    max: f64,
+    pub(crate) n: u64,
+}
+
+impl Acc {
+    pub(crate) fn add(&mut self, e: f64) {
+        self.sq += e * e;
+        self.abs += e.abs();
+        self.max = self.max.max(e.abs());
+        self.n += 1;
     }
-    let t_rel: Vec<f64> = a
-        .association
-        .t_ns
-        .iter()
-        .map(|t| (t - data.start_ns) as f64 * 1e-9)
-        .collect();
-    let base = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| {
-        error_row(data, a.align, segment, (kind, axis, unit), s)
-    };
-    let mut out = Vec::new();
-    for (name, start, end) in &segments {
-        let inside: Vec<usize> = (0..t_rel.len())
-            .filter(|&k| t_rel[k] >= *start && t_rel[k] < *end)
-            .collect();
-        if inside.is_empty() {
-            continue;
+
+    pub(crate) fn stats(&self) -> Stats {
+        if self.n == 0 {
+            return Stats::default();
         }
-        for (axis_index, axis) in ["x", "y", "z"].into_iter().enumerate() {
-            let s = Stats::of(inside.iter().map(|&k| a.tip_error_m[k][axis_index] * 1e3));
-            out.push(base(name, "tip", axis, "mm", s));
+        Stats {
+            rmse: (self.sq / self.n as f64).sqrt(),
+            mae: self.abs / self.n as f64,
+            max: self.max,
+            samples: self.n,
         }
-        out.push(base(
-            name,
-            "tip",
-            "norm",
-            "mm",
-            Stats::of(inside.iter().map(|&k| a.tip_error_m[k].norm() * 1e3)),
-        ));
-        for (j, joint) in arm.joints.iter().enumerate() {
-            let values: Vec<f64> = inside.iter().filter_map(|&k| a.joint_error[k][j]).collect();
-            if values.is_empty() {
+    }
+}
+
+/// A log's error tables, accumulated sample by sample: per segment (`all`
+/// first, then the protocol's), the tip's x, y, z and norm (mm) and each
+/// joint of the log's arm (display units). Every path that makes tables
+/// (in memory, streamed) adds its samples here, so they agree to the digit.
+#[derive(Debug)]
+pub(crate) struct Tables<'a> {
+    arm: &'a Arm,
+    start_ns: i64,
+    segments: Vec<(String, f64, f64)>,
+    /// Per segment: x, y, z, norm, then each joint.
+    acc: Vec<Vec<Acc>>,
+}
+
+impl<'a> Tables<'a> {
+    pub(crate) fn new(data: &'a LogData) -> Tables<'a> {
+        let arm = &data.robot.arms[data.arm - 1];
+        let mut segments: Vec<(String, f64, f64)> = vec![("all".to_owned(), f64::NEG_INFINITY, f64::INFINITY)];
+        if let Some(m) = &data.metadata {
+            segments.extend(m.segments.iter().map(|s| (s.name.clone(), s.start_s, s.end_s)));
+        }
+        Tables {
+            arm,
+            start_ns: data.start_ns,
+            acc: vec![vec![Acc::default(); 4 + arm.joints.len()]; segments.len()],
+            segments,
+        }
+    }
+
+    /// One associated sample at stamp `t_ns`: its tip error (m) and each
+    /// joint's recovered − model value (SI), where recovered.
+    pub(crate) fn add(&mut self, t_ns: i64, error_m: &Vector3<f64>, joint_error: &dyn Fn(usize) -> Option<f64>) {
+        let t_rel = (t_ns - self.start_ns) as f64 * 1e-9;
+        for (k, (_, s0, s1)) in self.segments.iter().enumerate() {
+            if !(t_rel >= *s0 && t_rel < *s1) {
                 continue;
             }
-            let s = Stats::of(values.iter().map(|v| joint.kind.to_display(*v)));
-            out.push(base(name, "joint", &joint.name, joint.kind.display_unit(), s));
+            let acc = &mut self.acc[k];
+            for i in 0..3 {
+                acc[i].add(error_m[i] * 1e3);
+            }
+            acc[3].add(error_m.norm() * 1e3);
+            for (j, joint) in self.arm.joints.iter().enumerate() {
+                if let Some(v) = joint_error(j) {
+                    acc[4 + j].add(joint.kind.to_display(v));
+                }
+            }
         }
     }
-    out
+
+    /// The rows: a segment without samples has none, a joint never recovered none.
+    pub(crate) fn rows(&self, data: &LogData, align: Align) -> Vec<ErrorRow> {
+        let row = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| {
+            error_row(data, align, segment, (kind, axis, unit), s)
+        };
+        let mut rows = Vec::new();
+        for ((name, _, _), acc) in self.segments.iter().zip(&self.acc) {
+            if acc[3].n == 0 {
+                continue;
+            }
+            for (i, axis) in ["x", "y", "z", "norm"].into_iter().enumerate() {
+                rows.push(row(name, "tip", axis, "mm", acc[i].stats()));
+            }
+            for (j, joint) in self.arm.joints.iter().enumerate() {
+                if acc[4 + j].n > 0 {
+                    rows.push(row(
+                        name,
+                        "joint",
+                        &joint.name,
+                        joint.kind.display_unit(),
+                        acc[4 + j].stats(),
+                    ));
+                }
+            }
+        }
+        rows
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frames::JointSource;
+    use cannula_model::Robot;
+    use cannula_schema::{LogMetadata, ProtocolSegment as Segment};
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// Two segments of arm 1 moving, tracked with a known offset and a
+    /// small deterministic wobble, in the base frame (no registration).
+    fn log() -> LogData {
+        let metadata = LogMetadata {
+            segments: vec![
+                Segment {
+                    name: "first".into(),
+                    start_s: 0.0,
+                    end_s: 1.0,
+                },
+                Segment {
+                    name: "second".into(),
+                    start_s: 1.0,
+                    end_s: 2.5,
+                },
+            ],
+            ..Default::default()
+        };
+        let mut data = LogData::empty(
+            std::path::Path::new("t.mcap"),
+            Robot::three_arm_tool(),
+            1,
+            JointSource::Commanded,
+            Some(metadata),
+        );
+        let kin = data.robot.arms[0].kinematics().clone();
+        for k in 0..=250i64 {
+            // At rest for the first 0.2 s (a home to register on), then moving.
+            let s = (k - 20).max(0) as f64 / 230.0;
+            let q = [0.01 + 0.02 * s, 0.3 * s, 0.4 * s, 0.5 * (1.0 - s)];
+            data.joint_t_ns.push(k * 10_000_000);
+            data.joint_log_t_ns.push(k * 10_000_000);
+            data.joint_q.push(&q);
+            if k % 4 == 1 {
+                let wobble = Translation3::new(1e-4 * (k as f64).sin(), 2e-4, -1e-4 * (k as f64).cos());
+                let tilt = UnitQuaternion::from_euler_angles(0.01 * (k as f64 * 0.3).sin(), 0.02, 0.0);
+                data.tip_t_ns.push(k * 10_000_000);
+                data.tip_log_t_ns.push(k * 10_000_000);
+                data.reference_from_tip.push(wobble * kin.tip_pose(&q) * tilt);
+            }
+        }
+        data
+    }
+
+    #[test]
+    fn the_rows_are_the_statistics_of_the_errors_kept_per_sample() {
+        // The accumulated tables against Stats::of over the per-sample errors
+        // that analyze_with keeps, segment by segment; and the fast path that
+        // keeps none gives the same rows.
+        let data = log();
+        let a = analyze_with(&data, Align::None, None).unwrap();
+        let arm = &data.robot.arms[0];
+        let mut want = Vec::new();
+        for (name, lo, hi) in [
+            ("all", f64::NEG_INFINITY, f64::INFINITY),
+            ("first", 0.0, 1.0),
+            ("second", 1.0, 2.5),
+        ] {
+            let inside: Vec<usize> = (0..a.association.t_ns.len())
+                .filter(|&k| {
+                    let t = a.association.t_ns[k] as f64 * 1e-9;
+                    t >= lo && t < hi
+                })
+                .collect();
+            assert!(inside.len() > 10, "{name}: {} samples", inside.len());
+            for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+                let s = Stats::of(inside.iter().map(|&k| a.tip_error_m[k][i] * 1e3));
+                want.push((name.to_owned(), axis.to_owned(), s));
+            }
+            let s = Stats::of(inside.iter().map(|&k| a.tip_error_m[k].norm() * 1e3));
+            want.push((name.to_owned(), "norm".to_owned(), s));
+            for (j, joint) in arm.joints.iter().enumerate() {
+                let values: Vec<f64> = inside.iter().filter_map(|&k| a.joint_error[k][j]).collect();
+                if !values.is_empty() {
+                    let s = Stats::of(values.iter().map(|v| joint.kind.to_display(*v)));
+                    want.push((name.to_owned(), joint.name.clone(), s));
+                }
+            }
+        }
+        let got: Vec<(String, String, Stats)> = a
+            .rows
+            .iter()
+            .map(|r| {
+                let s = Stats {
+                    rmse: r.rmse,
+                    mae: r.mae,
+                    max: r.max,
+                    samples: r.samples,
+                };
+                (r.segment.clone(), r.axis.clone(), s)
+            })
+            .collect();
+        assert_eq!(got, want);
+        assert!(a.rows.iter().any(|r| r.kind == "joint"), "some joints are recovered");
+        assert_eq!(error_rows_with(&data, Align::None, None).unwrap(), a.rows);
+        for align in [Align::Home, Align::Rigid] {
+            let full = analyze_with(&data, align, None).unwrap().rows;
+            assert_eq!(error_rows_with(&data, align, None).unwrap(), full, "{align:?}");
+        }
+    }
 }

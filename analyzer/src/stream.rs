@@ -16,9 +16,9 @@ use cannula_model::{Arm, ArmKinematics};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector4};
 
 use crate::AnalyzeError;
-use crate::analysis::{Align, RigidSums, recover_joints};
+use crate::analysis::{Align, JointRecovery, RigidSums};
 use crate::frames::{LogData, ReadOptions, Sample, stream_log};
-use crate::metrics::{ErrorRow, Stats, error_row};
+use crate::metrics::{ErrorRow, Tables};
 
 /// One tracked sample with the model evaluated at its stamp.
 #[derive(Debug)]
@@ -136,34 +136,6 @@ impl RotationSum {
     }
     fn mean(&self) -> Option<UnitQuaternion<f64>> {
         (self.sum.norm() > 0.0).then(|| UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(self.sum)))
-    }
-}
-
-#[derive(Clone, Copy, Default)]
-struct Acc {
-    sq: f64,
-    abs: f64,
-    max: f64,
-    n: u64,
-}
-
-impl Acc {
-    fn add(&mut self, e: f64) {
-        self.sq += e * e;
-        self.abs += e.abs();
-        self.max = self.max.max(e.abs());
-        self.n += 1;
-    }
-    fn stats(&self) -> Stats {
-        if self.n == 0 {
-            return Stats::default();
-        }
-        Stats {
-            rmse: (self.sq / self.n as f64).sqrt(),
-            mae: self.abs / self.n as f64,
-            max: self.max,
-            samples: self.n,
-        }
     }
 }
 
@@ -343,34 +315,16 @@ pub fn measure(
     } = registered;
     let (align, base_from_reference) = (*align, *base_from_reference);
 
-    let mut segments: Vec<(String, f64, f64)> = vec![("all".to_owned(), f64::NEG_INFINITY, f64::INFINITY)];
-    if let Some(m) = &data.metadata {
-        segments.extend(m.segments.iter().map(|s| (s.name.clone(), s.start_s, s.end_s)));
-    }
-    let nj = arm.joints.len();
-    // Per segment: x, y, z, norm, then each joint.
-    let mut acc = vec![vec![Acc::default(); 4 + nj]; segments.len()];
-    let start_ns = data.start_ns;
+    let mut tables = Tables::new(data);
+    let recovery = JointRecovery::new(arm);
     let mut account = |a: Associated| {
         let tracked = base_from_reference * a.reference_from_tip;
         on_tip(&a, &tracked);
         let e = tracked.translation.vector - a.model.translation.vector;
-        let rec = recover_joints(arm, &a.q, &a.model, &tracked);
-        let t_rel = (a.t_ns - start_ns) as f64 * 1e-9;
-        for (k, (_, s0, s1)) in segments.iter().enumerate() {
-            if !(t_rel >= *s0 && t_rel < *s1) {
-                continue;
-            }
-            for i in 0..3 {
-                acc[k][i].add(e[i] * 1e3);
-            }
-            acc[k][3].add(e.norm() * 1e3);
-            for (j, joint) in arm.joints.iter().enumerate() {
-                if let Some(v) = rec.values.get(j).copied().flatten() {
-                    acc[k][4 + j].add(joint.kind.to_display(v - a.q[j]));
-                }
-            }
-        }
+        let rec = recovery.recover(&a.q, &a.model, &tracked);
+        tables.add(a.t_ns, &e, &|j| {
+            rec.values.get(j).copied().flatten().map(|v| v - a.q[j])
+        });
     };
     let mut merger = Merger::new(arm);
     let mut sink = |s: Sample| {
@@ -389,28 +343,6 @@ pub fn measure(
     });
     drop(data2);
 
-    let row = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| {
-        error_row(data, align, segment, (kind, axis, unit), s)
-    };
-    let mut rows = Vec::new();
-    for (k, (name, _, _)) in segments.iter().enumerate() {
-        if acc[k][3].n == 0 {
-            continue;
-        }
-        for (i, axis) in ["x", "y", "z", "norm"].into_iter().enumerate() {
-            rows.push(row(name, "tip", axis, "mm", acc[k][i].stats()));
-        }
-        for (j, joint) in arm.joints.iter().enumerate() {
-            if acc[k][4 + j].n > 0 {
-                rows.push(row(
-                    name,
-                    "joint",
-                    &joint.name,
-                    joint.kind.display_unit(),
-                    acc[k][4 + j].stats(),
-                ));
-            }
-        }
-    }
+    let rows = tables.rows(data, align);
     Ok(rows)
 }

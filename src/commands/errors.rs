@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, bail};
-use cannula_analyzer::{ErrorRow, Format, analyze_with, read_log, stream, table};
+use cannula_analyzer::{ErrorRow, Format, error_rows_with, read_log, stream, table};
 use cannula_model::calibration::Calibration;
 use rayon::prelude::*;
 
@@ -78,19 +78,23 @@ pub fn rows_for(
     let align = analysis.align();
     let bar = progress_bar(progress, paths.len(), "analyzing");
     let done = AtomicU64::new(0);
-    let results: Vec<(Vec<ErrorRow>, Vec<String>)> = paths
-        .par_iter()
-        .map(|path| {
-            let out = match rows_of(path, &options, align, calibration) {
-                Ok((data, rows)) => (rows, read_notes(path, &data)),
-                Err(e) => (Vec::new(), vec![format!("{e}")]),
-            };
-            if let Some(bar) = &bar {
-                bar.set_position(done.fetch_add(1, Ordering::Relaxed) + 1);
-            }
-            out
-        })
-        .collect();
+    let one = |path: &PathBuf| {
+        let out = match rows_of(path, &options, align, calibration) {
+            Ok((data, rows)) => (rows, read_notes(path, &data)),
+            Err(e) => (Vec::new(), vec![format!("{e}")]),
+        };
+        if let Some(bar) = &bar {
+            bar.set_position(done.fetch_add(1, Ordering::Relaxed) + 1);
+        }
+        out
+    };
+    // One log is read on this thread (its reader decompresses on a thread of
+    // its own); several share the pool, a log to a worker.
+    let results: Vec<(Vec<ErrorRow>, Vec<String>)> = if paths.len() == 1 {
+        paths.iter().map(one).collect()
+    } else {
+        paths.par_iter().map(one).collect()
+    };
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
@@ -130,8 +134,8 @@ pub(crate) fn rows_of(
     let in_memory = || -> Result<_, cannula_analyzer::AnalyzeError> {
         let data = read_log(path, options)?;
         let model = model_for(calibration, &data)?;
-        let a = analyze_with(&data, align, model.as_ref())?;
-        Ok((data, a.rows))
+        let a = error_rows_with(&data, align, model.as_ref())?;
+        Ok((data, a))
     };
     // The streamed passes know only the nominal model: with a
     // calibration every log is read whole.

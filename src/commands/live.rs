@@ -122,7 +122,7 @@ fn run(
             }
             data.joint_t_ns.push(stamp_ns);
             data.joint_log_t_ns.push(log_ns);
-            data.joint_q.push(all[arm - 1].clone());
+            data.joint_q.push(&all[arm - 1]);
             data.all_arms_q.push(all);
         }
         LiveSample::Tip {

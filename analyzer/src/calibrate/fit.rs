@@ -268,7 +268,7 @@ fn start_values(
         .logs
         .iter()
         .map(|log| {
-            let eff = nominal_arm.effective_joints(&log.joint_q);
+            let eff = nominal_arm.effective_joints_of(&log.joint_q);
             let q = super::model::delayed_joints(&nominal_arm, &log.joint_t_ns, &eff, &log.tip_t_ns);
             super::model::sensor_poses(&nominal_arm, &q)
                 .iter()

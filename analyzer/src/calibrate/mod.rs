@@ -73,7 +73,7 @@ pub struct PreparedLog {
     pub name: String,
     pub sha256: String,
     pub joint_t_ns: Vec<i64>,
-    pub joint_q: Vec<Vec<f64>>,
+    pub joint_q: crate::Rows,
     pub tip_t_ns: Vec<i64>,
     /// Tracked tip sensor positions in the reference frame, m.
     pub tracked_ref: Vec<Vector3<f64>>,
@@ -143,7 +143,7 @@ pub fn prepare(data: &LogData, align: Align, orientation: bool, training: bool) 
 /// The residuals (mm, [`model::PER_SAMPLE`] per tracked sample) of `cal`
 /// on `logs`, or `None` when a registration cannot be computed.
 pub fn residuals(cal: &CalibratedArm, logs: &[PreparedLog]) -> Option<Vec<f64>> {
-    let effective: Vec<Vec<f64>> = logs.iter().map(|l| cal.effective_joints(&l.joint_q)).collect();
+    let effective: Vec<Vec<f64>> = logs.iter().map(|l| cal.effective_joints_of(&l.joint_q)).collect();
     residuals_with(cal, logs, &effective)
 }
 
@@ -260,7 +260,7 @@ impl Context<'_> {
             .and_then(|c| c.as_ref().filter(|(k, _)| *k == key).map(|(_, e)| e.clone()));
         let effective = match cached {
             Some(e) => e,
-            None => std::sync::Arc::new(self.logs.iter().map(|l| cal.effective_joints(&l.joint_q)).collect()),
+            None => std::sync::Arc::new(self.logs.iter().map(|l| cal.effective_joints_of(&l.joint_q)).collect()),
         };
         residuals_with(&cal, self.logs, &effective)
     }
@@ -269,7 +269,7 @@ impl Context<'_> {
     /// it only in the delay, geometry or registration (most Jacobian columns).
     pub fn remember(&self, values: &[f64]) {
         let cal = self.arm_model(values);
-        let effective: Vec<Vec<f64>> = self.logs.iter().map(|l| cal.effective_joints(&l.joint_q)).collect();
+        let effective: Vec<Vec<f64>> = self.logs.iter().map(|l| cal.effective_joints_of(&l.joint_q)).collect();
         if let Ok(mut c) = self.effective.lock() {
             *c = Some((self.joint_key(values), std::sync::Arc::new(effective)));
         }

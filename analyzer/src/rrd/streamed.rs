@@ -57,7 +57,7 @@ impl Windows<'_> {
         if let Sample::Joints { t_ns, log_t_ns, q, all } = s {
             self.data.joint_t_ns.push(*t_ns);
             self.data.joint_log_t_ns.push(*log_t_ns);
-            self.data.joint_q.push(q.clone());
+            self.data.joint_q.push(q);
             self.data.all_arms_q.push(all.clone());
             if self.data.joint_t_ns.len() >= WINDOW_JOINTS {
                 self.send();
@@ -72,7 +72,7 @@ impl Windows<'_> {
         data.tip_log_t_ns.push(a.log_t_ns);
         data.reference_from_tip.push(a.reference_from_tip);
         self.association.t_ns.push(a.t_ns);
-        self.association.q.push(a.q.clone());
+        self.association.q.push(&a.q);
         self.association.base_from_tip_model.push(a.model);
         self.tracked.push(*tracked);
         self.error_m
@@ -120,7 +120,7 @@ impl Windows<'_> {
         for v in [&mut d.joint_t_ns, &mut d.joint_log_t_ns] {
             v.drain(..last);
         }
-        d.joint_q.drain(..last);
+        d.joint_q.drain_front(last);
         d.all_arms_q.drain(..last);
         d.tip_t_ns.clear();
         d.tip_log_t_ns.clear();

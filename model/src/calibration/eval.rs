@@ -206,9 +206,16 @@ impl CalibratedArm {
     /// applied here (plays are rate-independent, so the delay commutes with
     /// them): evaluate at `t − lag`.
     pub fn effective_joints(&self, q: &[Vec<f64>]) -> Vec<f64> {
+        self.effective_joints_of(q.iter().map(Vec::as_slice))
+    }
+
+    /// [`CalibratedArm::effective_joints`] of samples given as slices (rows
+    /// of a flat buffer).
+    pub fn effective_joints_of<'q>(&self, q: impl IntoIterator<Item = &'q [f64]>) -> Vec<f64> {
         let n = self.joints.len();
         let mut state = self.rest_state();
-        let mut out = Vec::with_capacity(q.len() * n);
+        let q = q.into_iter();
+        let mut out = Vec::with_capacity(q.size_hint().0 * n);
         let mut e = vec![0.0; n];
         for sample in q {
             self.step(&mut state, sample, &mut e);
