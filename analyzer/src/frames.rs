@@ -73,9 +73,10 @@ pub struct LogData {
     pub joint_log_t_ns: Vec<i64>,
     /// Per joint sample, the analyzed arm's joints (SI, robot order).
     pub joint_q: Rows,
-    /// Per joint sample, every arm's joints (for drawing), when
-    /// [`ReadOptions::keep_all_arms`] asks for them; otherwise empty.
-    pub all_arms_q: Vec<Vec<Vec<f64>>>,
+    /// Per joint sample, every arm's joints one after another (arm 1's, then
+    /// arm 2's, …; SI), for drawing, when [`ReadOptions::keep_all_arms`] asks
+    /// for them; otherwise empty. [`LogData::arm_joints_at`] picks an arm's.
+    pub all_arms_q: Rows,
     /// Tracked tip stamps, ns.
     pub tip_t_ns: Vec<i64>,
     /// Log (receive) times of the tracked tip samples, ns.
@@ -135,12 +136,13 @@ pub fn read_log_bytes(label: &Path, bytes: Vec<u8>, options: &ReadOptions) -> Re
 #[derive(Debug, Clone)]
 pub enum Sample {
     /// The analyzed arm's joints (SI, robot order) at stamp `t_ns`, and every
-    /// arm's when [`ReadOptions::keep_all_arms`] asks for them (else empty).
+    /// arm's one after another when [`ReadOptions::keep_all_arms`] asks for
+    /// them (else empty).
     Joints {
         t_ns: i64,
         log_t_ns: i64,
         q: Vec<f64>,
-        all: Vec<Vec<f64>>,
+        all: Vec<f64>,
     },
     /// reference_from_tip at stamp `t_ns`.
     Tip {
@@ -264,8 +266,10 @@ fn read_from(
         Other,
     }
     let mut roles: cannula_schema::ChannelMap<Role> = Default::default();
-    // The analyzed arm's joints of the message at hand.
+    // The analyzed arm's joints of the message at hand, and every arm's.
     let mut q: Vec<f64> = Vec::with_capacity(wanted.len());
+    let every_width: usize = all_names.iter().map(Vec::len).sum();
+    let mut every: Vec<f64> = Vec::with_capacity(every_width);
     if sink.is_none() {
         // Room for the samples the summary announces, so that the vectors
         // are not moved as they grow (bounded by the file's size, whatever
@@ -280,6 +284,9 @@ fn read_from(
         data.joint_t_ns.reserve_exact(joints);
         data.joint_log_t_ns.reserve_exact(joints);
         data.joint_q = Rows::with_capacity(wanted.len(), joints);
+        if options.keep_all_arms {
+            data.all_arms_q = Rows::with_capacity(every_width, joints);
+        }
         data.tip_t_ns.reserve_exact(tips);
         data.tip_log_t_ns.reserve_exact(tips);
         data.reference_from_tip.reserve_exact(tips);
@@ -353,10 +360,11 @@ fn read_from(
             }
             n_joints += 1;
             let t_ns = stamp_or(m.log_time_ns, js.stamp.as_nanos());
-            let all = || -> Vec<Vec<f64>> {
+            let all = || -> Vec<f64> {
                 all_index
                     .iter()
-                    .map(|idx| idx.iter().map(|i| i.and_then(get).unwrap_or(0.0)).collect())
+                    .flatten()
+                    .map(|i| i.and_then(get).unwrap_or(0.0))
                     .collect()
             };
             if let Some(sink) = sink.as_mut() {
@@ -372,7 +380,9 @@ fn read_from(
             data.joint_log_t_ns.push(m.log_time_ns);
             data.joint_q.push(&q);
             if options.keep_all_arms {
-                data.all_arms_q.push(all());
+                every.clear();
+                every.extend(all_index.iter().flatten().map(|i| i.and_then(get).unwrap_or(0.0)));
+                data.all_arms_q.push(&every);
             }
         } else if role == Role::Tip {
             if m.schema_name != PoseStamped::TYPE_NAME {
@@ -491,7 +501,7 @@ fn read_from(
         permute(&order, &mut data.joint_log_t_ns);
         data.joint_q = data.joint_q.permuted(&order);
         if !data.all_arms_q.is_empty() {
-            permute(&order, &mut data.all_arms_q);
+            data.all_arms_q = data.all_arms_q.permuted(&order);
         }
         data.warnings.push(format!(
             "joint stamps on {joints_topic} go backwards; analyzed in stamp order"
@@ -530,7 +540,7 @@ impl LogData {
             joint_t_ns: Vec::new(),
             joint_log_t_ns: Vec::new(),
             joint_q: Rows::with_capacity(width, 0),
-            all_arms_q: Vec::new(),
+            all_arms_q: Rows::default(),
             tip_t_ns: Vec::new(),
             tip_log_t_ns: Vec::new(),
             reference_from_tip: Vec::new(),
@@ -539,6 +549,12 @@ impl LogData {
             warnings: Vec::new(),
             skipped_messages: 0,
         }
+    }
+
+    /// Arm `a`'s (0-based) joints at joint sample `i`, from [`LogData::all_arms_q`].
+    pub fn arm_joints_at(&self, i: usize, a: usize) -> &[f64] {
+        let start: usize = self.robot.arms[..a].iter().map(|arm| arm.joints.len()).sum();
+        &self.all_arms_q.row(i)[start..start + self.robot.arms[a].joints.len()]
     }
 
     /// The joint samples as a DataFrame: `t_s` (from the log start) and one

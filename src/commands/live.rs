@@ -114,16 +114,15 @@ fn run(
             stamp_ns,
             measured,
         } => {
-            let mut all = Vec::with_capacity(sizes.len());
-            let mut at = 0;
-            for &n in &sizes {
-                all.push(measured.get(at..at + n).map_or_else(|| vec![0.0; n], <[f64]>::to_vec));
-                at += n;
-            }
+            // Every arm's joints one after another, zeros where the board sent fewer.
+            let total: usize = sizes.iter().sum();
+            let mut all = measured;
+            all.resize(total, 0.0);
+            let before: usize = sizes[..arm - 1].iter().sum();
             data.joint_t_ns.push(stamp_ns);
             data.joint_log_t_ns.push(log_ns);
-            data.joint_q.push(&all[arm - 1]);
-            data.all_arms_q.push(all);
+            data.joint_q.push(&all[before..before + sizes[arm - 1]]);
+            data.all_arms_q.push(&all);
         }
         LiveSample::Tip {
             log_ns,

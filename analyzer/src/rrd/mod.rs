@@ -301,13 +301,15 @@ fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
             .iter()
             .map(|&i| {
                 distal_part(
-                    &kin.backbone(&data.all_arms_q[i][a], SAMPLES_PER_BEND),
+                    &kin.backbone(data.arm_joints_at(i, a), SAMPLES_PER_BEND),
                     shown_from_z_m(robot),
                 )
             })
             .collect();
         let color = ARM_COLORS[a % ARM_COLORS.len()];
         let entity = format!("world/arm{}/backbone", arm.index);
+        // This arm's joints in a row of every arm's.
+        let first_joint: usize = robot.arms[..a].iter().map(|x| x.joints.len()).sum();
         if window.statics {
             re(rec.log_static(
                 entity.as_str(),
@@ -318,10 +320,11 @@ fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
         }
         send_strips(rec, &entity, &drawn_l, &drawn_d, &strips, path, from)?;
         for (k, joint) in arm.joints.iter().enumerate() {
+            let at = first_joint + k;
             let values: Vec<f64> = data
                 .all_arms_q
                 .iter()
-                .map(|all| joint.kind.to_display(all[a][k]))
+                .map(|all| joint.kind.to_display(all[at]))
                 .collect();
             let entity = format!(
                 "plots/joints/arm{}/{}_{}",

@@ -58,7 +58,7 @@ impl Windows<'_> {
             self.data.joint_t_ns.push(*t_ns);
             self.data.joint_log_t_ns.push(*log_t_ns);
             self.data.joint_q.push(q);
-            self.data.all_arms_q.push(all.clone());
+            self.data.all_arms_q.push(all);
             if self.data.joint_t_ns.len() >= WINDOW_JOINTS {
                 self.send();
             }
@@ -121,7 +121,7 @@ impl Windows<'_> {
             v.drain(..last);
         }
         d.joint_q.drain_front(last);
-        d.all_arms_q.drain(..last);
+        d.all_arms_q.drain_front(last);
         d.tip_t_ns.clear();
         d.tip_log_t_ns.clear();
         d.reference_from_tip.clear();
