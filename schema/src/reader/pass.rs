@@ -205,6 +205,19 @@ static SPARE: std::sync::Mutex<Vec<Vec<u8>>> = std::sync::Mutex::new(Vec::new())
 const SPARE_KEEP: usize = 4;
 const SPARE_KEEP_BYTES: usize = 16 << 20;
 
+/// Chunks this large (uncompressed) or larger have buffers warmed for them:
+/// faulted in while the threads would otherwise wait (the decoder for its
+/// first batch, the pass for its first decompressed one), not during a
+/// decompression that the pass is waiting for.
+const WARM_FROM: u64 = 256 << 10;
+
+/// A buffer of `n` bytes with every page touched, into the spare pool.
+fn warm_spare(n: usize) {
+    let mut buf = Vec::with_capacity(n);
+    buf.resize(n, 0u8);
+    give_spare(buf);
+}
+
 fn take_spare() -> Vec<u8> {
     SPARE.lock().ok().and_then(|mut v| v.pop()).unwrap_or_default()
 }
@@ -258,6 +271,8 @@ struct Ahead<'a> {
     jobs: Option<std::sync::mpsc::SyncSender<Vec<Pending<'a>>>>,
     done: std::sync::mpsc::Receiver<Decoded<'a>>,
     in_flight: usize,
+    /// The size of a buffer to warm before the first wait, if any.
+    warm: Option<usize>,
 }
 
 impl<'a> Ahead<'a> {
@@ -289,6 +304,10 @@ impl<'a> Ahead<'a> {
     fn settle<F: FnMut(RawMessage<'_>)>(&mut self, pass: &mut Pass<'_, F>, keep: usize) {
         while self.in_flight > keep {
             self.in_flight -= 1;
+            // The decoder is busy with the first batch: make the next one's buffer.
+            if let Some(n) = self.warm.take() {
+                warm_spare(n);
+            }
             match self.done.recv() {
                 Ok(decoded) => pass.hand_on(decoded),
                 Err(_) => {
@@ -463,6 +482,8 @@ impl LogReader {
         } else {
             None
         };
+        let warm =
+            (summary.largest_chunk >= WARM_FROM).then(|| summary.largest_chunk.min(SPARE_KEEP_BYTES as u64) as usize);
         let ended = std::thread::scope(|scope| {
             let (jobs, todo) = std::sync::mpsc::sync_channel::<Vec<Pending<'_>>>(QUEUED_BATCHES);
             let (finished, done) = std::sync::mpsc::sync_channel(QUEUED_BATCHES);
@@ -471,6 +492,10 @@ impl LogReader {
                     .name("chunk-decoder".to_owned())
                     .spawn_scoped(scope, move || {
                         pinned.keep_off();
+                        // The first batch's buffer, while the pass reads its chunk.
+                        if let Some(n) = warm {
+                            warm_spare(n);
+                        }
                         for batch in todo {
                             if finished.send(decode_batch(batch)).is_err() {
                                 break;
@@ -481,6 +506,7 @@ impl LogReader {
                     .map(|_| jobs)
             });
             let mut ahead = Ahead {
+                warm: warm.filter(|_| jobs.is_some()),
                 jobs,
                 done,
                 in_flight: 0,

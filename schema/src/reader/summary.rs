@@ -13,6 +13,8 @@ use super::{LogReader, MAGIC, MAX_RECORD, OP_FOOTER, Source};
 pub(super) struct Summary {
     /// From the statistics record.
     pub(super) message_count: Option<u64>,
+    /// The largest chunk's uncompressed size, bytes, from the chunk indexes.
+    pub(super) largest_chunk: u64,
     /// From the statistics record: messages per channel id.
     pub(super) channel_counts: Option<HashMap<u16, u64>>,
     /// Channel id → (topic, schema name, message encoding).
@@ -137,15 +139,18 @@ impl LogReader {
                     let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
                     summary.channels.insert(c.id, (c.topic, schema, c.message_encoding));
                 }
-                Ok(Record::ChunkIndex(ci)) if !ci.message_index_offsets.is_empty() => {
-                    let times = (
-                        ci.message_start_time.min(i64::MAX as u64) as i64,
-                        ci.message_end_time.min(i64::MAX as u64) as i64,
-                    );
-                    summary.chunks.insert(
-                        ci.chunk_start_offset,
-                        (ci.message_index_offsets.keys().copied().collect(), times),
-                    );
+                Ok(Record::ChunkIndex(ci)) => {
+                    summary.largest_chunk = summary.largest_chunk.max(ci.uncompressed_size);
+                    if !ci.message_index_offsets.is_empty() {
+                        let times = (
+                            ci.message_start_time.min(i64::MAX as u64) as i64,
+                            ci.message_end_time.min(i64::MAX as u64) as i64,
+                        );
+                        summary.chunks.insert(
+                            ci.chunk_start_offset,
+                            (ci.message_index_offsets.keys().copied().collect(), times),
+                        );
+                    }
                 }
                 Ok(_) => {}
                 Err(_) => return None,
