@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 
 use cannula_model::Robot;
 use cannula_schema::{
-    JointState, LogMetadata, LogReader, PoseStamped, ReadReport, RosMessage, TfMessage, decode, decode_joint_positions,
-    decode_pose_stamped, joint_name, topics,
+    JointState, LogMetadata, LogReader, PoseStamped, ReadReport, RosMessage, TfMessage, decode,
+    decode_joint_positions_after, decode_pose_stamped, joint_name, topics,
 };
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use polars::prelude::{Column, DataFrame, NamedFrom, PolarsError, Series};
@@ -300,9 +300,10 @@ fn read_from(
             seen_topics
                 .entry(m.topic.to_owned())
                 .or_insert_with(|| m.schema_name.to_owned());
-            if m.topic == joints_topic {
+            // A topic of another type is named by check_topic after the pass.
+            if m.topic == joints_topic && m.schema_name == JointState::TYPE_NAME {
                 Role::Joints
-            } else if m.topic == tip_topic {
+            } else if m.topic == tip_topic && m.schema_name == PoseStamped::TYPE_NAME {
                 Role::Tip
             } else if m.topic == topics::TF_STATIC {
                 Role::Tf
@@ -318,10 +319,7 @@ fn read_from(
             entry.0 += 1;
         };
         if role == Role::Joints {
-            if m.schema_name != JointState::TYPE_NAME {
-                return;
-            }
-            let js = match decode_joint_positions(m.data) {
+            let js = match decode_joint_positions_after(m.data, names_seen.as_deref().unwrap_or_default()) {
                 Ok(js) => js,
                 Err(e) => return fail(e.to_string()),
             };
@@ -385,9 +383,6 @@ fn read_from(
                 data.all_arms_q.push(&every);
             }
         } else if role == Role::Tip {
-            if m.schema_name != PoseStamped::TYPE_NAME {
-                return;
-            }
             match decode_pose_stamped(m.data) {
                 Ok((stamp, pose)) => match iso_from_pose(&pose) {
                     Some(iso) => {

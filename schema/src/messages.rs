@@ -472,13 +472,27 @@ fn after_header(data: &[u8]) -> Result<(CdrCursor<'_>, Time), CdrError> {
 /// message, in either byte order. The tests hold it equal to the full serde
 /// decode.
 pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrError> {
+    decode_joint_positions_after(data, &[])
+}
+
+/// [`decode_joint_positions`], the names not walked string by string when
+/// their bytes are `names` (the last message's `names_cdr`, as nearly every
+/// message of a stream has): the same result, without twelve strings' worth
+/// of length checks per message.
+pub fn decode_joint_positions_after<'a>(data: &'a [u8], names: &[u8]) -> Result<JointPositions<'a>, CdrError> {
     let (mut c, stamp) = after_header(data)?;
     let big_endian = c.big_endian;
     c.align(4);
     let names_start = c.at;
-    let names = c.count(4)?;
-    for _ in 0..names {
-        c.skip_string()?;
+    // The sequence starts 4-aligned whatever came before it, so equal bytes
+    // there are the same strings with the same padding between them.
+    if !names.is_empty() && c.body.get(names_start..).is_some_and(|rest| rest.starts_with(names)) {
+        c.at += names.len();
+    } else {
+        let count = c.count(4)?;
+        for _ in 0..count {
+            c.skip_string()?;
+        }
     }
     let names_cdr = &c.body[names_start..c.at];
     let n = c.count(8)?;
@@ -604,12 +618,25 @@ mod tests {
                     other.name = vec!["zz".into(); k + 1];
                     let other_bytes = encode(&other).unwrap();
                     assert_ne!(decode_joint_positions(&other_bytes).unwrap().names_cdr, lite.names_cdr);
+                    // Given the names' bytes (its own, or another message's),
+                    // the same decode.
+                    assert_eq!(decode_joint_positions_after(&bytes, lite.names_cdr).unwrap(), lite);
+                    let others = decode_joint_positions(&other_bytes).unwrap();
+                    assert_eq!(decode_joint_positions_after(&bytes, others.names_cdr).unwrap(), lite);
+                    assert_eq!(
+                        decode_joint_positions_after(&other_bytes, lite.names_cdr).unwrap(),
+                        others
+                    );
                 }
                 // Cut anywhere: an error or (cut in the fields it does not
                 // read) the right positions, never a panic or a wrong answer.
                 let bytes = encode(&m).unwrap();
+                let names = decode_joint_positions(&bytes).unwrap().names_cdr.to_vec();
                 for cut in 0..bytes.len() {
+                    // Given its names or not, the same answer.
+                    let given = decode_joint_positions_after(&bytes[..cut], &names);
                     let r = decode_joint_positions(&bytes[..cut]);
+                    assert_eq!(given.is_ok(), r.is_ok(), "cut at {cut}");
                     let right = match &r {
                         Err(_) => true,
                         Ok(l) => l.positions() == m.position,

@@ -212,6 +212,8 @@ const SPARE_KEEP_BYTES: usize = 16 << 20;
 const WARM_FROM: u64 = 256 << 10;
 
 /// A buffer of `n` bytes with every page touched, into the spare pool.
+// `vec![0; n]` is calloc, whose fresh pages are not touched: the point here.
+#[allow(clippy::slow_vector_initialization)]
 fn warm_spare(n: usize) {
     let mut buf = Vec::with_capacity(n);
     buf.resize(n, 0u8);
