@@ -297,13 +297,21 @@ fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
     for arm in &robot.arms {
         let a = arm.index - 1;
         let kin = arm.kinematics();
+        // An arm at rest has the same backbone at every drawn sample: it is
+        // computed when its joints change, and copied otherwise.
+        let mut last: Option<(&[f64], Vec<[f32; 3]>)> = None;
         let strips: Vec<Vec<[f32; 3]>> = drawn
             .iter()
             .map(|&i| {
-                distal_part(
-                    &kin.backbone(data.arm_joints_at(i, a), SAMPLES_PER_BEND),
-                    shown_from_z_m(robot),
-                )
+                let q = data.arm_joints_at(i, a);
+                match &last {
+                    Some((was, strip)) if *was == q => strip.clone(),
+                    _ => {
+                        let strip = distal_part(&kin.backbone(q, SAMPLES_PER_BEND), shown_from_z_m(robot));
+                        last = Some((q, strip.clone()));
+                        strip
+                    }
+                }
             })
             .collect();
         let color = ARM_COLORS[a % ARM_COLORS.len()];
