@@ -153,18 +153,19 @@ fn associate_and_register(
 /// errors (by joint index).
 type EachSample<'a> = dyn FnMut(Isometry3<f64>, Vector3<f64>, &dyn Fn(usize) -> Option<f64>) + 'a;
 
-/// Each associated sample's tracked frame (base frame), tip error and
-/// recovered joints, into `tables`, and to `each` (sample index, tracked
-/// frame, tip error, joint errors by joint).
-fn measure_samples(
+/// Associates, registers and measures one log: its association, its
+/// registration and its rows. `each` is handed every associated sample's
+/// tracked frame (base frame), tip error and recovered joints.
+fn measure(
     data: &LogData,
-    association: &Association,
-    base_from_reference: &Isometry3<f64>,
-    arm: &Arm,
-    tables: &mut Tables<'_>,
+    align: Align,
+    calibration: Option<&CalibratedArm>,
     each: &mut EachSample<'_>,
-) {
+) -> Result<(Association, Isometry3<f64>, Vec<ErrorRow>), AnalyzeError> {
+    let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
+    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
     let recovery = JointRecovery::new(arm);
+    let mut tables = Tables::new(data);
     for (k, &i) in association.tip_index.iter().enumerate() {
         let t = base_from_reference * data.reference_from_tip[i];
         let model = &association.base_from_tip_model[k];
@@ -175,6 +176,8 @@ fn measure_samples(
         tables.add(association.t_ns[k], &error, &joint_error);
         each(t, error, &joint_error);
     }
+    let rows = tables.rows(data, align);
+    Ok((association, base_from_reference, rows))
 }
 
 /// Associates, registers and measures one log, with the calibrated model
@@ -185,25 +188,16 @@ pub fn analyze_with(
     align: Align,
     calibration: Option<&CalibratedArm>,
 ) -> Result<LogAnalysis, AnalyzeError> {
-    let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
-    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
-    let n = association.t_ns.len();
-    let mut tracked = Vec::with_capacity(n);
-    let mut tip_error_m = Vec::with_capacity(n);
-    let mut joint_error = Vec::with_capacity(n);
-    let mut tables = Tables::new(data);
-    measure_samples(
-        data,
-        &association,
-        &base_from_reference,
-        arm,
-        &mut tables,
-        &mut |t, e, joint| {
-            tracked.push(t);
-            tip_error_m.push(e);
-            joint_error.push((0..arm.joints.len()).map(joint).collect());
-        },
-    );
+    let joints = calibration
+        .map_or(&data.robot.arms[data.arm - 1], |c| &c.arm)
+        .joints
+        .len();
+    let (mut tracked, mut tip_error_m, mut joint_error) = (Vec::new(), Vec::new(), Vec::new());
+    let (association, base_from_reference, rows) = measure(data, align, calibration, &mut |t, e, joint| {
+        tracked.push(t);
+        tip_error_m.push(e);
+        joint_error.push((0..joints).map(joint).collect());
+    })?;
     Ok(LogAnalysis {
         association,
         align,
@@ -211,7 +205,7 @@ pub fn analyze_with(
         base_from_tip_tracked: tracked,
         tip_error_m,
         joint_error,
-        rows: tables.rows(data, align),
+        rows,
     })
 }
 
@@ -222,18 +216,7 @@ pub fn error_rows_with(
     align: Align,
     calibration: Option<&CalibratedArm>,
 ) -> Result<Vec<ErrorRow>, AnalyzeError> {
-    let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
-    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
-    let mut tables = Tables::new(data);
-    measure_samples(
-        data,
-        &association,
-        &base_from_reference,
-        arm,
-        &mut tables,
-        &mut |_, _, _| {},
-    );
-    Ok(tables.rows(data, align))
+    Ok(measure(data, align, calibration, &mut |_, _, _| {})?.2)
 }
 
 /// The display name of a log in tables: its file name.

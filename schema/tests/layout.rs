@@ -125,29 +125,7 @@ fn each_topic_has_chunks_of_its_own_and_a_pass_for_one_skips_the_others() {
 #[test]
 fn a_log_in_one_chunk_stream_reads_as_before() {
     // Format 1.0 and other writers: every topic in every chunk.
-    let mut buf = std::io::Cursor::new(Vec::new());
-    let mut w = mcap::WriteOptions::new()
-        .profile("ros2")
-        .chunk_size(Some(16 * 1024))
-        .create(&mut buf)
-        .unwrap();
-    let schema = w.add_schema("sensor_msgs/msg/JointState", "ros2msg", b"").unwrap();
-    let ids: Vec<u16> = TOPICS
-        .iter()
-        .map(|t| w.add_channel(schema, t, "cdr", &BTreeMap::new()).unwrap())
-        .collect();
-    for k in 0..3000u64 {
-        let header = mcap::records::MessageHeader {
-            channel_id: ids[(k % 3) as usize],
-            sequence: k as u32,
-            log_time: 1_000_000_000 + k * 1_000_000,
-            publish_time: 0,
-        };
-        w.write_to_known_channel(&header, &k.to_le_bytes()).unwrap();
-    }
-    w.finish().unwrap();
-    drop(w);
-    let bytes = buf.into_inner();
+    let bytes = one_stream_log(16 * 1024, 3000, |k| k.to_le_bytes().to_vec());
     let theirs = mcap_messages(&bytes);
     let reader = LogReader::from_bytes(Path::new("one-stream.mcap"), bytes).unwrap();
     let (b, report) = ours(&reader, Some("/b"));
@@ -223,13 +201,14 @@ fn a_damaged_chunk_costs_that_chunk_only() {
     }
 }
 
-/// A log of large chunks (about 300 kB each, so a batch holds one), in one
-/// chunk stream, its messages of varying length and content.
-fn large_chunk_log() -> Vec<u8> {
+/// `messages` messages round the three topics, every topic in every chunk
+/// (as format 1.0 and other writers have it), chunks closed at `chunk_size`,
+/// message `k`'s data `data(k)`; written by the mcap crate.
+fn one_stream_log(chunk_size: u64, messages: u64, data: impl Fn(u64) -> Vec<u8>) -> Vec<u8> {
     let mut buf = std::io::Cursor::new(Vec::new());
     let mut w = mcap::WriteOptions::new()
         .profile("ros2")
-        .chunk_size(Some(300 * 1024))
+        .chunk_size(Some(chunk_size))
         .create(&mut buf)
         .unwrap();
     let schema = w.add_schema("sensor_msgs/msg/JointState", "ros2msg", b"").unwrap();
@@ -237,20 +216,27 @@ fn large_chunk_log() -> Vec<u8> {
         .iter()
         .map(|t| w.add_channel(schema, t, "cdr", &BTreeMap::new()).unwrap())
         .collect();
-    for k in 0..6000u64 {
+    for k in 0..messages {
         let header = mcap::records::MessageHeader {
             channel_id: ids[(k % 3) as usize],
             sequence: k as u32,
             log_time: 1_000_000_000 + k * 1_000_000,
             publish_time: 0,
         };
-        // A reused buffer that kept a longer chunk's bytes would show here.
-        let data: Vec<u8> = (0..(200 + (k * 37) % 900)).map(|i| (k * 31 + i * 7) as u8).collect();
-        w.write_to_known_channel(&header, &data).unwrap();
+        w.write_to_known_channel(&header, &data(k)).unwrap();
     }
     w.finish().unwrap();
     drop(w);
     buf.into_inner()
+}
+
+/// A log of large chunks (about 300 kB each, so a batch holds one), its
+/// messages of varying length and content: a reused buffer that kept a
+/// longer chunk's bytes would show.
+fn large_chunk_log() -> Vec<u8> {
+    one_stream_log(300 * 1024, 6000, |k| {
+        (0..(200 + (k * 37) % 900)).map(|i| (k * 31 + i * 7) as u8).collect()
+    })
 }
 
 #[test]
