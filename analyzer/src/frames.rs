@@ -191,13 +191,21 @@ pub fn stream_log(
     Ok((data, order))
 }
 
-fn read_from(
-    reader: LogReader,
-    path: &Path,
-    options: &ReadOptions,
-    mut sink: Option<&mut dyn FnMut(Sample)>,
-) -> Result<LogData, AnalyzeError> {
-    let (mut n_joints, mut n_tips) = (0u64, 0u64);
+/// What a read looks for, resolved before the pass: the robot and arm, the
+/// topics, and the joint names to find in the JointState messages.
+struct Plan {
+    robot: Robot,
+    metadata: Option<LogMetadata>,
+    arm_index: usize,
+    joints_topic: String,
+    tip_topic: String,
+    /// Per joint of the analyzed arm, its name in the messages.
+    wanted: Vec<String>,
+    /// Per arm, its joints' names in the messages (for drawing every arm).
+    all_names: Vec<Vec<String>>,
+}
+
+fn plan(reader: &LogReader, path: &Path, options: &ReadOptions) -> Result<Plan, AnalyzeError> {
     let header = reader.header()?;
     let metadata = header.metadata;
     let robot = match &options.robot {
@@ -208,7 +216,6 @@ fn read_from(
             None => Robot::three_arm_tool(),
         },
     };
-
     let arm_index = options.arm.or(metadata.as_ref().and_then(|m| m.arm)).unwrap_or(1);
     let arm = robot.arm(arm_index).map_err(AnalyzeError::Robot)?;
     let joints_topic = options.joints_topic.clone().unwrap_or_else(|| {
@@ -223,7 +230,6 @@ fn read_from(
         .tip_topic
         .clone()
         .unwrap_or_else(|| topics::TIP_IN_REFERENCE.to_owned());
-    // The names to look for in the JointState messages, per joint of the arm.
     let wanted: Vec<String> = arm
         .joints
         .iter()
@@ -243,12 +249,66 @@ fn read_from(
             )));
         }
     }
-    let all_names: Vec<Vec<String>> = robot
+    let all_names = robot
         .arms
         .iter()
         .map(|a| a.joints.iter().map(|j| joint_name(a.index, &j.name)).collect())
         .collect();
+    Ok(Plan {
+        robot,
+        metadata,
+        arm_index,
+        joints_topic,
+        tip_topic,
+        wanted,
+        all_names,
+    })
+}
 
+/// Room in `data` for the samples the summary announces on the (joint, tip)
+/// topics, so that the vectors are not moved as they grow; bounded by the
+/// file's size, whatever the summary says.
+fn reserve(
+    data: &mut LogData,
+    reader: &LogReader,
+    (joints_topic, tip_topic): (&str, &str),
+    all_arms: bool,
+    every_width: usize,
+) {
+    let bound = reader.len_bytes() / 8;
+    let expected = |topic: &str| {
+        reader
+            .expected_messages_on(topic)
+            .map_or(0, |n| (n as usize).min(bound))
+    };
+    let (joints, tips) = (expected(joints_topic), expected(tip_topic));
+    data.joint_t_ns.reserve_exact(joints);
+    data.joint_log_t_ns.reserve_exact(joints);
+    data.joint_q = Rows::with_capacity(data.joint_q.width(), joints);
+    if all_arms {
+        data.all_arms_q = Rows::with_capacity(every_width, joints);
+    }
+    data.tip_t_ns.reserve_exact(tips);
+    data.tip_log_t_ns.reserve_exact(tips);
+    data.reference_from_tip.reserve_exact(tips);
+}
+
+fn read_from(
+    reader: LogReader,
+    path: &Path,
+    options: &ReadOptions,
+    mut sink: Option<&mut dyn FnMut(Sample)>,
+) -> Result<LogData, AnalyzeError> {
+    let (mut n_joints, mut n_tips) = (0u64, 0u64);
+    let Plan {
+        robot,
+        metadata,
+        arm_index,
+        joints_topic,
+        tip_topic,
+        wanted,
+        all_names,
+    } = plan(&reader, path, options)?;
     let mut data = LogData::empty(path, robot.clone(), arm_index, options.joints, metadata.clone());
     let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
     let mut names_in_log: Option<Vec<String>> = None;
@@ -271,25 +331,13 @@ fn read_from(
     let every_width: usize = all_names.iter().map(Vec::len).sum();
     let mut every: Vec<f64> = Vec::with_capacity(every_width);
     if sink.is_none() {
-        // Room for the samples the summary announces, so that the vectors
-        // are not moved as they grow (bounded by the file's size, whatever
-        // the summary says).
-        let bound = reader.len_bytes() / 8;
-        let expected = |topic: &str| {
-            reader
-                .expected_messages_on(topic)
-                .map_or(0, |n| (n as usize).min(bound))
-        };
-        let (joints, tips) = (expected(&joints_topic), expected(&tip_topic));
-        data.joint_t_ns.reserve_exact(joints);
-        data.joint_log_t_ns.reserve_exact(joints);
-        data.joint_q = Rows::with_capacity(wanted.len(), joints);
-        if options.keep_all_arms {
-            data.all_arms_q = Rows::with_capacity(every_width, joints);
-        }
-        data.tip_t_ns.reserve_exact(tips);
-        data.tip_log_t_ns.reserve_exact(tips);
-        data.reference_from_tip.reserve_exact(tips);
+        reserve(
+            &mut data,
+            &reader,
+            (&joints_topic, &tip_topic),
+            options.keep_all_arms,
+            every_width,
+        );
     }
     // Only these topics are read; a log of ours keeps each topic in chunks of
     // its own, and the chunks of the others are skipped unread.
