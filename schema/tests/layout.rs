@@ -288,3 +288,32 @@ fn large_chunks_read_the_same_on_the_decoder_thread_and_inside_a_pool() {
         }
     }
 }
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_pass_pins_its_thread_only_while_it_runs() {
+    // The pass runs on one CPU while its decoder runs on the others (where
+    // there are others), and the caller's affinity is as it was afterwards.
+    use nix::sched::{CpuSet, sched_getaffinity};
+    use nix::unistd::Pid;
+    let allowed = |set: &CpuSet| (0..CpuSet::count()).filter(|&c| set.is_set(c).unwrap_or(false)).count();
+    let before = sched_getaffinity(Pid::from_raw(0)).unwrap();
+    let bytes = large_chunk_log();
+    let reader = LogReader::from_bytes(Path::new("large.mcap"), bytes).unwrap();
+    let mut during = None;
+    let report = reader
+        .for_each_message(|_| {
+            during.get_or_insert_with(|| sched_getaffinity(Pid::from_raw(0)).unwrap());
+        })
+        .unwrap();
+    assert!(report.complete);
+    let during = during.unwrap();
+    let after = sched_getaffinity(Pid::from_raw(0)).unwrap();
+    assert_eq!(allowed(&after), allowed(&before));
+    assert!((0..CpuSet::count()).all(|c| after.is_set(c).unwrap() == before.is_set(c).unwrap()));
+    if allowed(&before) > 1 {
+        assert_eq!(allowed(&during), 1, "pinned while handing records on");
+    } else {
+        assert_eq!(allowed(&during), allowed(&before), "nothing to pin to");
+    }
+}
