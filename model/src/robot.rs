@@ -289,9 +289,15 @@ pub struct Robot {
 impl Robot {
     /// The paper's three-arm tool.
     pub fn three_arm_tool() -> Robot {
-        // The shipped file is checked by the tests; failing here is a build defect.
-        #[allow(clippy::expect_used)]
-        Robot::from_toml_str(DEFAULT_ROBOT_TOML, "three-arm-tool.toml").expect("the built-in robot file is valid")
+        // Parsed once per process (90 µs; a copy takes 1): an archive of
+        // other writers' logs asks for it once per log.
+        static TOOL: std::sync::OnceLock<Robot> = std::sync::OnceLock::new();
+        TOOL.get_or_init(|| {
+            // The shipped file is checked by the tests; failing here is a build defect.
+            #[allow(clippy::expect_used)]
+            Robot::from_toml_str(DEFAULT_ROBOT_TOML, "three-arm-tool.toml").expect("the built-in robot file is valid")
+        })
+        .clone()
     }
 
     /// Loads a robot file from disk.
