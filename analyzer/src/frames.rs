@@ -205,17 +205,42 @@ struct Plan {
     all_names: Vec<Vec<String>>,
 }
 
+/// The robot a read uses: the options', else the log's attached robot file
+/// (`robot_toml`), else the built-in tool.
+pub(crate) fn robot_of(path: &Path, options: &ReadOptions, robot_toml: Option<String>) -> Result<Robot, AnalyzeError> {
+    // The last attached file parsed, and its robot: an archive's logs mostly
+    // carry the same file, and parsing it took longer than reading a short log's header.
+    static LAST: std::sync::Mutex<Option<(String, Robot)>> = std::sync::Mutex::new(None);
+    Ok(match &options.robot {
+        Some(r) => r.clone(),
+        None => match robot_toml {
+            Some(text) => {
+                let cached = LAST.lock().ok().and_then(|last| {
+                    last.as_ref()
+                        .filter(|(t, _)| *t == text)
+                        .map(|(_, robot)| robot.clone())
+                });
+                match cached {
+                    Some(robot) => robot,
+                    None => {
+                        let robot = Robot::from_toml_str(&text, &format!("{} (attached robot.toml)", path.display()))
+                            .map_err(|e| AnalyzeError::Robot(e.into()))?;
+                        if let Ok(mut last) = LAST.lock() {
+                            *last = Some((text, robot.clone()));
+                        }
+                        robot
+                    }
+                }
+            }
+            None => Robot::three_arm_tool(),
+        },
+    })
+}
+
 fn plan(reader: &LogReader, path: &Path, options: &ReadOptions) -> Result<Plan, AnalyzeError> {
     let header = reader.header()?;
     let metadata = header.metadata;
-    let robot = match &options.robot {
-        Some(r) => r.clone(),
-        None => match header.robot_toml {
-            Some(text) => Robot::from_toml_str(&text, &format!("{} (attached robot.toml)", path.display()))
-                .map_err(|e| AnalyzeError::Robot(e.into()))?,
-            None => Robot::three_arm_tool(),
-        },
-    };
+    let robot = robot_of(path, options, header.robot_toml)?;
     let arm_index = options.arm.or(metadata.as_ref().and_then(|m| m.arm)).unwrap_or(1);
     let arm = robot.arm(arm_index).map_err(AnalyzeError::Robot)?;
     let joints_topic = options.joints_topic.clone().unwrap_or_else(|| {

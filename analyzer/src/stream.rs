@@ -142,16 +142,7 @@ impl RotationSum {
 /// The robot and arm (1-based) a read will use (as `read_log` resolves them).
 pub fn robot_for(path: &Path, options: &ReadOptions) -> Result<(cannula_model::Robot, usize), AnalyzeError> {
     let header = cannula_schema::LogReader::open(path)?.header()?;
-    let robot = match &options.robot {
-        Some(r) => r.clone(),
-        None => match header.robot_toml {
-            Some(text) => {
-                cannula_model::Robot::from_toml_str(&text, &format!("{} (attached robot.toml)", path.display()))
-                    .map_err(|e| AnalyzeError::Robot(e.into()))?
-            }
-            None => cannula_model::Robot::three_arm_tool(),
-        },
-    };
+    let robot = crate::frames::robot_of(path, options, header.robot_toml)?;
     let arm = options
         .arm
         .or(header.metadata.as_ref().and_then(|m| m.arm))
