@@ -47,22 +47,9 @@ pub struct Stats {
 impl Stats {
     /// Of signed errors (or norms).
     pub fn of(errors: impl Iterator<Item = f64>) -> Stats {
-        let (mut sq, mut abs, mut max, mut n) = (0.0, 0.0, 0.0f64, 0u64);
-        for e in errors {
-            sq += e * e;
-            abs += e.abs();
-            max = max.max(e.abs());
-            n += 1;
-        }
-        if n == 0 {
-            return Stats::default();
-        }
-        Stats {
-            rmse: (sq / n as f64).sqrt(),
-            mae: abs / n as f64,
-            max,
-            samples: n,
-        }
+        let mut acc = Acc::default();
+        errors.for_each(|e| acc.add(e));
+        acc.stats()
     }
 }
 
@@ -246,8 +233,8 @@ pub(crate) fn error_row(data: &LogData, align: Align, segment: &str, what: (&str
     }
 }
 
-/// RMSE, MAE and max |e|, accumulated one error at a time (the same sums,
-/// in the same order, as [`Stats::of`]).
+/// RMSE, MAE and max |e|, accumulated one error at a time ([`Stats::of`]
+/// of a whole sequence).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Acc {
     sq: f64,
@@ -409,9 +396,10 @@ mod tests {
 
     #[test]
     fn the_rows_are_the_statistics_of_the_errors_kept_per_sample() {
-        // The accumulated tables against Stats::of over the per-sample errors
-        // that analyze_with keeps, segment by segment; and the fast path that
-        // keeps none gives the same rows.
+        // The accumulated tables against the statistics of the per-sample
+        // errors that analyze_with keeps, selected here segment by segment
+        // (which samples, which joints, in which order); and the fast path
+        // that keeps none gives the same rows.
         let data = log();
         let a = analyze_with(&data, Align::None, None).unwrap();
         let arm = &data.robot.arms[0];
