@@ -239,16 +239,20 @@ fn decompress<'a>(p: &Pending<'a>) -> Result<Cow<'a, [u8]>, String> {
     // 28 bytes), the compression string (4 + n) and the data length (8).
     let at = 40 + p.header.compression.len();
     let n = usize::try_from(p.header.compressed_size).unwrap_or(usize::MAX);
+    fn data_of(body: &[u8], at: usize, n: usize) -> Result<&[u8], String> {
+        body.get(at..at.saturating_add(n))
+            .ok_or_else(|| "its data is longer than its record".to_owned())
+    }
+    // Stored records are handed on from the body itself: no buffer for them.
+    let buf = if p.header.compression.is_empty() {
+        Vec::new()
+    } else {
+        take_spare()
+    };
     match &p.body {
-        Cow::Borrowed(body) => match <&'a [u8]>::clone(body).get(at..at.saturating_add(n)) {
-            Some(data) => chunk_records(&p.header, data, take_spare()),
-            None => Err("its data is longer than its record".to_owned()),
-        },
+        Cow::Borrowed(body) => chunk_records(&p.header, data_of(body, at, n)?, buf),
         // An owned body's records are copied out if it is stored uncompressed.
-        Cow::Owned(body) => match body.get(at..at.saturating_add(n)) {
-            Some(data) => chunk_records(&p.header, data, take_spare()).map(|r| Cow::Owned(r.into_owned())),
-            None => Err("its data is longer than its record".to_owned()),
-        },
+        Cow::Owned(body) => chunk_records(&p.header, data_of(body, at, n)?, buf).map(|r| Cow::Owned(r.into_owned())),
     }
 }
 
@@ -330,21 +334,20 @@ fn walk<'a, F: FnMut(RawMessage<'_>)>(
     records: super::Records<'a>,
     skip: &HashSet<u64>,
 ) -> bool {
-    let mut batch: Vec<Pending<'a>> = Vec::with_capacity(CHUNK_BATCH);
-    let mut batch_bytes = 0u64;
+    let mut batch = Batch::default();
     for record in records {
         let raw = match record {
             Ok(r) => r,
             Err(reason) => {
                 pass.report.problem = Some(format!("the log is cut off or damaged: {reason}"));
-                ahead.push(pass, batch);
+                ahead.push(pass, batch.take());
                 return true;
             }
         };
         match raw.op {
             OP_MESSAGE_INDEX => {}
             OP_DATA_END | OP_FOOTER => {
-                ahead.push(pass, batch);
+                ahead.push(pass, batch.take());
                 return true;
             }
             OP_CHUNK if skip.contains(&raw.offset) => pass.report.unread_chunks += 1,
@@ -357,33 +360,29 @@ fn walk<'a, F: FnMut(RawMessage<'_>)>(
                         MAX_CHUNK_UNCOMPRESSED >> 20
                     );
                     // Named in file order, after the chunks before it.
-                    ahead.push(pass, std::mem::take(&mut batch));
-                    batch_bytes = 0;
+                    ahead.push(pass, batch.take());
                     ahead.settle(pass, 0);
                     pass.damaged(raw.offset, Some(times), reason);
                 }
                 Ok(Record::Chunk { header, .. }) => {
-                    if !batch.is_empty() && batch_bytes + header.uncompressed_size > BATCH_BYTES {
-                        ahead.push(pass, std::mem::take(&mut batch));
-                        batch_bytes = 0;
+                    if !batch.chunks.is_empty() && batch.bytes + header.uncompressed_size > BATCH_BYTES {
+                        ahead.push(pass, batch.take());
                     }
-                    batch_bytes += header.uncompressed_size;
-                    batch.push(Pending {
+                    batch.bytes += header.uncompressed_size;
+                    batch.chunks.push(Pending {
                         offset: raw.offset,
                         header,
                         body: raw.body,
                     });
                     // A full batch goes at once: waiting for the next chunk's
                     // header would delay its decompression by a read.
-                    if batch.len() == CHUNK_BATCH || batch_bytes >= BATCH_BYTES {
-                        ahead.push(pass, std::mem::take(&mut batch));
-                        batch_bytes = 0;
+                    if batch.chunks.len() == CHUNK_BATCH || batch.bytes >= BATCH_BYTES {
+                        ahead.push(pass, batch.take());
                     }
                 }
                 Ok(_) => {}
                 Err(e) => {
-                    ahead.push(pass, std::mem::take(&mut batch));
-                    batch_bytes = 0;
+                    ahead.push(pass, batch.take());
                     ahead.settle(pass, 0);
                     pass.damaged(raw.offset, None, format!("its header cannot be read: {e}"));
                 }
@@ -391,8 +390,7 @@ fn walk<'a, F: FnMut(RawMessage<'_>)>(
             op => match mcap::read::parse_record(op, &raw.body) {
                 Ok(other) => {
                     // Records between chunks must come after the chunks before them.
-                    ahead.push(pass, std::mem::take(&mut batch));
-                    batch_bytes = 0;
+                    ahead.push(pass, batch.take());
                     ahead.settle(pass, 0);
                     pass.handle(other);
                 }
@@ -404,8 +402,23 @@ fn walk<'a, F: FnMut(RawMessage<'_>)>(
             },
         }
     }
-    ahead.push(pass, batch);
+    ahead.push(pass, batch.take());
     false
+}
+
+/// The chunks gathered for the next batch, and their uncompressed bytes.
+#[derive(Default)]
+struct Batch<'a> {
+    chunks: Vec<Pending<'a>>,
+    bytes: u64,
+}
+
+impl<'a> Batch<'a> {
+    /// The chunks, leaving the batch empty.
+    fn take(&mut self) -> Vec<Pending<'a>> {
+        self.bytes = 0;
+        std::mem::take(&mut self.chunks)
+    }
 }
 
 fn clamp(t: u64) -> i64 {

@@ -11,8 +11,9 @@
 
 /// The pass's thread, pinned to its CPU until this is dropped.
 pub(super) struct Pinned {
+    /// The CPUs the thread was allowed before, and those left for the decoder.
     #[cfg(target_os = "linux")]
-    pinned: Option<(usize, nix::sched::CpuSet)>,
+    cpus: (nix::sched::CpuSet, nix::sched::CpuSet),
 }
 
 #[cfg(target_os = "linux")]
@@ -38,30 +39,24 @@ mod imp {
         pub(in crate::reader) fn here() -> Option<super::Pinned> {
             let cpu = sched_getcpu().ok()?;
             let allowed = sched_getaffinity(Pid::from_raw(0)).ok()?;
-            allowed_other_than(cpu, &allowed)?;
+            let others = allowed_other_than(cpu, &allowed)?;
             let mut one = CpuSet::new();
             one.set(cpu).ok()?;
             sched_setaffinity(Pid::from_raw(0), &one).ok()?;
             Some(super::Pinned {
-                pinned: Some((cpu, allowed)),
+                cpus: (allowed, others),
             })
         }
 
         /// Keeps the calling thread (the decoder) off the pinned CPU.
         pub(in crate::reader) fn keep_off(&self) {
-            if let Some((cpu, allowed)) = &self.pinned
-                && let Some(others) = allowed_other_than(*cpu, allowed)
-            {
-                let _ = sched_setaffinity(Pid::from_raw(0), &others);
-            }
+            let _ = sched_setaffinity(Pid::from_raw(0), &self.cpus.1);
         }
     }
 
     impl Drop for super::Pinned {
         fn drop(&mut self) {
-            if let Some((_, allowed)) = &self.pinned {
-                let _ = sched_setaffinity(Pid::from_raw(0), allowed);
-            }
+            let _ = sched_setaffinity(Pid::from_raw(0), &self.cpus.0);
         }
     }
 }
