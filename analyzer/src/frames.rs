@@ -431,19 +431,17 @@ fn read_from(
             }
             n_joints += 1;
             let t_ns = stamp_or(m.log_time_ns, js.stamp.as_nanos());
-            let all = || -> Vec<f64> {
-                all_index
-                    .iter()
-                    .flatten()
-                    .map(|i| i.and_then(get).unwrap_or(0.0))
-                    .collect()
-            };
+            // Every arm's joints, zeros for the ones the messages lack.
+            every.clear();
+            if options.keep_all_arms {
+                every.extend(all_index.iter().flatten().map(|i| i.and_then(get).unwrap_or(0.0)));
+            }
             if let Some(sink) = sink.as_mut() {
                 sink(Sample::Joints {
                     t_ns,
                     log_t_ns: m.log_time_ns,
                     q: q.clone(),
-                    all: if options.keep_all_arms { all() } else { Vec::new() },
+                    all: every.clone(),
                 });
                 return;
             }
@@ -451,8 +449,6 @@ fn read_from(
             data.joint_log_t_ns.push(m.log_time_ns);
             data.joint_q.push(&q);
             if options.keep_all_arms {
-                every.clear();
-                every.extend(all_index.iter().flatten().map(|i| i.and_then(get).unwrap_or(0.0)));
                 data.all_arms_q.push(&every);
             }
         } else if role == Role::Tip {
@@ -619,10 +615,15 @@ impl LogData {
         }
     }
 
+    /// Where arm `a`'s (0-based) joints are in a row of [`LogData::all_arms_q`].
+    pub fn arm_columns(&self, a: usize) -> std::ops::Range<usize> {
+        let start: usize = self.robot.arms[..a].iter().map(|arm| arm.joints.len()).sum();
+        start..start + self.robot.arms[a].joints.len()
+    }
+
     /// Arm `a`'s (0-based) joints at joint sample `i`, from [`LogData::all_arms_q`].
     pub fn arm_joints_at(&self, i: usize, a: usize) -> &[f64] {
-        let start: usize = self.robot.arms[..a].iter().map(|arm| arm.joints.len()).sum();
-        &self.all_arms_q.row(i)[start..start + self.robot.arms[a].joints.len()]
+        &self.all_arms_q.row(i)[self.arm_columns(a)]
     }
 
     /// The joint samples as a DataFrame: `t_s` (from the log start) and one

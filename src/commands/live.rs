@@ -100,7 +100,8 @@ fn run(
     url: &str,
     hp: &str,
 ) {
-    let sizes: Vec<usize> = robot.arms.iter().map(|a| a.joints.len()).collect();
+    // Every arm's joints in a row.
+    let total: usize = robot.arms.iter().map(|a| a.joints.len()).sum();
     let mut data = empty_data(robot, arm, start_ns);
     // Where the next pass starts: joint rows, and tracked tips (see `Window`).
     let mut sent_from = (i64::MIN, i64::MIN);
@@ -115,13 +116,11 @@ fn run(
             measured,
         } => {
             // Every arm's joints one after another, zeros where the board sent fewer.
-            let total: usize = sizes.iter().sum();
             let mut all = measured;
             all.resize(total, 0.0);
-            let before: usize = sizes[..arm - 1].iter().sum();
             data.joint_t_ns.push(stamp_ns);
             data.joint_log_t_ns.push(log_ns);
-            data.joint_q.push(&all[before..before + sizes[arm - 1]]);
+            data.joint_q.push(&all[data.arm_columns(arm - 1)]);
             data.all_arms_q.push(&all);
         }
         LiveSample::Tip {

@@ -317,7 +317,7 @@ fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
         let color = ARM_COLORS[a % ARM_COLORS.len()];
         let entity = format!("world/arm{}/backbone", arm.index);
         // This arm's joints in a row of every arm's.
-        let first_joint: usize = robot.arms[..a].iter().map(|x| x.joints.len()).sum();
+        let first_joint = data.arm_columns(a).start;
         if window.statics {
             re(rec.log_static(
                 entity.as_str(),
