@@ -13,8 +13,10 @@ use mcap::records::Record;
 use crate::writer::LogMetadata;
 use crate::{FORMAT_MAJOR, METADATA_NAME, ROBOT_ATTACHMENT};
 
+mod ahead;
 mod pass;
 mod pin;
+mod spare;
 mod summary;
 mod walk;
 

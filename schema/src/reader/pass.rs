@@ -9,13 +9,15 @@
 use std::borrow::Cow;
 use std::collections::{HashMap, HashSet};
 
-use mcap::records::{ChunkHeader, Record};
+use mcap::records::Record;
 
+use super::ahead::{Ahead, Decoded, Pending, Sink, with_decoder};
 use super::pin::Pinned;
+use super::spare::{KEEP_BYTES, SPARE};
 use super::summary::Summary;
 use super::{
     DamagedChunk, LogReader, MAX_CHUNK_UNCOMPRESSED, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE, OP_MESSAGE_INDEX,
-    RawMessage, ReadError, ReadReport, chunk_records,
+    RawMessage, ReadError, ReadReport,
 };
 
 /// Chunks decompressed as one batch: at most this many, and at most
@@ -25,24 +27,12 @@ use super::{
 const CHUNK_BATCH: usize = 256;
 /// The uncompressed bytes a batch may claim (a chunk larger than this is a batch alone).
 const BATCH_BYTES: u64 = 1 << 20;
-/// Batches in flight: while the caller reads one, the decoder decompresses
-/// the next. Two keep both cores busy; more would only take memory (each
-/// holds a buffer of up to [`BATCH_BYTES`], or one larger chunk).
-const QUEUED_BATCHES: usize = 2;
-
 struct ChannelEntry {
     topic: String,
     schema_name: String,
     encoding: String,
     /// The caller asked for this channel's messages.
     wanted: bool,
-}
-
-/// A chunk waiting in a batch: where it starts, its header, its whole record body.
-struct Pending<'a> {
-    offset: u64,
-    header: ChunkHeader,
-    body: Cow<'a, [u8]>,
 }
 
 /// What a pass keeps while it walks: the channels, the summary, the report.
@@ -165,45 +155,38 @@ impl<F: FnMut(RawMessage<'_>)> Pass<'_, F> {
         });
         self.report.complete = false;
     }
+}
 
+impl<'a, F: FnMut(RawMessage<'_>)> Sink<'a> for Pass<'_, F> {
     /// Hands on the records of a decompressed batch, in file order, and
     /// gives their buffers back to be reused.
-    fn hand_on(&mut self, decoded: Decoded<'_>) {
+    fn hand_on(&mut self, decoded: Decoded<'a>) {
         for (p, records) in decoded {
             let times = Some((clamp(p.header.message_start_time), clamp(p.header.message_end_time)));
-            let records = match records {
-                Ok(r) => r,
-                Err(reason) => {
-                    self.damaged(p.offset, times, reason);
-                    continue;
+            match records {
+                Ok(records) => {
+                    match self.chunk(&records) {
+                        Ok(()) => self.report.chunks += 1,
+                        // Only reachable for chunks written without a CRC: what came
+                        // before the bad record was handed on.
+                        Err(e) => self.damaged(p.offset, times, format!("a record inside it cannot be read: {e}")),
+                    }
+                    if let Cow::Owned(buf) = records {
+                        SPARE.give(buf);
+                    }
                 }
-            };
-            match self.chunk(&records) {
-                Ok(()) => self.report.chunks += 1,
-                // Only reachable for chunks written without a CRC: what came
-                // before the bad record was handed on.
-                Err(e) => self.damaged(p.offset, times, format!("a record inside it cannot be read: {e}")),
+                Err(reason) => self.damaged(p.offset, times, reason),
             }
-            if let Cow::Owned(buf) = records {
-                give_spare(buf);
+            if let Cow::Owned(body) = p.body {
+                SPARE.give(body);
             }
         }
     }
+
+    fn decoder_stopped(&mut self) {
+        self.report.problem = Some("the chunk decoder stopped".to_owned());
+    }
 }
-
-/// A batch's chunks, each with its records or why they cannot be read.
-type Decoded<'a> = Vec<(Pending<'a>, Result<Cow<'a, [u8]>, String>)>;
-
-/// Buffers of chunks already handed on, for the next ones to be decompressed
-/// into: memory once touched is reused, not faulted in anew for every chunk
-/// (a fresh page costs more than decompressing into it). The pool is the
-/// process's, so that the next pass (the second of a streamed analysis, the
-/// next log of an archive) reuses them too; it keeps a few, of bounded size:
-/// at most [`SPARE_KEEP`], none over [`SPARE_KEEP_BYTES`].
-static SPARE: std::sync::Mutex<Vec<Vec<u8>>> = std::sync::Mutex::new(Vec::new());
-/// The chunks in flight need no more.
-const SPARE_KEEP: usize = 4;
-const SPARE_KEEP_BYTES: usize = 16 << 20;
 
 /// Chunks this large (uncompressed) or larger have buffers warmed for them:
 /// faulted in while the threads would otherwise wait (the decoder for its
@@ -211,126 +194,11 @@ const SPARE_KEEP_BYTES: usize = 16 << 20;
 /// decompression that the pass is waiting for.
 const WARM_FROM: u64 = 256 << 10;
 
-/// A buffer of `n` bytes with every page touched, into the spare pool.
-// `vec![0; n]` is calloc, whose fresh pages are not touched: the point here.
-#[allow(clippy::slow_vector_initialization)]
-fn warm_spare(n: usize) {
-    let mut buf = Vec::with_capacity(n);
-    buf.resize(n, 0u8);
-    give_spare(buf);
-}
-
-fn take_spare() -> Vec<u8> {
-    SPARE.lock().ok().and_then(|mut v| v.pop()).unwrap_or_default()
-}
-
-fn give_spare(buf: Vec<u8>) {
-    if buf.capacity() <= SPARE_KEEP_BYTES
-        && let Ok(mut v) = SPARE.lock()
-        && v.len() < SPARE_KEEP
-    {
-        v.push(buf);
-    }
-}
-
-/// Decompresses one chunk of a batch, into a spare buffer.
-fn decompress<'a>(p: &Pending<'a>) -> Result<Cow<'a, [u8]>, String> {
-    // The chunk's data follows its fixed fields (start, end, size, CRC:
-    // 28 bytes), the compression string (4 + n) and the data length (8).
-    let at = 40 + p.header.compression.len();
-    let n = usize::try_from(p.header.compressed_size).unwrap_or(usize::MAX);
-    fn data_of(body: &[u8], at: usize, n: usize) -> Result<&[u8], String> {
-        body.get(at..at.saturating_add(n))
-            .ok_or_else(|| "its data is longer than its record".to_owned())
-    }
-    // Stored records are handed on from the body itself: no buffer for them.
-    let buf = if p.header.compression.is_empty() {
-        Vec::new()
-    } else {
-        take_spare()
-    };
-    match &p.body {
-        Cow::Borrowed(body) => chunk_records(&p.header, data_of(body, at, n)?, buf),
-        // An owned body's records are copied out if it is stored uncompressed.
-        Cow::Owned(body) => chunk_records(&p.header, data_of(body, at, n)?, buf).map(|r| Cow::Owned(r.into_owned())),
-    }
-}
-
-/// Decompresses a batch.
-fn decode_batch(batch: Vec<Pending<'_>>) -> Decoded<'_> {
-    batch
-        .into_iter()
-        .map(|p| {
-            let records = decompress(&p);
-            (p, records)
-        })
-        .collect()
-}
-
-/// Batches decompressed on a thread of their own while the caller reads the
-/// ones before them: the pass hands on one batch as the next is
-/// decompressed. At most [`QUEUED_BATCHES`] are in flight, which bounds the
-/// memory a pass takes. Without a thread (a pass inside a pool that is
-/// already busy with other logs), each batch is decompressed as it comes.
-struct Ahead<'a> {
-    /// To the decompressing thread; `None` when there is none.
-    jobs: Option<std::sync::mpsc::SyncSender<Vec<Pending<'a>>>>,
-    done: std::sync::mpsc::Receiver<Decoded<'a>>,
-    in_flight: usize,
-    /// The size of a buffer to warm before the first wait, if any.
-    warm: Option<usize>,
-}
-
-impl<'a> Ahead<'a> {
-    /// Sends `batch` to be decompressed, once the batches before it leave
-    /// room for it (the oldest are handed on first, so that their buffers
-    /// are reused).
-    fn push<F: FnMut(RawMessage<'_>)>(&mut self, pass: &mut Pass<'_, F>, batch: Vec<Pending<'a>>) {
-        if batch.is_empty() {
-            return;
-        }
-        self.settle(pass, QUEUED_BATCHES - 1);
-        let batch = match &self.jobs {
-            Some(jobs) => match jobs.send(batch) {
-                Ok(()) => {
-                    self.in_flight += 1;
-                    return;
-                }
-                // The thread is gone (it cannot be, short of a panic, which
-                // the scope re-raises): decompress here.
-                Err(std::sync::mpsc::SendError(batch)) => batch,
-            },
-            None => batch,
-        };
-        pass.hand_on(decode_batch(batch));
-    }
-
-    /// Hands on the oldest batches, waiting for each, until at most `keep`
-    /// are in flight.
-    fn settle<F: FnMut(RawMessage<'_>)>(&mut self, pass: &mut Pass<'_, F>, keep: usize) {
-        while self.in_flight > keep {
-            self.in_flight -= 1;
-            // The decoder is busy with the first batch: make the next one's buffer.
-            if let Some(n) = self.warm.take() {
-                warm_spare(n);
-            }
-            match self.done.recv() {
-                Ok(decoded) => pass.hand_on(decoded),
-                Err(_) => {
-                    // Only a panic on the thread ends it early; the scope re-raises it.
-                    pass.report.problem = Some("the chunk decoder stopped".to_owned());
-                    self.in_flight = 0;
-                }
-            }
-        }
-    }
-}
-
 /// Walks the top-level records, batching chunks for the decoder and handing
 /// their records on in file order; true if it reached the data's end.
 fn walk<'a, F: FnMut(RawMessage<'_>)>(
     pass: &mut Pass<'_, F>,
-    ahead: &mut Ahead<'a>,
+    ahead: &mut Ahead<'_, 'a>,
     records: super::Records<'a>,
     skip: &HashSet<u64>,
 ) -> bool {
@@ -497,36 +365,9 @@ impl LogReader {
         } else {
             None
         };
-        let warm =
-            (summary.largest_chunk >= WARM_FROM).then(|| summary.largest_chunk.min(SPARE_KEEP_BYTES as u64) as usize);
-        let ended = std::thread::scope(|scope| {
-            let (jobs, todo) = std::sync::mpsc::sync_channel::<Vec<Pending<'_>>>(QUEUED_BATCHES);
-            let (finished, done) = std::sync::mpsc::sync_channel(QUEUED_BATCHES);
-            let jobs = pinned.as_ref().and_then(|pinned| {
-                std::thread::Builder::new()
-                    .name("chunk-decoder".to_owned())
-                    .spawn_scoped(scope, move || {
-                        pinned.keep_off();
-                        // The first batch's buffer, while the pass reads its chunk.
-                        if let Some(n) = warm {
-                            warm_spare(n);
-                        }
-                        for batch in todo {
-                            if finished.send(decode_batch(batch)).is_err() {
-                                break;
-                            }
-                        }
-                    })
-                    .ok()
-                    .map(|_| jobs)
-            });
-            let mut ahead = Ahead {
-                warm: warm.filter(|_| jobs.is_some()),
-                jobs,
-                done,
-                in_flight: 0,
-            };
-            let ended = walk(&mut pass, &mut ahead, records, &skip);
+        let warm = (summary.largest_chunk >= WARM_FROM).then(|| summary.largest_chunk.min(KEEP_BYTES as u64) as usize);
+        let ended = with_decoder(pinned.as_ref(), warm, |ahead| {
+            let ended = walk(&mut pass, ahead, records, &skip);
             ahead.settle(&mut pass, 0);
             ended
         });

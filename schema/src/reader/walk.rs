@@ -260,8 +260,13 @@ impl Iterator for FileTopLevel {
                 MAX_RECORD >> 20
             )));
         }
-        // `len` is within the file and the cap: its buffer is made once, whole.
-        let mut body = Vec::with_capacity(len as usize);
+        // `len` is within the file and the cap: its buffer is made once,
+        // whole; a chunk's is a spare one (it goes back once handed on).
+        let mut body = if op == OP_CHUNK {
+            super::spare::SPARE.take(len as usize)
+        } else {
+            Vec::with_capacity(len as usize)
+        };
         match (&mut self.file).take(len).read_to_end(&mut body) {
             Ok(n) if n as u64 == len => Some(Ok((start, op, body))),
             Ok(n) => {
