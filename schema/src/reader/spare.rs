@@ -19,12 +19,19 @@ pub(super) static SPARE: Pool = Pool(Mutex::new(Vec::new()));
 const KEEP: usize = 8;
 /// Larger buffers are given back to the system.
 pub(super) const KEEP_BYTES: usize = 16 << 20;
+/// Smaller buffers are left to the allocator, which keeps freed small blocks
+/// for reuse itself; only larger ones are mapped and unmapped (glibc's
+/// threshold starts at 128 KiB), which is what the pool saves.
+const KEEP_FROM: usize = 128 << 10;
 const KEEP_TOTAL: usize = 32 << 20;
 
 impl Pool {
     /// An empty buffer with room for at least `n` bytes: the smallest spare
     /// one that fits, or a new one.
     pub(super) fn take(&self, n: usize) -> Vec<u8> {
+        if n < KEEP_FROM {
+            return Vec::with_capacity(n);
+        }
         let found = self.0.lock().ok().and_then(|mut spare| {
             let best = (0..spare.len())
                 .filter(|&i| spare[i].capacity() >= n)
@@ -44,7 +51,7 @@ impl Pool {
     /// when it is full, a larger buffer takes the place of its smallest.
     pub(super) fn give(&self, buf: Vec<u8>) {
         let size = buf.capacity();
-        if size == 0 || size > KEEP_BYTES {
+        if !(KEEP_FROM..=KEEP_BYTES).contains(&size) {
             return;
         }
         let Ok(mut spare) = self.0.lock() else { return };
@@ -85,20 +92,27 @@ mod tests {
     #[test]
     fn the_smallest_buffer_that_fits_is_taken_and_none_too_small() {
         let pool = Pool(Mutex::new(Vec::new()));
-        for n in [4096, 1 << 20, 64 << 10] {
+        for n in [KEEP_FROM, 1 << 20, 512 << 10] {
             pool.give(Vec::with_capacity(n));
         }
-        let b = pool.take(60 << 10);
-        assert_eq!(b.capacity(), 64 << 10);
+        let b = pool.take(500 << 10);
+        assert_eq!(b.capacity(), 512 << 10);
         assert!(b.is_empty());
         // Nothing left holds 2 MiB: a new buffer, and the pool keeps its own.
         assert!(pool.take(2 << 20).capacity() >= 2 << 20);
         assert_eq!(capacities(&pool).len(), 2);
-        let mut used = pool.take(1000);
-        assert_eq!(used.capacity(), 4096);
+        let mut used = pool.take(KEEP_FROM);
+        assert_eq!(used.capacity(), KEEP_FROM, "the smaller of the two left");
         used.extend_from_slice(b"records");
         pool.give(used);
-        assert!(pool.take(1).is_empty(), "a buffer comes back empty");
+        let again = pool.take(KEEP_FROM);
+        assert!(again.is_empty(), "a buffer comes back empty");
+        pool.give(again);
+        // Small buffers are the allocator's: neither kept nor taken.
+        pool.give(Vec::with_capacity(4096));
+        assert_eq!(capacities(&pool).len(), 2);
+        assert_eq!(pool.take(100).capacity(), 100);
+        assert_eq!(capacities(&pool).len(), 2);
     }
 
     #[test]
@@ -107,13 +121,14 @@ mod tests {
         pool.give(Vec::with_capacity(KEEP_BYTES + 1));
         assert!(capacities(&pool).is_empty(), "a buffer over the cap is not kept");
         for _ in 0..2 * KEEP {
-            pool.give(Vec::with_capacity(1024));
+            pool.give(Vec::with_capacity(KEEP_FROM));
         }
         assert_eq!(capacities(&pool).len(), KEEP);
         // A larger one replaces the smallest; the count stays.
         pool.give(Vec::with_capacity(1 << 20));
         assert_eq!(capacities(&pool).len(), KEEP);
         assert!(capacities(&pool).iter().any(|&c| c >= 1 << 20));
+        assert!(capacities(&pool).iter().sum::<usize>() <= KEEP_TOTAL);
         for _ in 0..KEEP {
             pool.give(Vec::with_capacity(KEEP_BYTES));
         }
