@@ -1,6 +1,7 @@
 //! One pass over a log's messages, in file order. Chunks are decompressed in
-//! batches on a thread of their own, a batch ahead of the one whose records
-//! are being handed on, in order. A damaged chunk (or
+//! batches ahead of the one whose records are being handed on (see `ahead`:
+//! on a decoder thread, and on the pass's own whenever it would wait), and
+//! handed on in order. A damaged chunk (or
 //! record) whose length field is intact costs that chunk only: it is named in
 //! the report with its time range, and the pass goes on after it. A pass that
 //! asks for some topics only skips, unread, the chunks the summary says hold
@@ -190,8 +191,8 @@ impl<'a, F: FnMut(RawMessage<'_>)> Sink<'a> for Pass<'_, F> {
 
 /// Chunks this large (uncompressed) or larger have buffers warmed for them:
 /// faulted in while the threads would otherwise wait (the decoder for its
-/// first batch, the pass for its first decompressed one), not during a
-/// decompression that the pass is waiting for.
+/// first batch, the pass when nothing is left for it to decompress), not
+/// during a decompression that the pass is waiting for.
 const WARM_FROM: u64 = 256 << 10;
 
 /// Walks the top-level records, batching chunks for the decoder and handing
