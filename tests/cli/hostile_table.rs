@@ -180,6 +180,7 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             return PathBuf::new();
         }
         "good log, tip topic that is not there"
+        | "good log, neither topic there (a ROS log read without naming its topics)"
         | "good log, arm that does not exist"
         | "joint value outside its limit"
         | "IK target that is not a number"

@@ -221,6 +221,16 @@ fn foreign_log_matches_an_independent_computation() {
         "--format",
         "json",
     ];
+    // Without its topics named, the log's own are listed (none of ours is in it).
+    let o = cannula(d.path(), &["errors", log.to_str().unwrap()]);
+    assert_code(&o, 1);
+    assert!(
+        stderr(&o).contains(
+            "no joint topic `/cannula/joints/commanded` (the log has: /em/tip, /robot/joint_states); name it with --joints-topic"
+        ),
+        "{}",
+        stderr(&o)
+    );
     // Without the name mapping, the joints do not match the robot: a clear error.
     let o = cannula(d.path(), &base);
     assert_code(&o, 1);

@@ -207,13 +207,18 @@ impl Gather<'_, '_> {
             self.data.start_ns = self.first_log_ns.unwrap_or(0);
         }
         if self.data.report.messages == 0 {
-            return Err(match self.data.report.lost(self.data.start_ns) {
-                Some(reason) => AnalyzeError::Unreadable {
+            if let Some(reason) = self.data.report.lost(self.data.start_ns) {
+                return Err(AnalyzeError::Unreadable {
                     path: path.to_owned(),
                     reason,
-                },
-                None => AnalyzeError::Empty { path: path.to_owned() },
-            });
+                });
+            }
+            // Only the topics wanted were read: a log of other topics (a ROS
+            // log read without --joints-topic) is named as such, not empty.
+            if !self.data.report.topics.is_empty() {
+                self.check_topics(path)?;
+            }
+            return Err(AnalyzeError::Empty { path: path.to_owned() });
         }
         self.check_topics(path)?;
         if self.n_joints == 0 {
@@ -255,7 +260,13 @@ impl Gather<'_, '_> {
         let mut available: std::collections::BTreeSet<&str> =
             self.data.report.topics.keys().map(String::as_str).collect();
         available.extend(self.seen_topics.keys().map(String::as_str));
-        let check = |topic: &str, what: &'static str, expected: &'static str| match self.seen_topics.get(topic) {
+        // A topic defined without a message read from it has the type its channel says.
+        let found = |topic: &str| {
+            self.seen_topics
+                .get(topic)
+                .or_else(|| self.data.report.topics.get(topic))
+        };
+        let check = |topic: &str, what: &'static str, expected: &'static str| match found(topic) {
             None => Err(AnalyzeError::MissingTopic {
                 path: path.to_owned(),
                 topic: topic.to_owned(),
