@@ -472,21 +472,23 @@ fn after_header(data: &[u8]) -> Result<(CdrCursor<'_>, Time), CdrError> {
 /// message, in either byte order. The tests hold it equal to the full serde
 /// decode.
 pub fn decode_joint_positions(data: &[u8]) -> Result<JointPositions<'_>, CdrError> {
-    decode_joint_positions_after(data, &[])
+    decode_joint_positions_after(data, &[]).map(|(js, _)| js)
 }
 
 /// [`decode_joint_positions`], the names not walked string by string when
 /// their bytes are `names` (the last message's `names_cdr`, as nearly every
 /// message of a stream has): the same result, without twelve strings' worth
-/// of length checks per message.
-pub fn decode_joint_positions_after<'a>(data: &'a [u8], names: &[u8]) -> Result<JointPositions<'a>, CdrError> {
+/// of length checks per message; and whether they were `names` (so that the
+/// caller need not compare them again).
+pub fn decode_joint_positions_after<'a>(data: &'a [u8], names: &[u8]) -> Result<(JointPositions<'a>, bool), CdrError> {
     let (mut c, stamp) = after_header(data)?;
     let big_endian = c.big_endian;
     c.align(4);
     let names_start = c.at;
     // The sequence starts 4-aligned whatever came before it, so equal bytes
     // there are the same strings with the same padding between them.
-    if !names.is_empty() && c.body.get(names_start..).is_some_and(|rest| rest.starts_with(names)) {
+    let same_names = !names.is_empty() && c.body.get(names_start..).is_some_and(|rest| rest.starts_with(names));
+    if same_names {
         c.at += names.len();
     } else {
         let count = c.count(4)?;
@@ -502,12 +504,15 @@ pub fn decode_joint_positions_after<'a>(data: &'a [u8], names: &[u8]) -> Result<
     } else {
         &[]
     };
-    Ok(JointPositions {
-        stamp,
-        names_cdr,
-        positions_cdr,
-        big_endian,
-    })
+    Ok((
+        JointPositions {
+            stamp,
+            names_cdr,
+            positions_cdr,
+            big_endian,
+        },
+        same_names,
+    ))
 }
 
 /// Decodes a `geometry_msgs/msg/PoseStamped`'s stamp and pose, in either
@@ -620,13 +625,20 @@ mod tests {
                     assert_ne!(decode_joint_positions(&other_bytes).unwrap().names_cdr, lite.names_cdr);
                     // Given the names' bytes (its own, or another message's),
                     // the same decode.
-                    assert_eq!(decode_joint_positions_after(&bytes, lite.names_cdr).unwrap(), lite);
+                    assert_eq!(
+                        decode_joint_positions_after(&bytes, lite.names_cdr).unwrap(),
+                        (lite.clone(), true)
+                    );
                     let others = decode_joint_positions(&other_bytes).unwrap();
-                    assert_eq!(decode_joint_positions_after(&bytes, others.names_cdr).unwrap(), lite);
+                    assert_eq!(
+                        decode_joint_positions_after(&bytes, others.names_cdr).unwrap(),
+                        (lite.clone(), false)
+                    );
                     assert_eq!(
                         decode_joint_positions_after(&other_bytes, lite.names_cdr).unwrap(),
-                        others
+                        (others, false)
                     );
+                    assert!(!decode_joint_positions_after(&bytes, &[]).unwrap().1, "no names given");
                 }
                 // Cut anywhere: an error or (cut in the fields it does not
                 // read) the right positions, never a panic or a wrong answer.

@@ -94,9 +94,9 @@ impl Gather<'_, '_> {
     /// A message without all of them is passed over, and named after the
     /// pass if none had them.
     fn joints(&mut self, m: &RawMessage<'_>) -> Result<(), String> {
-        let js = decode_joint_positions_after(m.data, self.names_seen.as_deref().unwrap_or_default())
+        let (js, same_names) = decode_joint_positions_after(m.data, self.names_seen.as_deref().unwrap_or_default())
             .map_err(|e| e.to_string())?;
-        if self.names_seen.as_deref() != Some(js.names_cdr) {
+        if !same_names {
             // The names changed (or this is the first message): read them.
             self.learn_names(m.data, js.names_cdr)?;
         }
