@@ -123,6 +123,43 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             drop(w);
             ("mismatch.mcap", buf.into_inner())
         }
+        "log whose joint and tip topics are defined but empty" => {
+            use cannula_schema::RosMessage;
+            let mut buf = std::io::Cursor::new(Vec::new());
+            let mut w = mcap::WriteOptions::new().profile("ros2").create(&mut buf).unwrap();
+            let js = w
+                .add_schema(
+                    cannula_schema::JointState::TYPE_NAME,
+                    "ros2msg",
+                    cannula_schema::schemas::joint_state().as_bytes(),
+                )
+                .unwrap();
+            let pose = w
+                .add_schema(
+                    cannula_schema::PoseStamped::TYPE_NAME,
+                    "ros2msg",
+                    cannula_schema::schemas::pose_stamped().as_bytes(),
+                )
+                .unwrap();
+            w.add_channel(js, "/cannula/joints/commanded", "cdr", &Default::default())
+                .unwrap();
+            w.add_channel(pose, "/tracker/tip_in_reference", "cdr", &Default::default())
+                .unwrap();
+            let other = w.add_channel(pose, "/other", "cdr", &Default::default()).unwrap();
+            let bytes = cannula_schema::encode(&cannula_schema::PoseStamped::default()).unwrap();
+            for i in 0..5u32 {
+                let header = mcap::records::MessageHeader {
+                    channel_id: other,
+                    sequence: i,
+                    log_time: u64::from(i) * 1_000_000,
+                    publish_time: u64::from(i) * 1_000_000,
+                };
+                w.write_to_known_channel(&header, &bytes).unwrap();
+            }
+            w.finish().unwrap();
+            drop(w);
+            ("quiet.mcap", buf.into_inner())
+        }
         "CSV of commands with a cell that is not a number" => ("cmds.csv", b"t_s,distal\n0,0\n1,oops\n".to_vec()),
         "twin config with a misspelt key" => ("twin.toml", b"jitter_m = 2e-5\ndistal_backlash = 1e-4\n".to_vec()),
         "twin config with a negative backlash" => ("twin.toml", b"\ndistal_backlash_m = -1e-4\n".to_vec()),

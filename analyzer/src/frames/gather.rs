@@ -218,6 +218,13 @@ impl Gather<'_, '_> {
             if !self.data.report.topics.is_empty() {
                 self.check_topics(path)?;
             }
+            // Both topics are there; the log's other topics have messages, these none.
+            if self.data.report.expected_messages.is_some_and(|n| n > 0) {
+                return Err(AnalyzeError::NoSamples {
+                    path: path.to_owned(),
+                    topic: self.wanted.joints_topic.clone(),
+                });
+            }
             return Err(AnalyzeError::Empty { path: path.to_owned() });
         }
         self.check_topics(path)?;
