@@ -2,7 +2,41 @@
 
 use std::path::{Path, PathBuf};
 
+use cannula_schema::RosMessage;
+
 use crate::util::*;
+
+/// A ROS 2 MCAP written with the mcap crate, not ours: the channels
+/// (topic, type) and five PoseStamped messages on the one named `on`.
+fn ros2_log(channels: &[(&str, &str)], on: &str) -> Vec<u8> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    let mut w = mcap::WriteOptions::new().profile("ros2").create(&mut buf).unwrap();
+    let pose = cannula_schema::encode(&cannula_schema::PoseStamped::default()).unwrap();
+    for &(topic, type_name) in channels {
+        let text = if type_name == cannula_schema::JointState::TYPE_NAME {
+            cannula_schema::schemas::joint_state()
+        } else {
+            cannula_schema::schemas::pose_stamped()
+        };
+        let schema = w.add_schema(type_name, "ros2msg", text.as_bytes()).unwrap();
+        let ch = w.add_channel(schema, topic, "cdr", &Default::default()).unwrap();
+        if topic != on {
+            continue;
+        }
+        for i in 0..5u32 {
+            let header = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i,
+                log_time: u64::from(i) * 1_000_000,
+                publish_time: u64::from(i) * 1_000_000,
+            };
+            w.write_to_known_channel(&header, &pose).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    drop(w);
+    buf.into_inner()
+}
 
 /// Makes the input a row names, in `dir`.
 fn make(input: &str, dir: &Path) -> PathBuf {
@@ -97,69 +131,21 @@ fn make(input: &str, dir: &Path) -> PathBuf {
         "protocol file with a tip waypoint of three numbers" => ("p.toml", b"tip_mm = [[0, 1, 2]]\n".to_vec()),
         "report of a text file named `.mcap`" => ("text.mcap", b"hello, not a log".to_vec()),
         "compensated recording of UDP commands" => ("cal.toml", b"unused".to_vec()),
-        "log whose JointState channel carries PoseStamped bytes" => {
-            use cannula_schema::RosMessage;
-            let mut buf = std::io::Cursor::new(Vec::new());
-            let mut w = mcap::WriteOptions::new().profile("ros2").create(&mut buf).unwrap();
-            let schema = w
-                .add_schema(
-                    cannula_schema::JointState::TYPE_NAME,
-                    "ros2msg",
-                    cannula_schema::schemas::joint_state().as_bytes(),
-                )
-                .unwrap();
-            let ch = w.add_channel(schema, "/joints", "cdr", &Default::default()).unwrap();
-            let pose = cannula_schema::encode(&cannula_schema::PoseStamped::default()).unwrap();
-            for i in 0..5u32 {
-                let header = mcap::records::MessageHeader {
-                    channel_id: ch,
-                    sequence: i,
-                    log_time: u64::from(i) * 1_000_000,
-                    publish_time: u64::from(i) * 1_000_000,
-                };
-                w.write_to_known_channel(&header, &pose).unwrap();
-            }
-            w.finish().unwrap();
-            drop(w);
-            ("mismatch.mcap", buf.into_inner())
-        }
-        "log whose joint and tip topics are defined but empty" => {
-            use cannula_schema::RosMessage;
-            let mut buf = std::io::Cursor::new(Vec::new());
-            let mut w = mcap::WriteOptions::new().profile("ros2").create(&mut buf).unwrap();
-            let js = w
-                .add_schema(
-                    cannula_schema::JointState::TYPE_NAME,
-                    "ros2msg",
-                    cannula_schema::schemas::joint_state().as_bytes(),
-                )
-                .unwrap();
-            let pose = w
-                .add_schema(
-                    cannula_schema::PoseStamped::TYPE_NAME,
-                    "ros2msg",
-                    cannula_schema::schemas::pose_stamped().as_bytes(),
-                )
-                .unwrap();
-            w.add_channel(js, "/cannula/joints/commanded", "cdr", &Default::default())
-                .unwrap();
-            w.add_channel(pose, "/tracker/tip_in_reference", "cdr", &Default::default())
-                .unwrap();
-            let other = w.add_channel(pose, "/other", "cdr", &Default::default()).unwrap();
-            let bytes = cannula_schema::encode(&cannula_schema::PoseStamped::default()).unwrap();
-            for i in 0..5u32 {
-                let header = mcap::records::MessageHeader {
-                    channel_id: other,
-                    sequence: i,
-                    log_time: u64::from(i) * 1_000_000,
-                    publish_time: u64::from(i) * 1_000_000,
-                };
-                w.write_to_known_channel(&header, &bytes).unwrap();
-            }
-            w.finish().unwrap();
-            drop(w);
-            ("quiet.mcap", buf.into_inner())
-        }
+        "log whose JointState channel carries PoseStamped bytes" => (
+            "mismatch.mcap",
+            ros2_log(&[("/joints", cannula_schema::JointState::TYPE_NAME)], "/joints"),
+        ),
+        "log whose joint and tip topics are defined but empty" => (
+            "quiet.mcap",
+            ros2_log(
+                &[
+                    ("/cannula/joints/commanded", cannula_schema::JointState::TYPE_NAME),
+                    ("/tracker/tip_in_reference", cannula_schema::PoseStamped::TYPE_NAME),
+                    ("/other", cannula_schema::PoseStamped::TYPE_NAME),
+                ],
+                "/other",
+            ),
+        ),
         "CSV of commands with a cell that is not a number" => ("cmds.csv", b"t_s,distal\n0,0\n1,oops\n".to_vec()),
         "twin config with a misspelt key" => ("twin.toml", b"jitter_m = 2e-5\ndistal_backlash = 1e-4\n".to_vec()),
         "twin config with a negative backlash" => ("twin.toml", b"\ndistal_backlash_m = -1e-4\n".to_vec()),
