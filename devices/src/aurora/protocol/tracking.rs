@@ -29,6 +29,19 @@ pub struct ToolReading {
     pub frame_number: u32,
 }
 
+impl ToolReading {
+    /// A disabled tool's entry: no pose, and no port status or frame number
+    /// (neither reply carries them for one).
+    fn disabled(handle: u8) -> ToolReading {
+        ToolReading {
+            handle,
+            state: ToolState::Disabled,
+            port_status: 0,
+            frame_number: 0,
+        }
+    }
+}
+
 /// One tracking reply.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrackingReply {
@@ -101,12 +114,7 @@ pub fn parse_bx(bytes: &[u8]) -> Result<TrackingReply, ParseError> {
             }
             BX_MISSING => ToolState::Missing,
             BX_DISABLED => {
-                tools.push(ToolReading {
-                    handle,
-                    state: ToolState::Disabled,
-                    port_status: 0,
-                    frame_number: 0,
-                });
+                tools.push(ToolReading::disabled(handle));
                 continue;
             }
             _ => {
@@ -224,12 +232,7 @@ pub fn parse_tx(body: &str) -> Result<TrackingReply, ParseError> {
         } else if rest.starts_with("DISABLED") {
             at += 8;
             at = line_end(body, at)?;
-            tools.push(ToolReading {
-                handle,
-                state: ToolState::Disabled,
-                port_status: 0,
-                frame_number: 0,
-            });
+            tools.push(ToolReading::disabled(handle));
             continue;
         } else {
             let mut q = [0f32; 4];
