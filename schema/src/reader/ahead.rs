@@ -18,7 +18,8 @@ use mcap::records::ChunkHeader;
 
 use super::chunk_records;
 use super::pin::Pinned;
-use super::spare::{KEEP_BYTES, SPARE};
+use super::spare::SPARE;
+use super::walk::records_room;
 
 /// Batches in flight: two being decompressed (one on each worker) and one
 /// waiting, so that the decoder has the next at hand when it finishes one.
@@ -54,16 +55,13 @@ fn decompress<'a>(p: &Pending<'a>) -> Result<Cow<'a, [u8]>, String> {
         body.get(at..at.saturating_add(n))
             .ok_or_else(|| "its data is longer than its record".to_owned())
     }
-    // Stored records are handed on from the body itself: no buffer for them.
-    let buf = if p.header.compression.is_empty() {
-        Vec::new()
-    } else {
-        SPARE.take(usize::try_from(p.header.uncompressed_size).map_or(0, |n| n.min(KEEP_BYTES)))
-    };
+    // The data is `n` bytes once found; stored records are handed on from
+    // the body itself, with no room taken for them.
+    let room = || SPARE.take(records_room(&p.header, n));
     match &p.body {
-        Cow::Borrowed(body) => chunk_records(&p.header, data_of(body, at, n)?, buf),
+        Cow::Borrowed(body) => chunk_records(&p.header, data_of(body, at, n)?, room()),
         // An owned body's records are copied out if it is stored uncompressed.
-        Cow::Owned(body) => chunk_records(&p.header, data_of(body, at, n)?, buf).map(|r| Cow::Owned(r.into_owned())),
+        Cow::Owned(body) => chunk_records(&p.header, data_of(body, at, n)?, room()).map(|r| Cow::Owned(r.into_owned())),
     }
 }
 

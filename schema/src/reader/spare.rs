@@ -5,8 +5,8 @@
 //! CPU the process runs on, which a virtual machine pays dearly for). The
 //! pool is the process's, so that the next pass (the second of a streamed
 //! analysis, the next log of an archive) reuses them too. It keeps a few, of
-//! bounded size: at most [`KEEP`] buffers, none over [`KEEP_BYTES`], all
-//! together at most [`KEEP_TOTAL`].
+//! bounded size: at most [`KEEP`] buffers, none under [`KEEP_FROM`] or over
+//! [`KEEP_BYTES`], all together at most [`KEEP_TOTAL`].
 
 use std::sync::Mutex;
 
@@ -14,8 +14,8 @@ use std::sync::Mutex;
 pub(super) struct Pool(Mutex<Vec<Vec<u8>>>);
 
 pub(super) static SPARE: Pool = Pool(Mutex::new(Vec::new()));
-/// A pass has at most two batches in flight and one being handed on, each
-/// with its compressed bodies and their decompressed records.
+/// A pass has at most three batches in flight (`ahead::QUEUED_BATCHES`),
+/// each with its compressed bodies and their decompressed records.
 const KEEP: usize = 8;
 /// Larger buffers are given back to the system.
 pub(super) const KEEP_BYTES: usize = 16 << 20;

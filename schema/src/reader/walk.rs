@@ -108,6 +108,22 @@ pub(crate) fn decoder<'a>(compression: &str, data: &'a [u8]) -> Result<Option<Bo
 /// claims is never allocated up front.
 const BULK_MAX: u64 = 16 << 20;
 
+/// The room a chunk's records are decompressed into before any is decoded:
+/// the size it claims for the chunks decompressed in one call, a guess
+/// bounded by its data (×32) and 64 MiB for streamed ones (the buffer grows
+/// past it only with data actually decompressed), none for stored ones
+/// (their records are the data itself).
+pub(crate) fn records_room(header: &mcap::records::ChunkHeader, data_len: usize) -> usize {
+    let claimed = header.uncompressed_size;
+    if header.compression.is_empty() {
+        0
+    } else if header.compression == "zstd" && claimed <= BULK_MAX {
+        claimed as usize
+    } else {
+        (claimed as usize).min(data_len.saturating_mul(32)).min(64 << 20)
+    }
+}
+
 /// The records of a chunk, decompressed (into `buf`, whose memory is reused)
 /// and checked against the chunk's CRC. Memory grows with the data actually
 /// decompressed (or, up to 16 MiB, with the size the chunk claims), never
@@ -133,7 +149,7 @@ pub(crate) fn chunk_records<'a>(
                 static DCTX: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> =
                     const { std::cell::RefCell::new(None) };
             }
-            buf.reserve(claimed as usize);
+            buf.reserve(records_room(header, data.len()));
             DCTX.with(|cell| -> Result<usize, String> {
                 let mut cell = cell.borrow_mut();
                 if cell.is_none() {
@@ -148,7 +164,7 @@ pub(crate) fn chunk_records<'a>(
         }
         None => std::borrow::Cow::Borrowed(data),
         Some(decoder) => {
-            buf.reserve((claimed as usize).min(data.len().saturating_mul(32)).min(64 << 20));
+            buf.reserve(records_room(header, data.len()));
             decoder
                 .take(claimed)
                 .read_to_end(&mut buf)
