@@ -261,6 +261,14 @@ pub struct RecoveredJoints {
     pub values: [Option<f64>; 8],
 }
 
+impl RecoveredJoints {
+    /// Joint `j`'s error: recovered − `q[j]` (the model's), SI; `None` where
+    /// it was not recovered.
+    pub fn error(&self, j: usize, q: &[f64]) -> Option<f64> {
+        self.values.get(j).copied().flatten().map(|v| v - q[j])
+    }
+}
+
 /// The bending plane of an arm whose bends all lie in one plane: `ψ` (angle of
 /// the plane's rotation axis frame) and the sign of each bend joint.
 fn bend_plane(arm: &Arm) -> Option<(f64, Vec<(usize, f64)>)> {
@@ -296,13 +304,6 @@ fn bend_plane(arm: &Arm) -> Option<(f64, Vec<(usize, f64)>)> {
 
 fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
-}
-
-/// Recovers joints from a tracked tip frame `tracked` (base frame), near the
-/// model's joints `q` and model tip `model`: [`JointRecovery::recover`] for
-/// one sample (make a [`JointRecovery`] once for many).
-pub fn recover_joints(arm: &Arm, q: &[f64], model: &Isometry3<f64>, tracked: &Isometry3<f64>) -> RecoveredJoints {
-    JointRecovery::new(arm).recover(q, model, tracked)
 }
 
 /// What joint recovery needs of an arm, worked out once: its insertion and

@@ -159,7 +159,7 @@ fn measure(
         let error = t.translation.vector - model.translation.vector;
         let q = association.q.row(k);
         let rec = recovery.recover(q, model, &t);
-        let joint_error = |j: usize| rec.values.get(j).copied().flatten().map(|v| v - q[j]);
+        let joint_error = |j: usize| rec.error(j, q);
         tables.add(association.t_ns[k], &error, &joint_error);
         each(t, error, &joint_error);
     }

@@ -313,9 +313,7 @@ pub fn measure(
         on_tip(&a, &tracked);
         let e = tracked.translation.vector - a.model.translation.vector;
         let rec = recovery.recover(&a.q, &a.model, &tracked);
-        tables.add(a.t_ns, &e, &|j| {
-            rec.values.get(j).copied().flatten().map(|v| v - a.q[j])
-        });
+        tables.add(a.t_ns, &e, &|j| rec.error(j, &a.q));
     };
     let mut merger = Merger::new(arm);
     let mut sink = |s: Sample| {
