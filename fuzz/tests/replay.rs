@@ -2,6 +2,9 @@
 //! panic, and a short seeded fuzzing run of every target finds no crash.
 //! `.ci/run` runs this through `cargo test --release --workspace`.
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use cannula_fuzz::{TARGETS, corpus_root, crash_root, files, fuzz, run_one};
 
 #[test]

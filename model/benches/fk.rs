@@ -3,6 +3,9 @@
 //!
 //! `cargo bench -p cannula-model --bench fk`
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::hint::black_box;
 
 use cannula_model::{Robot, WorkspaceSampling, workspace_extents};

@@ -5,6 +5,9 @@
 //!
 //! `cargo bench -p cannula-model --bench ik`
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::hint::black_box;
 
 use cannula_model::Robot;

@@ -1,6 +1,9 @@
 //! The joint static models against hand-computed values from DESIGN.md and the
 //! paper, and their round trips.
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use cannula_model::{Robot, Transmission};
 
 fn robot() -> Robot {

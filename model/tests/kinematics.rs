@@ -2,6 +2,9 @@
 //! closed-form constant-curvature arc built from planar geometry, the paper's
 //! printed twists and DESIGN.md's reference values.
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use cannula_model::{Robot, SegmentKind, Twist, WorkspaceSampling, workspace_extents};
 use nalgebra::{Isometry3, Vector3};
 use proptest::prelude::*;

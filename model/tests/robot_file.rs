@@ -1,6 +1,9 @@
 //! Robot files: the shipped ones load; each kind of bad file is refused with
 //! the key and the line it is on.
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use cannula_model::{DEFAULT_ROBOT_TOML, ModelError, Robot, RobotFileError};
 
 /// 1-based line of the first occurrence of `needle`, found by plain text search.

@@ -547,6 +547,31 @@ pub fn decode_pose_stamped(data: &[u8]) -> Result<(Time, Pose), CdrError> {
     Ok((stamp, pose))
 }
 
+/// Decodes `data` as the type its channel's schema names, when that is one of
+/// ours: `None` for other types, else whether the bytes fit the type. A
+/// schema that does not match its messages shows up here, per channel.
+pub fn check_decodes(schema_name: &str, data: &[u8]) -> Option<Result<(), CdrError>> {
+    fn whole<T: RosMessage>(data: &[u8]) -> Result<(), CdrError> {
+        let (_, used) = decode_counted::<T>(data)?;
+        // Up to 3 bytes of alignment padding may follow; more is another layout.
+        let extra = data.len().saturating_sub(4 + used);
+        if extra > 3 {
+            Err(CdrError::Trailing { extra })
+        } else {
+            Ok(())
+        }
+    }
+    Some(match schema_name {
+        n if n == JointState::TYPE_NAME => whole::<JointState>(data),
+        n if n == PoseStamped::TYPE_NAME => whole::<PoseStamped>(data),
+        n if n == TfMessage::TYPE_NAME => whole::<TfMessage>(data),
+        n if n == EncoderCounts::TYPE_NAME => whole::<EncoderCounts>(data),
+        n if n == TrackerFrame::TYPE_NAME => whole::<TrackerFrame>(data),
+        n if n == Event::TYPE_NAME => whole::<Event>(data),
+        _ => return None,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -698,7 +723,7 @@ mod tests {
                 for cut in 0..bytes.len() {
                     match decode_pose_stamped(&bytes[..cut]) {
                         Err(_) => {}
-                        Ok(got) => assert_eq!(got, (m.header.stamp, m.pose.clone()), "cut at {cut}"),
+                        Ok(got) => assert_eq!(got, (m.header.stamp, m.pose), "cut at {cut}"),
                     }
                 }
             }
@@ -758,29 +783,4 @@ mod tests {
         }
         assert!(decode::<JointState>(&[0, 7, 0, 0, 1, 2, 3]).is_err());
     }
-}
-
-/// Decodes `data` as the type its channel's schema names, when that is one of
-/// ours: `None` for other types, else whether the bytes fit the type. A
-/// schema that does not match its messages shows up here, per channel.
-pub fn check_decodes(schema_name: &str, data: &[u8]) -> Option<Result<(), CdrError>> {
-    fn whole<T: RosMessage>(data: &[u8]) -> Result<(), CdrError> {
-        let (_, used) = decode_counted::<T>(data)?;
-        // Up to 3 bytes of alignment padding may follow; more is another layout.
-        let extra = data.len().saturating_sub(4 + used);
-        if extra > 3 {
-            Err(CdrError::Trailing { extra })
-        } else {
-            Ok(())
-        }
-    }
-    Some(match schema_name {
-        n if n == JointState::TYPE_NAME => whole::<JointState>(data),
-        n if n == PoseStamped::TYPE_NAME => whole::<PoseStamped>(data),
-        n if n == TfMessage::TYPE_NAME => whole::<TfMessage>(data),
-        n if n == EncoderCounts::TYPE_NAME => whole::<EncoderCounts>(data),
-        n if n == TrackerFrame::TYPE_NAME => whole::<TrackerFrame>(data),
-        n if n == Event::TYPE_NAME => whole::<Event>(data),
-        _ => return None,
-    })
 }

@@ -1,5 +1,8 @@
 //! The log format's version gate and round trips through our writer and reader.
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeMap;
 
 use cannula_schema::{

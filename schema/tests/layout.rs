@@ -2,6 +2,9 @@
 //! chunk costs, both checked against the `mcap` crate's own reader of the
 //! summary and messages, not against our reader alone.
 
+// Test and bench helpers panic on purpose: a failed step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeMap;
 use std::path::Path;
 

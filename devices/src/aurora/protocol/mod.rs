@@ -280,7 +280,7 @@ mod tests {
             "00",           // channel
         );
         assert_eq!(body.len(), 47);
-        let info = parse_phinf(&body, 0x0021).unwrap();
+        let info = parse_phinf(body, 0x0021).unwrap();
         assert_eq!(info.tool_type, "0A000000");
         assert_eq!(info.manufacturer, "NDI");
         assert_eq!(info.revision, "001");
