@@ -61,7 +61,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|f| f.parse::<Fault>().map_err(anyhow::Error::msg))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let protocol = args.protocol.as_deref().map(protocol::resolve).transpose()?;
+    let protocol = args
+        .protocol
+        .as_deref()
+        .map(|p| protocol::resolve(p, &robot, Some(args.arm)))
+        .transpose()?;
     let board: BoardListen = args.board.parse().map_err(anyhow::Error::msg)?;
     let options = EmulatorOptions {
         aurora: matches!(args.device, Device::Aurora | Device::Bench).then(|| args.aurora_link.clone()),

@@ -90,7 +90,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     let tracker = bench::parse_tracker_url(&args.tracker).map_err(anyhow::Error::msg)?;
     let encoders = bench::parse_encoder_url(&args.encoders).map_err(anyhow::Error::msg)?;
     let commands = match (&args.protocol, &args.commands) {
-        (Some(p), _) => CommandSource::Protocol(protocol::resolve(p)?),
+        (Some(p), _) => CommandSource::Protocol(protocol::resolve(p, &robot, args.arm)?),
         (None, Some(c)) => {
             if let Some(addr) = c.strip_prefix("udp:") {
                 CommandSource::Udp(addr.to_owned())

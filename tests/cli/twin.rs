@@ -32,9 +32,10 @@ fn record_twin(
 ) -> (std::path::PathBuf, cannula_recorder::RecordSummary, tempfile::TempDir) {
     let d = tempdir();
     let out = d.path().join("t.mcap");
+    let robot = Robot::three_arm_tool();
     let options = RecordOptions {
         compensation: None,
-        protocol: protocol::resolve(protocol_name).unwrap(),
+        protocol: protocol::resolve(protocol_name, &robot, None).unwrap(),
         arm: None,
         seed,
         start_time_ns: 0,
@@ -44,7 +45,7 @@ fn record_twin(
         tap: None,
         twin,
     };
-    let s = cannula_recorder::record(&Robot::three_arm_tool(), &options, &AtomicBool::new(false), |_, _| {}).unwrap();
+    let s = cannula_recorder::record(&robot, &options, &AtomicBool::new(false), |_, _| {}).unwrap();
     (out, s, d)
 }
 

@@ -15,7 +15,7 @@ pub(super) struct Builder {
 }
 
 impl Builder {
-    fn new(joints: &[&str]) -> Builder {
+    pub(super) fn new(joints: &[&str]) -> Builder {
         let mut b = Builder {
             t: 0.0,
             current: BTreeMap::new(),
@@ -32,7 +32,7 @@ impl Builder {
 
     /// A segment of `duration` s in which the joints in `moves` go linearly
     /// from where they are to their targets over the first `ramp` part and hold.
-    fn segment_with_ramp(&mut self, name: &str, duration: f64, ramp: f64, moves: &[(&str, f64)]) {
+    pub(super) fn segment_with_ramp(&mut self, name: &str, duration: f64, ramp: f64, moves: &[(&str, f64)]) {
         let start = self.t;
         for (joint, target) in moves {
             let from = self.current.get(*joint).copied().unwrap_or(0.0);
@@ -54,11 +54,16 @@ impl Builder {
         });
     }
 
+    /// Where `joint` is at the end of the segments so far.
+    pub(super) fn value(&self, joint: &str) -> f64 {
+        self.current.get(joint).copied().unwrap_or(0.0)
+    }
+
     fn segment(&mut self, name: &str, duration: f64, moves: &[(&str, f64)]) {
         self.segment_with_ramp(name, duration, duration, moves);
     }
 
-    fn finish(mut self, name: &str, description: &str) -> Protocol {
+    pub(super) fn finish(mut self, name: &str, description: &str) -> Protocol {
         let homes: Vec<(String, f64)> = self
             .current
             .iter()

@@ -213,6 +213,57 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
     })
 }
 
+/// `protocol` as a protocol file that [`from_toml_str`] reads back: its
+/// joints' waypoints in mm and degrees (`<joint>_mm`, `<joint>_deg`), and its
+/// segments. Tip waypoints are written as the joints they resolved to.
+pub fn to_toml(protocol: &Protocol, robot: &cannula_model::Robot) -> Result<String, ProtocolError> {
+    let arm = robot.arm(protocol.arm).map_err(|source| ProtocolError::Limits {
+        protocol: protocol.name.clone(),
+        source,
+    })?;
+    let quote = |s: &str| toml::Value::String(s.to_owned()).to_string();
+    let mut out = String::new();
+    out.push_str(&format!(
+        "# Protocol `{}`, written by `cannula protocols --write`. Keys are <joint>_<unit>\n\
+         # (mm or deg); each waypoint is [t_s, value], linear between them. Edit and\n\
+         # record it with: cannula record --protocol THIS.toml --out LOG.mcap\n\n",
+        protocol.name
+    ));
+    out.push_str(&format!("name = {}\n", quote(&protocol.name)));
+    out.push_str(&format!("description = {}\n", quote(&protocol.description)));
+    out.push_str(&format!("arm = {}\n\n[joints]\n", protocol.arm));
+    for joint in &arm.joints {
+        let Some(points) = protocol.waypoints.get(&joint.name) else {
+            continue;
+        };
+        let unit = if joint.kind == JointKind::Insertion {
+            "mm"
+        } else {
+            "deg"
+        };
+        let cells: Vec<String> = points
+            .iter()
+            .map(|&(t, v)| format!("[{}, {}]", round(t), round(joint.kind.to_display(v))))
+            .collect();
+        out.push_str(&format!("{}_{unit} = [{}]\n", joint.name, cells.join(", ")));
+    }
+    for s in &protocol.segments {
+        out.push_str(&format!(
+            "\n[[segment]]\nname = {}\nstart_s = {}\nend_s = {}\n",
+            quote(&s.name),
+            round(s.start_s),
+            round(s.end_s)
+        ));
+    }
+    Ok(out)
+}
+
+/// A value to 9 decimals, written as short as it reads back (no 23.999999999999996).
+fn round(v: f64) -> f64 {
+    let r = (v * 1e9).round() / 1e9;
+    if r == 0.0 { 0.0 } else { r }
+}
+
 /// The `tip_mm` waypoints: `[t_s, x, y, z]`, times increasing, mm to m.
 fn tip_waypoints_of(
     points: &Spanned<RawWaypoints>,
@@ -263,6 +314,36 @@ fn tip_waypoints_of(
 mod tests {
     use super::*;
     use cannula_model::Robot;
+
+    #[test]
+    fn a_written_protocol_reads_back_as_itself() {
+        let robot = Robot::three_arm_tool();
+        for p in super::super::builtin_for(&robot, 2).unwrap() {
+            let text = to_toml(&p, &robot).unwrap();
+            let back = from_toml_str(&text, "w.toml").unwrap_or_else(|e| panic!("{}: {e}\n{text}", p.name));
+            assert_eq!((&back.name, back.arm), (&p.name, p.arm));
+            assert_eq!(back.segments.len(), p.segments.len(), "{}", p.name);
+            for (a, b) in back.segments.iter().zip(&p.segments) {
+                assert_eq!(a.name, b.name);
+                assert!(
+                    (a.start_s - b.start_s).abs() < 1e-9 && (a.end_s - b.end_s).abs() < 1e-9,
+                    "{a:?} {b:?}"
+                );
+            }
+            assert_eq!(back.description, p.description);
+            for (joint, points) in &p.waypoints {
+                let got = &back.waypoints[joint];
+                assert_eq!(got.len(), points.len(), "{}: {joint}", p.name);
+                for (a, b) in got.iter().zip(points) {
+                    assert!(
+                        (a.0 - b.0).abs() < 1e-9 && (a.1 - b.1).abs() < 1e-9,
+                        "{}: {joint} {a:?} {b:?}",
+                        p.name
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn protocol_file_round_trip_and_errors() {

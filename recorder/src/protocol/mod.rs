@@ -12,6 +12,7 @@
 mod builtin;
 mod csv;
 mod file;
+pub mod identify;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -21,7 +22,8 @@ use cannula_model::Robot;
 pub use builtin::builtin;
 pub use cannula_schema::ProtocolSegment as Segment;
 pub use csv::from_csv_str;
-pub use file::from_toml_str;
+pub use file::{from_toml_str, to_toml};
+pub use identify::identify;
 
 /// Tip waypoints this close (m) to where the joints before put the tip keep them.
 pub const TIP_SAME_M: f64 = 1e-6;
@@ -221,9 +223,22 @@ fn interpolate(points: &[(f64, f64)], t: f64) -> f64 {
     }
 }
 
-/// A built-in protocol by name, or a protocol file by path (anything ending
-/// in `.toml` or naming an existing file).
-pub fn resolve(name_or_path: &str) -> Result<Protocol, ProtocolError> {
+/// The built-in protocols that fit `robot`, in the order `cannula
+/// protocols` lists them: the paper's (where the robot has their joints) and
+/// `identify`, generated for arm `arm` of this robot.
+pub fn builtin_for(robot: &Robot, arm: usize) -> Result<Vec<Protocol>, ProtocolError> {
+    let mut out: Vec<Protocol> = builtin().into_iter().filter(|p| p.check(robot).is_ok()).collect();
+    out.push(identify(robot, arm)?);
+    Ok(out)
+}
+
+/// A built-in protocol by name (`identify` generated for arm `arm` of
+/// `robot`, 1 by default), or a protocol file by path (anything ending in
+/// `.toml` or naming an existing file).
+pub fn resolve(name_or_path: &str, robot: &Robot, arm: Option<usize>) -> Result<Protocol, ProtocolError> {
+    if name_or_path == identify::NAME {
+        return identify(robot, arm.unwrap_or(1));
+    }
     if let Some(p) = builtin().into_iter().find(|p| p.name == name_or_path) {
         return Ok(p);
     }
@@ -237,6 +252,11 @@ pub fn resolve(name_or_path: &str) -> Result<Protocol, ProtocolError> {
     }
     Err(ProtocolError::Unknown {
         name: name_or_path.to_owned(),
-        available: builtin().iter().map(|p| p.name.clone()).collect::<Vec<_>>().join(", "),
+        available: builtin()
+            .iter()
+            .map(|p| p.name.as_str())
+            .chain([identify::NAME])
+            .collect::<Vec<_>>()
+            .join(", "),
     })
 }
