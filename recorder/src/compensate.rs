@@ -61,7 +61,7 @@ impl<'a> Compensator<'a> {
         let ahead: Vec<f64> = self
             .names
             .iter()
-            .map(|n| protocol.value(n, t_s + self.cal.lag_s))
+            .map(|n| protocol.value(n, t_s + self.cal.effective_delay_s()))
             .collect();
         let effective = self.effective(&ahead);
         self.cal.command_for(&mut self.state, &effective, &self.lo, &self.hi)

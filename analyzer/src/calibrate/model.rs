@@ -10,10 +10,45 @@ use crate::AnalyzeError;
 use crate::analysis::{Align, RigidSums, home_reference_from_tip};
 use crate::frames::LogData;
 
+/// The effective joint stream through a first-order lag of time constant
+/// `tau_s`, exactly for an input linear between its samples: with slope s
+/// over a step dt and a = e^(−dt/τ), y₁ = x₁ − τs + (y₀ − x₀ + τs)·a. It
+/// starts at rest on the first sample.
+pub fn first_order(joint_t_ns: &[i64], effective: &[f64], n: usize, tau_s: f64) -> Vec<f64> {
+    let mut out = effective.to_vec();
+    if tau_s <= 0.0 || n == 0 {
+        return out;
+    }
+    for k in 1..joint_t_ns.len().min(effective.len() / n) {
+        let dt = (joint_t_ns[k] - joint_t_ns[k - 1]) as f64 * 1e-9;
+        if dt <= 0.0 {
+            for j in 0..n {
+                out[k * n + j] = out[(k - 1) * n + j];
+            }
+            continue;
+        }
+        let a = (-dt / tau_s).exp();
+        for j in 0..n {
+            let (x0, x1) = (effective[(k - 1) * n + j], effective[k * n + j]);
+            let ts = tau_s * (x1 - x0) / dt;
+            out[k * n + j] = x1 - ts + (out[(k - 1) * n + j] - x0 + ts) * a;
+        }
+    }
+    out
+}
+
 /// The effective joints at `t_ns − lag` for each stamp, flat (`n` per stamp),
-/// interpolated linearly in the effective joint stream and held at its ends.
+/// interpolated linearly in the effective joint stream (after the first-order
+/// lag, if the model has one) and held at its ends.
 pub fn delayed_joints(cal: &CalibratedArm, joint_t_ns: &[i64], effective: &[f64], stamps_ns: &[i64]) -> Vec<f64> {
     let n = cal.joint_count();
+    let filtered;
+    let effective = if cal.motor_tau_s > 0.0 {
+        filtered = first_order(joint_t_ns, effective, n, cal.motor_tau_s);
+        filtered.as_slice()
+    } else {
+        effective
+    };
     let lag_ns = (cal.lag_s * 1e9).round() as i64;
     let mut out = Vec::with_capacity(stamps_ns.len() * n);
     let mut i = 0usize;

@@ -4,23 +4,32 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-use super::params::{HysteresisModel, ParamSpec, Role, bend_joints};
+use super::params::{HysteresisModel, ParamSpec, Role, bend_joints, host_backlash};
+use crate::actuation::Play;
 use crate::robot::{Arm, JointKind, Robot, SegmentKind};
 
 /// A play (backlash) centred on its input: the output stays within ± half the
 /// width of the input and moves only when pushed. It starts at rest with its
-/// output equal to its input, so at rest the model is the nominal one.
+/// output at `start` × half the width from its input (0: equal to it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CentredPlay {
     pub half_width: f64,
     pub output: Option<f64>,
+    /// Where the output starts in the band, −1 (bottom) to +1 (top).
+    pub start: f64,
 }
 
 impl CentredPlay {
     pub fn new(width: f64) -> CentredPlay {
+        CentredPlay::starting_at(width, 0.0)
+    }
+
+    /// A play whose output starts at `start` (−1 to 1) of its band.
+    pub fn starting_at(width: f64, start: f64) -> CentredPlay {
         CentredPlay {
             half_width: 0.5 * width.max(0.0),
             output: None,
+            start: start.clamp(-1.0, 1.0),
         }
     }
 
@@ -28,7 +37,7 @@ impl CentredPlay {
     #[inline]
     pub fn update(&mut self, x: f64) -> f64 {
         let y = match self.output {
-            None => x,
+            None => x + self.start * self.half_width,
             Some(y) => y.clamp(x - self.half_width, x + self.half_width),
         };
         self.output = Some(y);
@@ -48,6 +57,9 @@ impl CentredPlay {
 #[derive(Debug, Clone, PartialEq)]
 pub struct EffectiveState {
     plays: Vec<Vec<CentredPlay>>,
+    /// The host's compensation of each joint's slack, as `JointCodec` keeps
+    /// it (joint units), where the model has it.
+    host: Vec<Option<Play>>,
     friction: Vec<Option<f64>>,
     /// The last commands [`CalibratedArm::command_for`] gave.
     last_command: Option<Vec<f64>>,
@@ -59,6 +71,10 @@ struct JointCorrection {
     offset: f64,
     /// (width, weight) of each play; the input's own weight is 1 − Σ weights.
     plays: Vec<(f64, f64)>,
+    /// Where the plays start in their bands (−1 to 1).
+    start: f64,
+    /// The slack the host compensates, joint units (0: none).
+    host: f64,
 }
 
 /// The calibrated model of one arm for one set of parameter values.
@@ -66,13 +82,21 @@ struct JointCorrection {
 pub struct CalibratedArm {
     /// The arm with the corrected geometry.
     pub arm: Arm,
+    /// The pure delay, s.
     pub lag_s: f64,
+    /// The time constant of a first-order lag before it, s (0: none): the
+    /// tracked motion follows the joints as a motor's position loop follows
+    /// its setpoint. For a ramp it is a delay of `motor_tau_s`; at a start or
+    /// a reversal it rounds the corner.
+    pub motor_tau_s: f64,
     joints: Vec<JointCorrection>,
     model: HysteresisModel,
     bends: Vec<usize>,
     rotation: Option<usize>,
     insertion: Option<usize>,
     rotation_play_per_bend: f64,
+    /// The share of the bend's widening below the drive.
+    rotation_play_below: f64,
     /// Per bend but the last: (loss per rad of the bends beyond, friction).
     from_beyond: Vec<(f64, f64)>,
     twist_per_last_bend: f64,
@@ -100,11 +124,14 @@ impl CalibratedArm {
         let mut out = CalibratedArm {
             arm: nominal_arm.clone(),
             lag_s: 0.0,
+            motor_tau_s: 0.0,
             joints: vec![
                 JointCorrection {
                     gain: 1.0,
                     offset: 0.0,
                     plays: Vec::new(),
+                    start: 0.0,
+                    host: 0.0,
                 };
                 n
             ],
@@ -114,6 +141,7 @@ impl CalibratedArm {
             from_beyond: vec![(0.0, 0.0); bends.len().saturating_sub(1)],
             bends,
             rotation_play_per_bend: 0.0,
+            rotation_play_below: 0.5,
             twist_per_last_bend: 0.0,
             twist_room: 0.0,
             pullback_per_bend: 0.0,
@@ -131,11 +159,14 @@ impl CalibratedArm {
         for (spec, &v) in specs.iter().zip(values) {
             match spec.role {
                 Role::Lag => out.lag_s = v,
+                Role::MotorTau => out.motor_tau_s = v,
                 Role::Gain(j) => out.joints[j].gain = v,
                 Role::Offset(j) => out.joints[j].offset = v,
                 Role::PlayWidth(j) => widths[j] = v,
                 Role::PiWeight(j, k) => weights[j][k - 1] = v,
+                Role::PlayStart(j) => out.joints[j].start = v,
                 Role::RotationPlayPerBend => out.rotation_play_per_bend = v,
+                Role::RotationPlayBelow => out.rotation_play_below = v,
                 Role::BendFromBeyond(k) => out.from_beyond[k].0 = v,
                 Role::BendFromBeyondFriction(k) => out.from_beyond[k].1 = v,
                 Role::TwistPerLastBend => out.twist_per_last_bend = v,
@@ -158,6 +189,7 @@ impl CalibratedArm {
             }
         }
         for (j, c) in out.joints.iter_mut().enumerate() {
+            c.host = host_backlash(&nominal_arm.joints[j], model);
             c.plays = match model {
                 HysteresisModel::None => Vec::new(),
                 HysteresisModel::Play => vec![(widths[j], 1.0)],
@@ -193,6 +225,11 @@ impl CalibratedArm {
         out.registration_correction =
             Isometry3::from_parts(Translation3::from(reg_p), UnitQuaternion::from_scaled_axis(reg_r));
         out
+    }
+
+    /// The delay a slow ramp sees: the pure delay plus the first-order lag's time constant, s.
+    pub fn effective_delay_s(&self) -> f64 {
+        self.lag_s + self.motor_tau_s.max(0.0)
     }
 
     /// The hysteresis model in use.
@@ -242,7 +279,17 @@ impl CalibratedArm {
             plays: self
                 .joints
                 .iter()
-                .map(|c| c.plays.iter().map(|&(w, _)| CentredPlay::new(w)).collect())
+                .map(|c| {
+                    c.plays
+                        .iter()
+                        .map(|&(w, _)| CentredPlay::starting_at(w, c.start))
+                        .collect()
+                })
+                .collect(),
+            host: self
+                .joints
+                .iter()
+                .map(|c| (c.host > 0.0).then(|| Play::new(c.host)))
                 .collect(),
             friction: vec![None; self.from_beyond.len()],
             last_command: None,
@@ -253,9 +300,11 @@ impl CalibratedArm {
     /// `e` of the joint sample `sample`, moving `state` on.
     pub fn step(&self, state: &mut EffectiveState, sample: &[f64], e: &mut [f64]) {
         for (j, c) in self.joints.iter().enumerate() {
-            e[j] = c.gain * sample.get(j).copied().unwrap_or(0.0) + c.offset;
+            let q = sample.get(j).copied().unwrap_or(0.0);
+            e[j] = c.gain * self.drive(state, j, q) + c.offset;
         }
         let total_bend: f64 = self.bends.iter().map(|&b| e[b].abs()).sum();
+        let mut slack = None;
         for (j, c) in self.joints.iter().enumerate() {
             if c.plays.is_empty() {
                 continue;
@@ -267,12 +316,51 @@ impl CalibratedArm {
                 _ => 0.0,
             };
             let extra = self.play_extra(j, total_bend);
+            // The band widened by `extra`, its centre moved so that the
+            // share `below` of it lies below the drive.
+            let centre = x + self.play_shift(j, extra);
             for (play, &(w, weight)) in state.plays[j].iter_mut().zip(&c.plays) {
-                y += weight * play.update_with_width(x, w + extra);
+                y += weight * play.update_with_width(centre, w + extra);
+            }
+            if Some(j) == self.rotation {
+                // How far the tube may still turn each way inside its widest
+                // play's band before a tendon takes it up.
+                let half = 0.5 * (c.plays.iter().map(|p| p.0).fold(0.0, f64::max) + extra).max(0.0);
+                slack = Some((centre - half - y, centre + half - y));
             }
             e[j] = y;
         }
-        self.couple(e, &mut state.friction);
+        self.couple(e, &mut state.friction, slack);
+    }
+
+    /// What joint `j`'s drive does for command `q`, in joint units, moving
+    /// the host's compensation on: the command itself, or where the host
+    /// compensates a slack, the command plus that slack after a move up
+    /// (`Play::input_for`, as `JointCodec` sends it), less half the slack,
+    /// so that a play of that width starting at the top of its band
+    /// (`play_start` = 1) gives the command back: the nominal model.
+    #[inline]
+    fn drive(&self, state: &mut EffectiveState, j: usize, q: f64) -> f64 {
+        match state.host.get_mut(j).and_then(Option::as_mut) {
+            Some(h) => {
+                let m = h.input_for(q);
+                h.update(m);
+                m - 0.5 * h.width_m
+            }
+            None => q,
+        }
+    }
+
+    /// How far the centre of joint `j`'s band moves when the bends widen it
+    /// by `extra`: none when the widening is shared alike, `extra`/2 down
+    /// when all of it lies below the drive.
+    #[inline]
+    fn play_shift(&self, j: usize, extra: f64) -> f64 {
+        if Some(j) == self.rotation {
+            (0.5 - self.rotation_play_below) * extra
+        } else {
+            0.0
+        }
     }
 
     /// The widening of joint `j`'s play by the bends (the rotation's dead band).
@@ -285,60 +373,79 @@ impl CalibratedArm {
     }
 
     /// The joint commands whose effective joints are `desired`, from `state`
-    /// (which they then move on): the static correction, the plays and the
-    /// coupling inverted. Each play is inverted exactly (pushed to the side
-    /// the output must move to, or held where it is); the coupling by a few
-    /// fixed-point steps. `lo`/`hi` bound the commands (the joint limits).
+    /// (which they then move on), within `lo`/`hi` (the joint limits).
+    ///
+    /// Each joint's effective value is monotone non-decreasing in its own
+    /// command (the host's compensation, the static correction, the plays,
+    /// and the twist clamped into the rotation's band all keep the order), so
+    /// each command is found by bisection through [`CalibratedArm::step`]
+    /// itself, one joint at a time in the order the coupling runs (the last
+    /// bend first, whose tendon acts on the bends before it, the rotation and
+    /// the insertion after the bends that widen and pull them), in sweeps
+    /// until every joint is met. A command that already gives its joint is
+    /// kept (a held play stays held). Where no command gives the desired
+    /// value (a slack narrower than the one the host compensates jumps at a
+    /// reversal; a limit), the nearest is taken.
     pub fn command_for(&self, state: &mut EffectiveState, desired: &[f64], lo: &[f64], hi: &[f64]) -> Vec<f64> {
         let n = self.joints.len();
-        let mut aim = desired.to_vec();
-        let last = state.last_command.clone();
-        let mut u = last.clone().unwrap_or_else(|| desired.to_vec());
+        let mut u = state.last_command.clone().unwrap_or_else(|| desired.to_vec());
         let mut e = vec![0.0; n];
-        for _ in 0..6 {
-            // The static-corrected value each play must see for output `aim`:
-            // the bends first, whose inputs widen the rotation's play.
-            let mut total_bend = 0.0;
-            let order = self
-                .bends
-                .iter()
-                .copied()
-                .chain((0..n).filter(|j| !self.bends.contains(j)));
-            for j in order {
-                let c = &self.joints[j];
-                let x = match (self.model, c.plays.as_slice(), state.plays[j].first()) {
-                    (HysteresisModel::Play, [(w, _)], Some(play)) => {
-                        let half = 0.5 * (w + self.play_extra(j, total_bend)).max(0.0);
-                        let still = |y: f64| (aim[j] - y).abs() <= 1e-12 * (1.0 + y.abs());
-                        match play.output {
-                            None => aim[j],
-                            // Held: any input within the band; the one nearest the last.
-                            Some(y) if still(y) => {
-                                let before = last.as_ref().map_or(y, |l| c.gain * l[j] + c.offset);
-                                before.clamp(y - half, y + half)
-                            }
-                            // Pushed to the side the output must move to.
-                            Some(y) if aim[j] > y => aim[j] + half,
-                            Some(_) => aim[j] - half,
-                        }
-                    }
-                    _ => aim[j],
+        let order: Vec<usize> = self
+            .bends
+            .iter()
+            .rev()
+            .copied()
+            .chain((0..n).filter(|j| !self.bends.contains(j)))
+            .collect();
+        let tolerance = |j: usize| 1e-12 * (1.0 + desired[j].abs());
+        for _ in 0..4 {
+            let mut met = true;
+            for &j in &order {
+                let (a0, b0) = (lo[j].min(hi[j]), hi[j].max(lo[j]));
+                let mut miss = |v: f64, u: &mut [f64]| {
+                    let keep = u[j];
+                    u[j] = v;
+                    let mut trial = state.clone();
+                    self.step(&mut trial, u, &mut e);
+                    u[j] = keep;
+                    e[j] - desired[j]
                 };
-                let gain = if c.gain.abs() > 1e-9 { c.gain } else { 1.0 };
-                u[j] = ((x - c.offset) / gain).clamp(lo[j].min(hi[j]), hi[j].max(lo[j]));
-                if self.bends.contains(&j) {
-                    total_bend += (c.gain * u[j] + c.offset).abs();
+                if miss(u[j], &mut u).abs() <= tolerance(j) {
+                    continue;
                 }
+                met = false;
+                let (mut a, mut b) = (a0, b0);
+                let (fa, fb) = (miss(a, &mut u), miss(b, &mut u));
+                if fa >= 0.0 {
+                    u[j] = a;
+                    continue;
+                }
+                if fb <= 0.0 {
+                    u[j] = b;
+                    continue;
+                }
+                let (mut best, mut best_miss) = (a, fa.abs());
+                for _ in 0..64 {
+                    let mid = 0.5 * (a + b);
+                    if mid <= a || mid >= b {
+                        break;
+                    }
+                    let f = miss(mid, &mut u);
+                    if f.abs() < best_miss {
+                        (best, best_miss) = (mid, f.abs());
+                    }
+                    if f < 0.0 {
+                        a = mid;
+                    } else {
+                        b = mid;
+                    }
+                    if best_miss <= tolerance(j) {
+                        break;
+                    }
+                }
+                u[j] = best;
             }
-            let mut trial = state.clone();
-            self.step(&mut trial, &u, &mut e);
-            let mut worst = 0.0f64;
-            for j in 0..n {
-                let r = desired[j] - e[j];
-                worst = worst.max(r.abs());
-                aim[j] += r;
-            }
-            if worst < 1e-12 {
+            if met {
                 break;
             }
         }
@@ -352,7 +459,12 @@ impl CalibratedArm {
         self.joints.len()
     }
 
-    fn couple(&self, e: &mut [f64], friction: &mut [Option<f64>]) {
+    /// The joints' action on each other (`e` holds each joint's own
+    /// effective value and becomes the coupled one). `slack` is the room the
+    /// rotation's play leaves its tube each way, where it has one: the last
+    /// bend's tendon twists the tube only that far (and within ± the twist's
+    /// room), as a torque turns a tube freely only inside its slack.
+    fn couple(&self, e: &mut [f64], friction: &mut [Option<f64>], slack: Option<(f64, f64)>) {
         let total_bend: f64 = self.bends.iter().map(|&b| e[b].abs()).sum();
         for (k, &(gain, _)) in self.from_beyond.iter().enumerate() {
             let beyond: f64 = self.bends[k + 1..].iter().map(|&o| e[o]).sum();
@@ -368,7 +480,10 @@ impl CalibratedArm {
         }
         if let (Some(r), Some(&d)) = (self.rotation, self.bends.last()) {
             let room = self.twist_room.max(0.0);
-            e[r] += (self.twist_per_last_bend * e[d]).clamp(-room, room);
+            let (lo, hi) = slack.map_or((-room, room), |(lo, hi)| {
+                (lo.max(-room).min(0.0), hi.min(room).max(0.0))
+            });
+            e[r] += (self.twist_per_last_bend * e[d]).clamp(lo, hi);
         }
         if let Some(i) = self.insertion {
             e[i] -= self.pullback_per_bend * total_bend;
@@ -397,8 +512,15 @@ mod tests {
     }
 
     /// A calibrated arm with every joint-space effect switched on.
-    fn distorted(model: HysteresisModel) -> CalibratedArm {
-        let robot = Robot::three_arm_tool();
+    /// `host`: the robot file's rotation backlash, which the host
+    /// compensates (the three-arm tool's 0.9 mm), or none.
+    fn distorted(model: HysteresisModel, host: bool) -> CalibratedArm {
+        let robot = if host {
+            Robot::three_arm_tool()
+        } else {
+            let text = crate::robot::DEFAULT_ROBOT_TOML.replace("backlash_mm = 0.9", "backlash_mm = 0.0");
+            Robot::from_toml_str(&text, "no-backlash.toml").unwrap()
+        };
         let arm = &robot.arms[0];
         let specs = super::super::params::parameters(&robot, arm, model);
         let values: Vec<f64> = specs
@@ -406,7 +528,9 @@ mod tests {
             .map(|s| match s.role {
                 Role::Gain(_) => 0.93,
                 Role::Offset(j) => 0.001 * (j as f64 + 1.0),
-                Role::PlayWidth(j) => [0.0004, 0.08, 0.04, 0.06][j.min(3)],
+                // The rotation's slack wider than the 0.36 rad the host
+                // compensates (as the twin's is): every trajectory reachable.
+                Role::PlayWidth(j) => [0.0004, 0.5, 0.04, 0.06][j.min(3)],
                 Role::PiWeight(_, _) => 0.2,
                 Role::RotationPlayPerBend => 0.1,
                 Role::BendFromBeyond(_) => 0.05,
@@ -422,8 +546,12 @@ mod tests {
 
     #[test]
     fn commands_for_a_trajectory_give_it_back_as_effective_joints() {
-        for model in [HysteresisModel::Play, HysteresisModel::None] {
-            let cal = distorted(model);
+        for (model, host) in [
+            (HysteresisModel::Play, false),
+            (HysteresisModel::Play, true),
+            (HysteresisModel::None, false),
+        ] {
+            let cal = distorted(model, host);
             let (lo, hi) = (vec![-1.0, -10.0, -1.0, -2.0], vec![1.0, 10.0, 2.0, 2.0]);
             // Up and down each joint, overlapping: the plays reverse, the coupling acts.
             let desired: Vec<Vec<f64>> = (0..4000)
@@ -449,7 +577,28 @@ mod tests {
                 .zip(&desired)
                 .flat_map(|(e, d)| e.iter().zip(d).map(|(a, b)| (a - b).abs()))
                 .fold(0.0, f64::max);
-            assert!(worst < 1e-9, "{model:?}: effective joints off the desired by {worst}");
+            let missed = effective
+                .chunks_exact(4)
+                .zip(&desired)
+                .filter(|(e, d)| e.iter().zip(d.iter()).any(|(a, b)| (a - b).abs() > 1e-9))
+                .count();
+            if host {
+                // The host's compensation moves the drive by its slack at a
+                // reversal, and with it the band edges that bound the twist:
+                // the rotation jumps there, by at most the twist's room (0.02
+                // rad here), and no command reaches inside the jump.
+                assert!(
+                    worst <= 0.02 + 1e-9,
+                    "{model:?} with the host's compensation: off by {worst}"
+                );
+                assert!(
+                    missed * 20 <= desired.len(),
+                    "{missed} of {} samples missed",
+                    desired.len()
+                );
+            } else {
+                assert!(worst < 1e-9, "{model:?}: effective joints off the desired by {worst}");
+            }
             // Without compensation the model is visibly off.
             let plain = cal.effective_joints(&desired);
             let off = plain

@@ -20,8 +20,10 @@ use crate::robot::Robot;
 
 /// The `format` key of every calibration file.
 pub const CALIBRATION_FORMAT: &str = "cannula-calibration";
-/// The file layout's version; a reader refuses newer ones.
-pub const CALIBRATION_VERSION: u32 = 1;
+/// The file layout's version; a reader refuses newer ones, and older ones
+/// whose model differs. Version 2: a first-order lag (`motor_tau_s`) beside
+/// the delay, and the distal twist bounded by the rotation's play.
+pub const CALIBRATION_VERSION: u32 = 2;
 
 /// SHA-256 of `bytes`, as lowercase hex.
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -154,6 +156,12 @@ impl Calibration {
         if cal.version == 0 || cal.version > CALIBRATION_VERSION {
             return Err(malformed(format!(
                 "version {} (this cannula reads up to {CALIBRATION_VERSION})",
+                cal.version
+            )));
+        }
+        if cal.version < CALIBRATION_VERSION {
+            return Err(malformed(format!(
+                "version {}, made by an older cannula whose calibrated model differs from this one's (version {CALIBRATION_VERSION}: a first-order lag beside the delay, the twist bounded by the rotation's play); calibrate again",
                 cal.version
             )));
         }

@@ -91,14 +91,20 @@ impl HysteresisModel {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum Role {
     Lag,
+    /// Time constant of a first-order lag (a motor's position loop).
+    MotorTau,
     Gain(usize),
     Offset(usize),
     /// Full width of joint j's play (or of the widest PI play).
     PlayWidth(usize),
     /// Weight of PI play k (1-based) of joint j.
     PiWeight(usize, usize),
+    /// Where joint j's play output starts in its band, from −1 (bottom) to +1 (top).
+    PlayStart(usize),
     /// Extra rotation play width per rad of total bend.
     RotationPlayPerBend,
+    /// The share of that extra width below the drive (0.5: both ways alike).
+    RotationPlayBelow,
     /// Bend k (index into the arm's bend joints) loses this much per rad of the bends beyond it.
     BendFromBeyond(usize),
     /// ... with this much friction (lags the release).
@@ -160,6 +166,15 @@ pub fn parameters(robot: &Robot, arm: &Arm, hysteresis: HysteresisModel) -> Vec<
             });
         };
     push("lag_s".into(), "s", Group::Lag, 0.0, (0.0, 1.0), 0.01, Role::Lag);
+    push(
+        "motor_tau_s".into(),
+        "s",
+        Group::Lag,
+        0.0,
+        (0.0, 0.5),
+        0.01,
+        Role::MotorTau,
+    );
     for (j, joint) in arm.joints.iter().enumerate() {
         let (unit, suffix) = unit_of(joint.kind);
         let linear = joint.kind == JointKind::Insertion;
@@ -190,20 +205,35 @@ pub fn parameters(robot: &Robot, arm: &Arm, hysteresis: HysteresisModel) -> Vec<
     if hysteresis != HysteresisModel::None {
         for (j, joint) in arm.joints.iter().enumerate() {
             let (unit, suffix) = unit_of(joint.kind);
-            let linear = joint.kind == JointKind::Insertion;
-            let (max, scale) = if linear {
-                (5.0 * MM, 0.1 * MM)
-            } else {
-                (30.0 * DEG, 0.2 * DEG)
+            // A rotation's slack (a tendon pair on a sleeve) can be wide: the
+            // three-arm tool's is 0.9 mm of tendon on a 2.5 mm sleeve, 21°.
+            let (max, scale) = match joint.kind {
+                JointKind::Insertion => (5.0 * MM, 0.1 * MM),
+                JointKind::Rotation => (180.0 * DEG, 0.5 * DEG),
+                JointKind::Bend => (30.0 * DEG, 0.2 * DEG),
             };
+            // A joint whose slack the host compensates (the robot file's
+            // backlash, which `JointCodec` adds to the drive on every move
+            // up) starts, nominally, with that slack: the compensation then
+            // cancels it and the model is the nominal one (eval.rs).
+            let host = host_backlash(joint, hysteresis);
             push(
                 format!("{}.play_{suffix}", joint.name),
                 unit,
                 Group::Hysteresis,
-                0.0,
-                (0.0, max),
+                host,
+                (0.0, max.max(2.0 * host)),
                 scale,
                 Role::PlayWidth(j),
+            );
+            push(
+                format!("{}.play_start", joint.name),
+                "1",
+                Group::Hysteresis,
+                if host > 0.0 { 1.0 } else { 0.0 },
+                (-1.0, 1.0),
+                0.05,
+                Role::PlayStart(j),
             );
             for k in 1..=hysteresis.extra_plays() {
                 push(
@@ -226,6 +256,17 @@ pub fn parameters(robot: &Robot, arm: &Arm, hysteresis: HysteresisModel) -> Vec<
                 (0.0, 5.0),
                 0.01,
                 Role::RotationPlayPerBend,
+            );
+            // A tendon pair whose pretensions differ winds up more one way:
+            // the share of the widening on the lower side of the band.
+            push(
+                "rotation.play_per_bend_below".into(),
+                "1",
+                Group::Hysteresis,
+                0.5,
+                (0.0, 1.0),
+                0.05,
+                Role::RotationPlayBelow,
             );
         }
     }
@@ -261,15 +302,16 @@ pub fn parameters(robot: &Robot, arm: &Arm, hysteresis: HysteresisModel) -> Vec<
             0.01,
             Role::TwistPerLastBend,
         );
-        // Nominally wide enough not to bind, so that the twist's gain has a
-        // gradient at the nominal model.
+        // Nominally as wide as it can be, so that it does not bind and the
+        // twist's gain has a gradient at the nominal model: the rotation's
+        // play bounds the twist (eval.rs, `couple`), and this only narrows it.
         push(
             "rotation.twist_room_rad".into(),
             "rad",
             Group::Coupling,
-            10.0 * DEG,
-            (0.0, 30.0 * DEG),
-            0.2 * DEG,
+            180.0 * DEG,
+            (0.0, 180.0 * DEG),
+            0.5 * DEG,
             Role::TwistRoom,
         );
     }
@@ -378,6 +420,17 @@ pub fn parameters(robot: &Robot, arm: &Arm, hysteresis: HysteresisModel) -> Vec<
         );
     }
     out
+}
+
+/// The slack of `joint` the host compensates, in the joint's unit: the robot
+/// file's backlash through its transmission, under the `play` model (the
+/// other models leave the compensation out, and are nominal without it).
+pub(crate) fn host_backlash(joint: &crate::robot::Joint, hysteresis: HysteresisModel) -> f64 {
+    if hysteresis != HysteresisModel::Play || joint.actuation.backlash_m <= 0.0 {
+        return 0.0;
+    }
+    let a = &joint.actuation;
+    (a.joint_from_drive(a.backlash_m) - a.joint_from_drive(0.0)).abs()
 }
 
 /// The arm's bend joints in chain order.
