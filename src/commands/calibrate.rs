@@ -49,7 +49,8 @@ pub struct Args {
     /// Print one JSON object on standard output.
     #[arg(long)]
     json: bool,
-    /// Replace --out if it exists.
+    /// Replace --out if it exists, and write it even when the calibrated
+    /// model fits the training logs worse than the nominal one.
     #[arg(long)]
     force: bool,
     #[command(flatten)]
@@ -89,6 +90,9 @@ fn to_json(result: &CalibrationResult, out: &Path) -> serde_json::Value {
         "align": c.align,
         "lag_s": c.lag_s,
         "lag_seed_s": result.lag_seed_s,
+        "motor_tau_s": result.model.motor_tau_s,
+        "effective_delay_s": result.model.effective_delay_s(),
+        "orientation_fitted": result.orientation_fitted,
         "hysteresis": c.hysteresis.as_str(),
         "hysteresis_chosen_by": c.hysteresis_chosen_by,
         "parameters": result.parameters.iter().map(|p| serde_json::json!({
@@ -98,13 +102,26 @@ fn to_json(result: &CalibrationResult, out: &Path) -> serde_json::Value {
         "train": before_after(&c.errors.train),
         "validate": c.errors.validate.as_ref().map(before_after),
         "correlated": result.correlated.iter().map(|(a, b, r)| serde_json::json!({"a": a, "b": b, "correlation": r})).collect::<Vec<_>>(),
+        "not_separable": result.combinations.iter().map(|c| serde_json::json!({
+            "combination": c.text(),
+            "terms": c.terms.iter().map(|(n, k)| serde_json::json!({"name": n, "coefficient": k})).collect::<Vec<_>>(),
+            "std_typical_changes": c.std_scales,
+        })).collect::<Vec<_>>(),
+        "design": result.design.as_ref().map(|d| serde_json::json!({
+            "parameters": d.parameters,
+            "min_rms_mm": d.min_rms_mm,
+            "mean_log10_rms_mm": d.mean_log10_rms_mm,
+            "blind_directions": d.blind_directions,
+            "weakest": d.weakest,
+        })),
         "not_excited": result.parameters.iter().filter(|p| p.status == "not excited").map(|p| p.spec.name.clone()).collect::<Vec<_>>(),
+        "absorbed_by_registration": result.parameters.iter().filter(|p| p.status == "absorbed by the registration").map(|p| p.spec.name.clone()).collect::<Vec<_>>(),
         "evaluations": result.iterations,
         "notes": result.notes,
     })
 }
 
-fn print_table(result: &CalibrationResult, out: &Path) {
+fn print_table(result: &CalibrationResult, out: Option<&Path>) {
     let c = &result.calibration;
     println!(
         "calibration of {} arm {} ({} joints, --align {}), hysteresis `{}` ({})",
@@ -116,8 +133,10 @@ fn print_table(result: &CalibrationResult, out: &Path) {
         c.hysteresis_chosen_by
     );
     println!(
-        "lag {} ms (cross-correlation seed {} ms)",
+        "delay {} ms in all: {} ms pure, then a first-order lag of {} ms (cross-correlation seed {} ms)",
+        fixed(result.model.effective_delay_s() * 1e3, 1),
         fixed(c.lag_s * 1e3, 1),
+        fixed(result.model.motor_tau_s * 1e3, 1),
         fixed(result.lag_seed_s * 1e3, 0)
     );
     println!();
@@ -172,18 +191,56 @@ fn print_table(result: &CalibrationResult, out: &Path) {
         println!();
         println!("not excited by these logs, left nominal: {}", not_excited.join(", "));
     }
+    let absorbed: Vec<&str> = result
+        .parameters
+        .iter()
+        .filter(|p| p.status == "absorbed by the registration")
+        .map(|p| p.spec.name.as_str())
+        .collect();
+    if !absorbed.is_empty() {
+        println!();
+        println!(
+            "absorbed by the registration (--align {}), left nominal: {} (each moves the tip by one constant vector, which registering the log takes whole)",
+            c.align,
+            absorbed.join(", ")
+        );
+    }
     if !result.correlated.is_empty() {
         println!();
-        println!("not separable by these logs (|correlation| > 0.95):");
+        println!("correlated in these logs (|correlation| > 0.95):");
         for (a, b, r) in &result.correlated {
             println!("  {a} ~ {b} ({r:+.3})");
         }
+    }
+    if !result.combinations.is_empty() {
+        println!();
+        println!("not separable by these logs (combinations the data fix to no better than one typical change):");
+        for c in &result.combinations {
+            match c.std_scales {
+                Some(s) => println!("  {} (± {s:.1} typical changes)", c.text()),
+                None => println!("  {} (not fixed at all)", c.text()),
+            }
+        }
+    }
+    if let Some(d) = &result.design {
+        println!();
+        println!(
+            "design: the {} parameters asked for, at the probe point; the least-seen combination moves the tip {} mm RMS per typical change ({}), {} direction(s) under {} mm",
+            d.parameters,
+            fixed(d.min_rms_mm, 5),
+            d.weakest,
+            d.blind_directions,
+            cannula_analyzer::calibrate::EXCITATION_MM
+        );
     }
     for n in &result.notes {
         println!("note: {n}");
     }
     println!();
-    println!("wrote {}", out.display());
+    match out {
+        Some(out) => println!("wrote {}", out.display()),
+        None => println!("wrote nothing: the fit is worse than the nominal model on its training logs"),
+    }
 }
 
 fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
@@ -252,11 +309,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         b.finish_and_clear();
     }
     let result = result?;
-    write_atomically(&args.out, &result.calibration.to_toml()?)?;
+    let train = result.calibration.errors.train;
+    let worse = train.after.norm_mm > train.before.norm_mm;
+    let written = !worse || args.force;
+    if written {
+        write_atomically(&args.out, &result.calibration.to_toml()?)?;
+    }
     if args.json {
-        println!("{}", to_json(&result, &args.out));
+        let mut j = to_json(&result, &args.out);
+        j["written"] = serde_json::json!(written);
+        println!("{j}");
     } else {
-        print_table(&result, &args.out);
+        print_table(&result, written.then_some(args.out.as_path()));
+    }
+    if worse {
+        let what = format!(
+            "the calibrated model fits its own training logs worse than the nominal one (norm RMSE {} mm against {} mm)",
+            fixed(train.after.norm_mm, 3),
+            fixed(train.before.norm_mm, 3)
+        );
+        if written {
+            return Err(super::DataSkipped(format!("{what}; wrote {} anyway (--force)", args.out.display())).into());
+        }
+        return Err(super::DataSkipped(format!(
+            "{what}; wrote no calibration (give --force to write it anyway)"
+        ))
+        .into());
     }
     Ok(())
 }

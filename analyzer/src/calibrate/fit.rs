@@ -7,11 +7,11 @@
 //! The Jacobian is by forward differences, one column per thread.
 
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::DMatrix;
 use nalgebra_lm::storage::Owned;
 use nalgebra_lm::{DMatrix as LmMatrix, DVector as LmVector, Dyn};
 use rayon::prelude::*;
 
+use super::identifiability::{self, Identifiability};
 use super::{
     CORRELATED, CalibrateOptions, Context, EXCITATION_MM, Fitted, calibration_file, lag, nominal, residuals, tip_rmse,
 };
@@ -104,14 +104,26 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
     }
 }
 
-/// RMS (mm) by which each parameter's typical change moves the tip, at a
+/// How each parameter's typical change moves the residuals (mm), at a
 /// probe point a little off nominal (so that parameters that only act
-/// together with another, like a coupling's friction, show).
-fn excitation(ctx: &Context<'_>, candidates: &[usize]) -> Vec<f64> {
+/// together with another, like a coupling's friction, show): a forward
+/// difference of one typical step, so a column of the scaled Jacobian.
+/// `None` where the model cannot be registered there.
+fn excitation(ctx: &Context<'_>, candidates: &[usize]) -> Vec<Option<Vec<f64>>> {
     let mut probe = nominal(&ctx.specs);
     for (i, s) in ctx.specs.iter().enumerate() {
         if s.group == Group::Coupling || s.name.contains(".play_") {
             probe[i] = (s.nominal + 5.0 * s.scale).clamp(s.min, s.max);
+        }
+        // A wide rotation slack, a twist that stays inside it while the
+        // last bend is small and a room that stops it when the bend is
+        // large: so that the twist, its room and the slack all show.
+        match s.name.as_str() {
+            "rotation.play_rad" => probe[i] = (20.0f64.to_radians()).clamp(s.min, s.max),
+            "rotation.play_per_bend_rad_per_rad" => probe[i] = 0.5f64.clamp(s.min, s.max),
+            "rotation.twist_per_last_bend_rad_per_rad" => probe[i] = (-0.2f64).clamp(s.min, s.max),
+            "rotation.twist_room_rad" => probe[i] = (5.0f64.to_radians()).clamp(s.min, s.max),
+            _ => {}
         }
         // A sensor off the tip's axis, so that a rotation of a straight arm shows.
         if s.name.starts_with("sensor.offset_") {
@@ -119,9 +131,8 @@ fn excitation(ctx: &Context<'_>, candidates: &[usize]) -> Vec<f64> {
         }
     }
     let Some(r0) = ctx.residuals(&probe) else {
-        return vec![0.0; candidates.len()];
+        return vec![None; candidates.len()];
     };
-    let m = (r0.len().max(1)) as f64;
     candidates
         .par_iter()
         .map(|&i| {
@@ -129,16 +140,51 @@ fn excitation(ctx: &Context<'_>, candidates: &[usize]) -> Vec<f64> {
             let mut v = probe.clone();
             let step = if v[i] + s.scale <= s.max { s.scale } else { -s.scale };
             v[i] += step;
-            ctx.residuals(&v).map_or(0.0, |r| {
-                (r.iter().zip(&r0).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / m).sqrt()
-            })
+            ctx.residuals(&v)
+                .map(|r| r.iter().zip(&r0).map(|(a, b)| (a - b) * step.signum()).collect())
         })
         .collect()
 }
 
-/// Standard errors and correlations of the free parameters at `values`,
-/// from the Jacobian in the parameters' own units.
-fn covariance(ctx: &Context<'_>, free: &[usize], values: &[f64], r0: &[f64]) -> Option<DMatrix<f64>> {
+/// Whether parameter `i`'s typical change moves the modelled tip by one
+/// constant vector at every sample (more than the excitation threshold, its
+/// spread less than a tenth of that): a translation the log's registration
+/// takes whole, so that no log registered by `home` or `rigid` can show it.
+fn absorbed_by_registration(ctx: &Context<'_>, i: usize) -> bool {
+    let base = nominal(&ctx.specs);
+    let mut moved = base.clone();
+    moved[i] = (moved[i] + ctx.specs[i].scale).min(ctx.specs[i].max);
+    let tips = |values: &[f64]| -> Vec<nalgebra::Vector3<f64>> {
+        let cal = ctx.arm_model(values);
+        ctx.logs
+            .iter()
+            .flat_map(|l| {
+                let e = cal.effective_joints_of(&l.joint_q);
+                let q = super::model::delayed_joints(&cal, &l.joint_t_ns, &e, &l.tip_t_ns);
+                super::model::sensor_poses(&cal, &q)
+                    .into_iter()
+                    .map(|p| p.translation.vector)
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    };
+    let (a, b) = (tips(&base), tips(&moved));
+    let d: Vec<nalgebra::Vector3<f64>> = a.iter().zip(&b).map(|(a, b)| (b - a) * 1e3).collect();
+    let n = d.len().max(1) as f64;
+    let mean = d.iter().sum::<nalgebra::Vector3<f64>>() / n;
+    let spread = (d.iter().map(|v| (v - mean).norm_squared()).sum::<f64>() / n).sqrt();
+    mean.norm() > EXCITATION_MM && spread < 0.1 * EXCITATION_MM
+}
+
+/// RMS of a residual column, mm.
+fn rms(column: &[f64]) -> f64 {
+    (column.iter().map(|x| x * x).sum::<f64>() / column.len().max(1) as f64).sqrt()
+}
+
+/// Standard errors, correlations and the combinations left free, of the
+/// free parameters `free` at `values` (those at a bound left out by the
+/// caller), from the central-difference Jacobian (identifiability.rs).
+fn covariance(ctx: &Context<'_>, free: &[usize], values: &[f64], r0: &[f64]) -> Option<Identifiability> {
     let columns: Vec<Option<Vec<f64>>> = free
         .par_iter()
         .map(|&i| {
@@ -159,18 +205,11 @@ fn covariance(ctx: &Context<'_>, free: &[usize], values: &[f64], r0: &[f64]) -> 
     if m <= n {
         return None;
     }
-    let mut jtj = DMatrix::<f64>::zeros(n, n);
     let cols: Vec<Vec<f64>> = columns.into_iter().collect::<Option<Vec<_>>>()?;
-    for a in 0..n {
-        for b in a..n {
-            let v: f64 = cols[a].iter().zip(&cols[b]).map(|(x, y)| x * y).sum();
-            jtj[(a, b)] = v;
-            jtj[(b, a)] = v;
-        }
-    }
     let s2 = r0.iter().map(|e| e * e).sum::<f64>() / (m - n) as f64;
-    let inv = jtj.pseudo_inverse(1e-12).ok()?;
-    Some(inv * s2)
+    let names: Vec<String> = free.iter().map(|&i| ctx.specs[i].name.clone()).collect();
+    let scales: Vec<f64> = free.iter().map(|&i| ctx.specs[i].scale).collect();
+    identifiability::analyze(&cols, &names, &scales, s2)
 }
 
 /// Fits `ctx`'s model; `warm` gives start values by parameter name (a
@@ -194,13 +233,51 @@ pub(crate) fn fit(
         .filter(|&i| options.groups.contains(&ctx.specs[i].group))
         .collect();
     progress("checking which parameters the logs excite");
-    let excited_mm = excitation(ctx, &asked);
+    let columns = excitation(ctx, &asked);
+    let moved = |i: usize, c: &Option<Vec<f64>>| {
+        // Any motion excites the delay: the tip follows the joints later.
+        ctx.specs[i].group == Group::Lag || c.as_deref().is_some_and(|c| rms(c) >= EXCITATION_MM)
+    };
     let free: Vec<usize> = asked
         .iter()
-        .zip(&excited_mm)
-        .filter(|(_, e)| **e >= EXCITATION_MM)
+        .zip(&columns)
+        .filter(|(i, c)| moved(**i, c))
         .map(|(i, _)| *i)
         .collect();
+    // What no log registered by `home` or `rigid` can show, for any protocol.
+    let absorbed: Vec<usize> = if matches!(
+        options.align,
+        crate::analysis::Align::Home | crate::analysis::Align::Rigid
+    ) {
+        asked
+            .iter()
+            .copied()
+            .filter(|i| !free.contains(i) && absorbed_by_registration(ctx, *i))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    // The design criterion, over what some protocol could show.
+    let design = {
+        let known: Vec<(usize, Vec<f64>)> = asked
+            .iter()
+            .zip(columns)
+            .filter(|(i, _)| !absorbed.contains(i))
+            .filter_map(|(i, c)| c.map(|c| (*i, c)))
+            .collect();
+        let names: Vec<String> = known.iter().map(|(i, _)| ctx.specs[*i].name.clone()).collect();
+        // On the positions alone, which every tracker gives, so that logs
+        // compare whatever their orientation's weight.
+        let cols: Vec<Vec<f64>> = known
+            .into_iter()
+            .map(|(_, c)| {
+                c.chunks_exact(super::model::PER_SAMPLE)
+                    .flat_map(|e| e[..3].to_vec())
+                    .collect()
+            })
+            .collect();
+        identifiability::design(&cols, &names, EXCITATION_MM)
+    };
     if free.is_empty() {
         return Err(calibration_error(
             "the logs excite none of the parameters asked for (the joints barely move the tip)".into(),
@@ -229,14 +306,21 @@ pub(crate) fn fit(
     let after_r = residuals(&ctx.arm_model(&values), ctx.report_logs)
         .ok_or_else(|| calibration_error(format!("the fit failed: {:?}", report.termination)))?;
     let fit_r = ctx.residuals(&values).unwrap_or_default();
-    let cov = covariance(ctx, &free, &values, &fit_r);
-    let parameters = fitted_parameters(ctx, &asked, &free, &values, cov.as_ref());
-    let correlated = correlated_pairs(ctx, &free, cov.as_ref());
+    let inside: Vec<usize> = free
+        .iter()
+        .copied()
+        .filter(|&i| !at_bound(&ctx.specs[i], values[i]))
+        .collect();
+    let id = covariance(ctx, &inside, &values, &fit_r);
+    let parameters = fitted_parameters(ctx, (&asked, &absorbed), &free, &inside, &values, id.as_ref());
+    let correlated = correlated_pairs(ctx, &inside, id.as_ref());
+    let combinations = id.as_ref().map(|i| i.combinations.clone()).unwrap_or_default();
     let train = BeforeAfter {
         before: tip_rmse(&before_r),
         after: tip_rmse(&after_r),
     };
-    let notes = fit_notes(&train, &parameters, options.align, &report.termination);
+    let mut notes = fit_notes(&train, &parameters, options.align, &report.termination);
+    notes.extend(delay_note(ctx, &values, &after_r));
     let model = ctx.arm_model(&values);
     let calibration = calibration_file(ctx, ctx.joints, options.align, &parameters, train);
     Ok(super::CalibrationResult {
@@ -244,6 +328,9 @@ pub(crate) fn fit(
         model,
         parameters,
         correlated,
+        combinations,
+        design,
+        orientation_fitted: ctx.logs.iter().any(|l| l.orientation_mm_per_rad > 0.0),
         lag_seed_s: lag_seed,
         candidates: Vec::new(),
         iterations: report.number_of_evaluations,
@@ -292,27 +379,33 @@ fn start_values(
     (start, lag_seed)
 }
 
-/// Every parameter as reported: fitted (or at a bound) with its standard
-/// error, not excited, or not fitted.
+/// Whether a fitted value sits at (within 0.1 % of the span of) a bound.
+fn at_bound(spec: &ParamSpec, value: f64) -> bool {
+    let span = spec.max - spec.min;
+    value - spec.min < 1e-3 * span || spec.max - value < 1e-3 * span
+}
+
+/// Every parameter as reported: fitted with its standard error, at a bound
+/// (no standard error: the bound, not the data, holds it), not separable
+/// (in a combination the logs do not fix), absorbed by the registration (a
+/// constant translation of the tip), not excited, or not fitted. `inside`
+/// are the free parameters off their bounds, the covariance's columns.
 fn fitted_parameters(
     ctx: &Context<'_>,
-    asked: &[usize],
+    (asked, absorbed): (&[usize], &[usize]),
     free: &[usize],
+    inside: &[usize],
     values: &[f64],
-    cov: Option<&DMatrix<f64>>,
+    id: Option<&Identifiability>,
 ) -> Vec<Fitted> {
     let mut parameters = Vec::with_capacity(ctx.specs.len());
     for (i, spec) in ctx.specs.iter().enumerate() {
-        let k = free.iter().position(|&f| f == i);
+        let k = inside.iter().position(|&f| f == i);
         let (value, std, status) = match k {
-            Some(k) => {
-                let at_bound = {
-                    let span = spec.max - spec.min;
-                    values[i] - spec.min < 1e-3 * span || spec.max - values[i] < 1e-3 * span
-                };
-                let std = cov.map(|c| c[(k, k)].max(0.0).sqrt());
-                (values[i], std, if at_bound { "at bound" } else { "fitted" })
-            }
+            Some(k) if id.is_some_and(|id| id.unfixed[k]) => (values[i], None, "not separable"),
+            Some(k) => (values[i], id.map(|c| c.covariance[(k, k)].max(0.0).sqrt()), "fitted"),
+            None if free.contains(&i) => (values[i], None, "at bound"),
+            None if absorbed.contains(&i) => (spec.nominal, None, "absorbed by the registration"),
             None if asked.contains(&i) => (spec.nominal, None, "not excited"),
             None => (spec.nominal, None, "not fitted"),
         };
@@ -326,24 +419,50 @@ fn fitted_parameters(
     parameters
 }
 
-/// Pairs of free parameters whose estimates correlate beyond [`CORRELATED`].
-fn correlated_pairs(ctx: &Context<'_>, free: &[usize], cov: Option<&DMatrix<f64>>) -> Vec<(String, String, f64)> {
+/// Pairs of fitted parameters whose estimates correlate beyond [`CORRELATED`]
+/// (within [−1, 1]; identifiability.rs), leaving out those the logs do not fix at all.
+fn correlated_pairs(ctx: &Context<'_>, inside: &[usize], id: Option<&Identifiability>) -> Vec<(String, String, f64)> {
     let mut correlated = Vec::new();
-    if let Some(c) = cov {
-        for a in 0..free.len() {
-            for b in a + 1..free.len() {
-                let d = (c[(a, a)] * c[(b, b)]).sqrt();
-                if d > 0.0 && (c[(a, b)] / d).abs() > CORRELATED {
-                    correlated.push((
-                        ctx.specs[free[a]].name.clone(),
-                        ctx.specs[free[b]].name.clone(),
-                        c[(a, b)] / d,
-                    ));
+    if let Some(id) = id {
+        for a in 0..inside.len() {
+            for b in a + 1..inside.len() {
+                let r = id.correlation[(a, b)];
+                if !id.unfixed[a] && !id.unfixed[b] && r.abs() > CORRELATED {
+                    correlated.push((ctx.specs[inside[a]].name.clone(), ctx.specs[inside[b]].name.clone(), r));
                 }
             }
         }
     }
     correlated
+}
+
+/// Which delay fits better: the fitted pure delay with its first-order lag,
+/// or a pure delay of the same effective length alone (the lag's time
+/// constant moved into the delay), on the training logs.
+fn delay_note(ctx: &Context<'_>, values: &[f64], after: &[f64]) -> Option<String> {
+    let lag = ctx.specs.iter().position(|s| s.name == "lag_s")?;
+    let tau = ctx.specs.iter().position(|s| s.name == "motor_tau_s")?;
+    let effective = values[lag] + values[tau];
+    let mut pure = values.to_vec();
+    pure[lag] = effective.min(ctx.specs[lag].max);
+    pure[tau] = 0.0;
+    let pure_norm = tip_rmse(&residuals(&ctx.arm_model(&pure), ctx.report_logs)?).norm_mm;
+    let with_norm = tip_rmse(after).norm_mm;
+    let ms = |s: f64| s * 1e3;
+    Some(if values[tau] < 1e-3 || pure_norm <= with_norm {
+        format!(
+            "delay: a pure delay of {:.1} ms fits as well as any first-order lag ({pure_norm:.3} mm norm RMSE)",
+            ms(effective)
+        )
+    } else {
+        format!(
+            "delay: a first-order lag of {:.1} ms (a motor's position loop) after a pure delay of {:.1} ms, {:.1} ms in all, fits better than a pure delay of {:.1} ms ({with_norm:.3} against {pure_norm:.3} mm norm RMSE)",
+            ms(values[tau]),
+            ms(values[lag]),
+            ms(effective),
+            ms(effective)
+        )
+    })
 }
 
 /// What a person should know about a fit.

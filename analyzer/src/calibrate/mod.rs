@@ -3,8 +3,11 @@
 //! more logs by Levenberg–Marquardt, and says how well it fits held-out logs.
 
 mod fit;
+pub mod identifiability;
 mod lag;
 pub mod model;
+pub mod orientation;
+mod weights;
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -205,8 +208,14 @@ pub struct CalibrationResult {
     pub calibration: Calibration,
     pub model: CalibratedArm,
     pub parameters: Vec<Fitted>,
-    /// Pairs of fitted parameters the data cannot separate, with their correlation.
+    /// Pairs of fitted parameters the data cannot separate, with their correlation (in [−1, 1]).
     pub correlated: Vec<(String, String, f64)>,
+    /// Combinations of parameters the logs do not fix (identifiability.rs).
+    pub combinations: Vec<identifiability::Combination>,
+    /// Whether the tracked orientation took part in the fit.
+    pub orientation_fitted: bool,
+    /// The training logs' design criterion at the probe point.
+    pub design: Option<identifiability::Design>,
     /// The lag the cross-correlation seeded, s.
     pub lag_seed_s: f64,
     /// Held-out (or training) norm RMSE of each hysteresis model tried.
@@ -304,14 +313,30 @@ pub fn calibrate(
             });
         }
     }
-    let train_logs = train
+    let mut train_logs = train
         .iter()
         .map(|d| prepare(d, options.align, options.orientation, true))
         .collect::<Result<Vec<_>, _>>()?;
-    let validate_logs = validate
+    let mut validate_logs = validate
         .iter()
         .map(|d| prepare(d, options.align, options.orientation, false))
         .collect::<Result<Vec<_>, _>>()?;
+    let mut pre_notes = Vec::new();
+    if options.orientation {
+        let specs = parameters(robot, &robot.arms[arm - 1], HysteresisModel::None);
+        let nominal_arm = CalibratedArm::new(robot, arm, HysteresisModel::None, &specs, &nominal(&specs));
+        if let Some((log, why)) = train_logs
+            .iter()
+            .find_map(|l| orientation::uninformative(l, &nominal_arm).map(|w| (l.name.clone(), w)))
+        {
+            pre_notes.push(format!(
+                "{log}: {why}; fitting positions only (as --positions-only does)"
+            ));
+            for l in train_logs.iter_mut().chain(validate_logs.iter_mut()) {
+                l.orientation_mm_per_rad = 0.0;
+            }
+        }
+    }
     let fit_logs = thin(&train_logs, MAX_FIT_SAMPLES);
     let candidates: Vec<HysteresisModel> = match (options.hysteresis, options.groups.contains(&Group::Hysteresis)) {
         (_, false) => vec![HysteresisModel::None],
@@ -322,16 +347,16 @@ pub fn calibrate(
     let mut tried = Vec::new();
     let by_validation = !validate_logs.is_empty();
     for model in candidates.iter().copied() {
-        let ctx = Context {
+        let input = weights::FitInput {
             robot,
             arm,
             model,
-            specs: parameters(robot, &robot.arms[arm - 1], model),
-            logs: &fit_logs,
-            report_logs: &train_logs,
+            fit_logs: &fit_logs,
+            train_logs: &train_logs,
+            validate_logs: &validate_logs,
             joints: first.joint_source.as_str(),
-            effective: std::sync::Mutex::new(None),
         };
+        let specs = parameters(robot, &robot.arms[arm - 1], model);
         progress(&format!("fitting with hysteresis `{}`", model.as_str()));
         // PI starts from the play's fit: one play of the same width, carrying
         // most of the weight.
@@ -342,15 +367,16 @@ pub fn calibrate(
                 .map(|(_, r)| {
                     let mut w: Vec<(String, f64)> =
                         r.parameters.iter().map(|p| (p.spec.name.clone(), p.value)).collect();
-                    for p in ctx.specs.iter().filter(|p| p.name.contains(".pi_weight_")) {
+                    for p in specs.iter().filter(|p| p.name.contains(".pi_weight_")) {
                         w.push((p.name.clone(), if p.name.ends_with("_3") { 0.9 } else { 0.05 }));
                     }
                     w
                 });
-        let mut result = fit::fit(&ctx, options, warm.as_deref(), progress)?;
+        let mut result = weights::fit(&input, options, warm.as_deref(), progress)?;
         let after_train = result.calibration.errors.train.after;
         let score = if by_validation {
-            let before = residuals(&ctx.arm_model(&nominal(&ctx.specs)), &validate_logs);
+            let nominal_model = CalibratedArm::new(robot, arm, model, &specs, &nominal(&specs));
+            let before = residuals(&nominal_model, &validate_logs);
             let after = residuals(&result.model, &validate_logs);
             let (Some(before), Some(after)) = (before, after) else {
                 return Err(AnalyzeError::Calibration {
@@ -379,6 +405,9 @@ pub fn calibrate(
         return Err(AnalyzeError::Usage("no hysteresis model to fit".into()));
     };
     result.calibration.hysteresis_chosen_by = chosen_by(candidates.len(), by_validation, &tried);
+    pre_notes.append(&mut result.notes);
+    result.notes = pre_notes;
+    result.orientation_fitted &= train_logs.iter().any(|l| l.orientation_mm_per_rad > 0.0);
     result.candidates = tried;
     result.calibration.validation = validate_logs
         .iter()
