@@ -102,7 +102,7 @@ fn record_as(
     let out = out.to_owned();
     let options = RecordOptions {
         compensation,
-        protocol: protocol::resolve(name)?,
+        protocol: protocol::resolve(name, robot, None)?,
         arm: None,
         seed,
         start_time_ns: DEMO_START_NS,
@@ -147,31 +147,23 @@ fn find<'a>(rows: &'a [ErrorRow], kind: &str, axis: &str) -> Option<&'a ErrorRow
         .find(|r| r.segment == "all" && r.kind == kind && r.axis == axis)
 }
 
-/// Calibrates on the eight single-joint runs of the demo's seed (commanded
-/// joints), records the tip rows' runs again with the next seed, and returns
-/// each tip row of the calibrated model on those held-out runs.
 /// The held-out combined run against the desired trajectory: each tip axis's
 /// row with plain commands and with commands pre-compensated for the
 /// calibration (`record --calibration`).
 type Compensation = Vec<(ErrorRow, ErrorRow)>;
 
+/// Records `identify` with the demo's seed and calibrates on it alone
+/// (commanded joints), records the tip rows' runs again with the next seed,
+/// and returns each tip row of the calibrated model on those held-out runs,
+/// the calibration's path and the compensated combined run's rows.
 fn calibrated_held_out(
     args: &Args,
     twin: &TwinConfig,
 ) -> anyhow::Result<(Vec<Option<ErrorRow>>, PathBuf, Compensation)> {
     let robot = Robot::three_arm_tool();
     let options = ReadOptions::default();
-    let single: Vec<&str> = PAPER_ROWS
-        .iter()
-        .map(|r| r.protocol)
-        .filter(|p| *p != "combined")
-        .collect::<std::collections::BTreeSet<_>>()
-        .into_iter()
-        .collect();
-    let train = single
-        .iter()
-        .map(|p| cannula_analyzer::read_log(&args.out.join(format!("{p}.mcap")), &options).map_err(anyhow::Error::from))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let identify = record(&robot, protocol::identify::NAME, &args.out, args.seed, twin)?;
+    let train = vec![cannula_analyzer::read_log(&identify, &options)?];
     let held_dir = args.out.join(format!("held-out-seed{}", args.seed + 1));
     std::fs::create_dir_all(&held_dir).with_context(|| format!("creating {}", held_dir.display()))?;
     let mut tip_protocols: Vec<&str> = PAPER_ROWS
@@ -331,7 +323,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     print_tables(&rows, &calibrated, args.seed + 1);
     print_compensation(&compensation, args.seed + 1);
     if let Some(p) = &cal_path {
-        println!("Calibration (fitted on this seed's single-joint runs): {}", p.display());
+        println!("Calibration (fitted on this seed's `identify` run): {}", p.display());
     }
     println!("Logs and recordings are in {}/. Open one with:", args.out.display());
     println!("  rerun {}", args.out.join("combined.rrd").display());
@@ -431,10 +423,7 @@ fn print_tables(rows: &[Option<ErrorRow>], calibrated: &[Option<ErrorRow>], held
     println!("Paper: Table I and Section IV of the reference paper; twin: this seed's run.");
     if calibrated.iter().any(Option::is_some) {
         println!(
-            "Calibrated: `cannula calibrate` on this seed's eight single-joint runs (sweeps and FK steps), evaluated on runs recorded with seed {held_out_seed}."
-        );
-        println!(
-            "No single-joint run rotates the arm while it is bent, so the rotation dead band that grows with the bend (most of Combined Y) stays unfitted; see docs/calibration.md."
+            "Calibrated: `cannula calibrate` on this seed's `identify` run (the identification protocol, `cannula protocols`), evaluated on runs recorded with seed {held_out_seed}."
         );
     }
 }

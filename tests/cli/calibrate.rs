@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::util::{assert_code, cannula, run_py, stderr, stdout, tempdir};
+use crate::util::{assert_code, cannula, repo, run_py, stderr, stdout, tempdir};
 
 fn record(dir: &Path, protocol: &str, seed: u64) -> PathBuf {
     let out = dir.join(format!("{protocol}-seed{seed}.mcap"));
@@ -98,7 +98,15 @@ fn calibrating_the_twin_on_single_joint_runs_fixes_what_they_excite_and_says_wha
     let d = tempdir();
     let runs = twin_runs();
     let (train, held_out) = (&runs.single, &runs.combined2);
-    let j = calibrate_json(d.path(), train, held_out, &d.path().join("cal.toml"), &[]);
+    // `play`: the dead band checked below is a single play's width (`auto`
+    // picks PI here, whose widest play is twice the dead band it adds up to).
+    let j = calibrate_json(
+        d.path(),
+        train,
+        held_out,
+        &d.path().join("cal.toml"),
+        &["--hysteresis", "play"],
+    );
     let not_excited = j["not_excited"].as_array().unwrap();
     assert!(
         not_excited.iter().any(|n| n == "rotation.play_per_bend_rad_per_rad"),
@@ -120,6 +128,131 @@ fn calibrating_the_twin_on_single_joint_runs_fixes_what_they_excite_and_says_wha
     near("insertion.gain", 1.023, 0.005);
     near("insertion.play_m", 1.8e-3, 0.2e-3);
     near("insertion.pullback_m_per_rad", 1.5e-3, 0.3e-3);
+}
+
+/// The effective delay of the twin's commanded joints (docs/twin.md): its
+/// motor loop's time constant 1 / `controller_gain_per_s` = 40 ms, half the
+/// 10 ms for which a command is held before the next (the model interpolates
+/// between samples), less the 1 ms step the tracker measures after.
+const TWIN_DELAY_S: f64 = 0.044;
+
+/// The must-hold: `identify` of seed 1 alone trains, `combined` of
+/// seed 2 is held out. The protocol excites every parameter the three-arm
+/// tool's arm has (those a home registration takes whole are said so), the
+/// held-out run comes under 0.6 mm per axis and 0.9 mm in norm (nominal
+/// 3.8 mm), `errors --calibration` says the same, every correlation printed
+/// lies in [−1, 1], and the delay is the twin's within 10 ms.
+#[test]
+fn calibrating_the_twin_on_identify_predicts_a_held_out_combined_run() {
+    let d = tempdir();
+    let identify = record(d.path(), "identify", 1);
+    let held_out = &twin_runs().combined2;
+    let cal = d.path().join("cal.toml");
+    let j = calibrate_json(d.path(), &[identify], held_out, &cal, &["--hysteresis", "play"]);
+    assert_eq!(j["not_excited"], serde_json::json!([]), "{}", j["not_excited"]);
+    let absorbed = j["absorbed_by_registration"].as_array().unwrap();
+    assert!(absorbed.iter().any(|n| n == "geometry.l_s_m"), "{absorbed:?}");
+    let o = cannula(
+        d.path(),
+        &[
+            "errors",
+            held_out.to_str().unwrap(),
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--format",
+            "json",
+            "--by",
+            "log",
+        ],
+    );
+    assert_code(&o, 0);
+    let rows = json(&o);
+    let rmse = |axis: &str| {
+        rows.as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["kind"] == "tip" && r["axis"] == axis)
+            .unwrap()["rmse"]
+            .as_f64()
+            .unwrap()
+    };
+    for axis in ["x", "y", "z"] {
+        assert!(rmse(axis) <= 0.6, "held-out {axis} {} mm", rmse(axis));
+    }
+    assert!(rmse("norm") <= 0.9, "held-out norm {} mm", rmse("norm"));
+    assert!(
+        j["validate"]["before"]["norm_mm"].as_f64().unwrap() > 3.0,
+        "{}",
+        j["validate"]
+    );
+    for c in j["correlated"].as_array().unwrap() {
+        let r = c["correlation"].as_f64().unwrap();
+        assert!((-1.0..=1.0).contains(&r), "{c}");
+    }
+    let delay = j["effective_delay_s"].as_f64().unwrap();
+    assert!(
+        (delay - TWIN_DELAY_S).abs() <= 0.010,
+        "delay {delay} s, the twin's {TWIN_DELAY_S} s"
+    );
+}
+
+/// The two-DoF notched tool on its own `identify`: the held-out run of the
+/// next seed comes within 1.5 × the noise floor, the error of the true model
+/// (the twin with ideal mechanics and the same tracker: 0.253 mm on seed 2,
+/// measured with `fixtures/twin/ideal-mechanics.toml`).
+#[test]
+fn calibrating_the_two_dof_tool_on_its_identify_reaches_the_noise_floor() {
+    const FLOOR_MM: f64 = 0.253;
+    let d = tempdir();
+    let robot = repo().join("fixtures/robots/two-dof-notched-tool.toml");
+    let robot = robot.to_str().unwrap();
+    let rec = |seed: &str, extra: &[&str]| {
+        let out = d.path().join(format!("id{seed}{}.mcap", extra.len()));
+        let mut args = vec!["record", "--protocol", "identify", "--robot", robot, "--seed", seed];
+        args.extend(extra);
+        args.extend(["--out", out.to_str().unwrap()]);
+        assert_code(&cannula(d.path(), &args), 0);
+        out
+    };
+    let (train, held_out) = (rec("1", &[]), rec("2", &[]));
+    // The floor itself, measured again: the nominal model of the ideal-mechanics twin.
+    let ideal = repo().join("fixtures/twin/ideal-mechanics.toml");
+    let floor_log = rec("2", &["--twin-config", ideal.to_str().unwrap()]);
+    let o = cannula(
+        d.path(),
+        &[
+            "errors",
+            floor_log.to_str().unwrap(),
+            "--robot",
+            robot,
+            "--format",
+            "json",
+            "--by",
+            "log",
+        ],
+    );
+    assert_code(&o, 0);
+    let floor = json(&o)
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["kind"] == "tip" && r["axis"] == "norm")
+        .unwrap()["rmse"]
+        .as_f64()
+        .unwrap();
+    assert!((floor - FLOOR_MM).abs() < 0.01, "floor {floor} mm");
+    let cal = d.path().join("cal.toml");
+    let j = calibrate_json(
+        d.path(),
+        &[train],
+        &held_out,
+        &cal,
+        &["--robot", robot, "--hysteresis", "play"],
+    );
+    let after = j["validate"]["after"]["norm_mm"].as_f64().unwrap();
+    assert!(after <= 1.5 * FLOOR_MM, "held-out {after} mm, floor {FLOOR_MM} mm");
+    assert!(j["validate"]["before"]["norm_mm"].as_f64().unwrap() > 4.0 * FLOOR_MM);
+    assert_eq!(j["not_excited"], serde_json::json!([]), "{}", j["not_excited"]);
 }
 
 /// With a combined run of another seed in the training set, the windup is
@@ -324,8 +457,8 @@ fn calibrating_a_plant_that_is_not_the_twin_finds_its_delay_gain_and_backlash() 
     assert_code(&o, 0);
     let j = json(&o);
     let delay = truth["delay_s"].as_f64().unwrap();
-    let lag = j["lag_s"].as_f64().unwrap();
-    assert!((lag - delay).abs() < 0.005, "lag {lag} s, truth {delay} s");
+    let lag = j["effective_delay_s"].as_f64().unwrap();
+    assert!((lag - delay).abs() < 0.005, "delay {lag} s, truth {delay} s");
     for joint in ["proximal", "distal"] {
         let gain = param(&j, &format!("{joint}.gain"))["value"].as_f64().unwrap();
         let want = truth["gain"][joint].as_f64().unwrap();
@@ -346,6 +479,71 @@ fn calibrating_a_plant_that_is_not_the_twin_finds_its_delay_gain_and_backlash() 
     );
     // Nominal is far from it: the check is not trivial.
     assert!(j["validate"]["before"]["norm_mm"].as_f64().unwrap() > 5.0 * floor);
+}
+
+/// A position-only tracker logged as a PoseStamped (orientation always the
+/// identity), written by mcap-ros2-support: with default flags the fit sees
+/// that the orientation says nothing, fits positions only, says so, and
+/// reaches the noise floor and the plant's delay. Registered rigidly: home
+/// registration takes its rotation from the tracked orientation.
+#[test]
+fn a_tracker_without_orientation_is_fitted_on_positions_and_says_so() {
+    let d = tempdir();
+    run_py(
+        "calibration_plant.py",
+        &[d.path().to_str().unwrap(), "--identity-orientation"],
+    );
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.path().join("truth.json")).unwrap()).unwrap();
+    assert_eq!(truth["identity_orientation"], true);
+    let cal = d.path().join("cal.toml");
+    let mut args = vec![
+        "calibrate",
+        "train.mcap",
+        "--validate",
+        "heldout.mcap",
+        "--out",
+        cal.to_str().unwrap(),
+        "--json",
+        "--joints-topic",
+        "/robot/joint_states",
+        "--tip-topic",
+        "/em/tip",
+        "--arm",
+        "1",
+        "--align",
+        "rigid",
+        "--fit",
+        "lag,static,hysteresis",
+        "--hysteresis",
+        "play",
+    ];
+    for n in [
+        "insertion=arm1_insertion_joint",
+        "rotation=arm1_rotation_joint",
+        "proximal=arm1_proximal_joint",
+        "distal=arm1_distal_joint",
+    ] {
+        args.extend(["--joint-name", n]);
+    }
+    let o = cannula(d.path(), &args);
+    assert_code(&o, 0);
+    let j = json(&o);
+    assert_eq!(j["orientation_fitted"], false, "{j}");
+    let notes = j["notes"].to_string();
+    assert!(
+        notes.contains("orientation stays within") && notes.contains("positions only"),
+        "{notes}"
+    );
+    let delay = truth["delay_s"].as_f64().unwrap();
+    let lag = j["effective_delay_s"].as_f64().unwrap();
+    assert!((lag - delay).abs() <= 0.005, "delay {lag} s, truth {delay} s");
+    let floor = truth["heldout_rigid_floor_norm_mm"].as_f64().unwrap();
+    let held_out = j["validate"]["after"]["norm_mm"].as_f64().unwrap();
+    assert!(
+        held_out <= 1.25 * floor,
+        "held-out {held_out} mm, noise floor {floor} mm"
+    );
 }
 
 #[test]

@@ -188,6 +188,23 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             }
             return cal;
         }
+        "calibration file of version 1 (an older cannula's calibrated model)" => {
+            let cal = make("calibration file made for arm 1", dir);
+            let text = std::fs::read_to_string(&cal).unwrap();
+            assert!(text.contains("version = 2"), "{text}");
+            std::fs::write(&cal, text.replacen("version = 2", "version = 1", 1)).unwrap();
+            return cal;
+        }
+        "log of a tracker without orientation (identity quaternions, written by mcap-ros2-support)" => {
+            run_py(
+                "calibration_plant.py",
+                &[dir.to_str().unwrap(), "--identity-orientation"],
+            );
+            return dir.join("train.mcap");
+        }
+        "good log, its delay fitted alone" | "protocol `identify` for an arm the robot does not have" => {
+            return PathBuf::new();
+        }
         "malformed calibration file" => (
             "cal.toml",
             b"format = \"cannula-calibration\"\nversion = \"one\"\n".to_vec(),

@@ -10,9 +10,13 @@ tracker reference placed by a known rigid transform, with white noise.
 
 Two motions, from different seeds: train.mcap and heldout.mcap. truth.json
 holds the plant's parameters and the noise floor: the error of the true
-model on the held-out noisy data, registered at home as cannula does.
+model on the held-out noisy data, registered at home as cannula does, and
+rigidly (least-squares SE(3) of the positions, `--align rigid`).
 
-usage: calibration_plant.py OUTDIR
+With --identity-orientation every tip pose's orientation is the identity:
+a position-only tracker logged as a PoseStamped, as other writers do.
+
+usage: calibration_plant.py OUTDIR [--identity-orientation]
 """
 import json
 import os
@@ -23,6 +27,7 @@ from mcap_ros2.writer import Writer as Ros2Writer
 
 sys.path.insert(0, os.path.dirname(__file__))
 out_dir = sys.argv[1]
+IDENTITY = "--identity-orientation" in sys.argv[2:]
 
 from arcs import JOINT_STATE, POSE_STAMPED, arm_angle, quat  # noqa: E402
 from arcs import tip as arm_tip  # noqa: E402
@@ -153,7 +158,7 @@ def write(path, seed):
                     "name": names, "position": list(value), "velocity": [], "effort": [],
                 }, log_time=ns, publish_time=ns)
             else:
-                qq = quat(value)
+                qq = [0.0, 0.0, 0.0, 1.0] if IDENTITY else quat(value)
                 w.write_message("/em/tip", ps, {
                     "header": {"stamp": st, "frame_id": "em_reference"},
                     "pose": {"position": {"x": value[0, 3], "y": value[1, 3], "z": value[2, 3]},
@@ -173,11 +178,20 @@ def write(path, seed):
     ref_from_tip_home[:3, 3] = p_home
     base_from_ref = tip(0, 0, 0, 0) @ np.linalg.inv(ref_from_tip_home)
     e = np.array([(base_from_ref @ m)[:3, 3] - g[:3, 3] for m, g in zip(tracked, true_base)]) * 1e3
-    return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+    home_floor = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+    # Rigid: Kabsch of the tracked positions onto the true ones.
+    a = np.array([m[:3, 3] for m in tracked])
+    b = np.array([g[:3, 3] for g in true_base])
+    ca, cb = a.mean(0), b.mean(0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    e = ((a - ca) @ r.T + cb - b) * 1e3
+    return home_floor, float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
 
 
 write(os.path.join(out_dir, "train.mcap"), 1)
-floor = write(os.path.join(out_dir, "heldout.mcap"), 2)
+floor, rigid_floor = write(os.path.join(out_dir, "heldout.mcap"), 2)
 with open(os.path.join(out_dir, "truth.json"), "w") as f:
     json.dump({
         "delay_s": DELAY_S,
@@ -185,4 +199,6 @@ with open(os.path.join(out_dir, "truth.json"), "w") as f:
         "play_rad": PLAY_RAD,
         "noise_m": NOISE_M,
         "heldout_floor_norm_mm": floor,
+        "heldout_rigid_floor_norm_mm": rigid_floor,
+        "identity_orientation": IDENTITY,
     }, f, indent=1)
