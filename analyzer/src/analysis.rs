@@ -333,6 +333,21 @@ impl JointRecovery {
     /// and `θ_r`. A single bend is recovered when the other bends are at zero in
     /// the model; insertion from the position along the arm axis.
     pub fn recover(&self, q: &[f64], model: &Isometry3<f64>, tracked: &Isometry3<f64>) -> RecoveredJoints {
+        self.recover_where(q, q, model, tracked)
+    }
+
+    /// [`JointRecovery::recover`], with the other bends judged still or not
+    /// by `commanded` (the commanded joints at the same stamp) rather than
+    /// by `q`: a calibrated model's effective bends are never quite still
+    /// (its coupling moves one whenever another does), and its joint rows
+    /// must count the same samples as the nominal ones.
+    pub fn recover_where(
+        &self,
+        q: &[f64],
+        commanded: &[f64],
+        model: &Isometry3<f64>,
+        tracked: &Isometry3<f64>,
+    ) -> RecoveredJoints {
         let mut out = RecoveredJoints::default();
         let small = 0.5f64.to_radians();
         for &k in &self.insertion {
@@ -368,7 +383,9 @@ impl JointRecovery {
             out.values[i] = Some(q[i] + wrap(a - model_a));
         }
         for (j, s) in signs {
-            let others_still = signs.iter().all(|(o, _)| o == j || q[*o].abs() < small);
+            let others_still = signs
+                .iter()
+                .all(|(o, _)| o == j || commanded.get(*o).is_some_and(|v| v.abs() < small));
             if others_still && *j < 8 {
                 out.values[*j] = Some(s * b);
             }

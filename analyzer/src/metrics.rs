@@ -152,13 +152,23 @@ fn measure(
     let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
     let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
     let recovery = JointRecovery::new(arm);
+    // With a calibration the joints are recovered like the nominal ones: over
+    // the samples the commanded joints make observable, and in the tip's
+    // frame (the tracked sensor through the calibration's own sensor pose).
+    let commanded = calibration
+        .map(|_| associate(data))
+        .filter(|a| a.tip_index == association.tip_index);
+    let sensor_from_tip = calibration.map(|c| c.tip_from_sensor.inverse());
     let mut tables = Tables::new(data);
     for (k, &i) in association.tip_index.iter().enumerate() {
         let t = base_from_reference * data.reference_from_tip[i];
         let model = &association.base_from_tip_model[k];
         let error = t.translation.vector - model.translation.vector;
         let q = association.q.row(k);
-        let rec = recovery.recover(q, model, &t);
+        let rec = match (&commanded, &sensor_from_tip) {
+            (Some(c), Some(s)) => recovery.recover_where(q, c.q.row(k), &(model * s), &(t * s)),
+            _ => recovery.recover(q, model, &t),
+        };
         let joint_error = |j: usize| rec.error(j, q);
         tables.add(association.t_ns[k], &error, &joint_error);
         each(t, error, &joint_error);

@@ -293,6 +293,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     "paper_mae": p.paper_mae,
                     "rmse": r.as_ref().map(|r| r.rmse),
                     "mae": r.as_ref().map(|r| r.mae),
+                    "samples": r.as_ref().map(|r| r.samples),
                 })
             })
             .collect();
@@ -369,12 +370,13 @@ fn print_tables(rows: &[Option<ErrorRow>], calibrated: &[Option<ErrorRow>], held
     let cell = |r: &Option<ErrorRow>, f: fn(&ErrorRow) -> f64| r.as_ref().map_or("–".to_owned(), |r| fixed(f(r), 2));
     let line = |p: &PaperRow, r: &Option<ErrorRow>, unit: &str| {
         println!(
-            "{:<12} {:>6} {:>6}   {:>6} {:>6}  {unit}",
+            "{:<12} {:>6} {:>6}   {:>6} {:>6}  {unit:<4}  {:>7}",
             p.label,
             fixed(p.paper_rmse, 2),
             fixed(p.paper_mae, 2),
             cell(r, |r| r.rmse),
             cell(r, |r| r.mae),
+            r.as_ref().map_or("–".to_owned(), |r| r.samples.to_string()),
         );
     };
     println!("Kinematic model (tip error, mm): align home, commanded joints");
@@ -411,7 +413,7 @@ fn print_tables(rows: &[Option<ErrorRow>], calibrated: &[Option<ErrorRow>], held
     println!("Joint static models: align home, measured joints");
     println!("{:<12} {:>13}   {:>13}", "", "paper", "twin");
     println!(
-        "{:<12} {:>6} {:>6}   {:>6} {:>6}  unit",
+        "{:<12} {:>6} {:>6}   {:>6} {:>6}  unit  samples",
         "Joint", "RMSE", "MAE", "RMSE", "MAE"
     );
     for (p, r) in PAPER_ROWS.iter().zip(rows).filter(|(p, _)| p.kind == "joint") {

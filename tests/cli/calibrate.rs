@@ -38,6 +38,35 @@ fn param<'a>(j: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
         .unwrap_or_else(|| panic!("no parameter {name}"))
 }
 
+/// `errors LOG --format json --by log` with `extra` flags: each row of
+/// `kind` (`tip`, `joint`) by axis, as (RMSE, samples).
+fn rows_of(dir: &Path, log: &Path, kind: &str, extra: &[&str]) -> std::collections::BTreeMap<String, (f64, u64)> {
+    let mut args = vec!["errors", log.to_str().unwrap(), "--format", "json", "--by", "log"];
+    args.extend(extra);
+    let o = cannula(dir, &args);
+    assert_code(&o, 0);
+    json(&o)
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["kind"] == kind)
+        .map(|r| {
+            (
+                r["axis"].as_str().unwrap().to_owned(),
+                (r["rmse"].as_f64().unwrap(), r["samples"].as_u64().unwrap()),
+            )
+        })
+        .collect()
+}
+
+/// Each tip row's RMSE (mm) by axis (`x`, `y`, `z`, `norm`), as [`rows_of`].
+fn tip_rmse_mm(dir: &Path, log: &Path, extra: &[&str]) -> std::collections::BTreeMap<String, f64> {
+    rows_of(dir, log, "tip", extra)
+        .into_iter()
+        .map(|(a, (r, _))| (a, r))
+        .collect()
+}
+
 const SINGLE_JOINT_RUNS: [&str; 8] = [
     "proximal-sweep",
     "distal-sweep",
@@ -152,30 +181,8 @@ fn calibrating_the_twin_on_identify_predicts_a_held_out_combined_run() {
     assert_eq!(j["not_excited"], serde_json::json!([]), "{}", j["not_excited"]);
     let absorbed = j["absorbed_by_registration"].as_array().unwrap();
     assert!(absorbed.iter().any(|n| n == "geometry.l_s_m"), "{absorbed:?}");
-    let o = cannula(
-        d.path(),
-        &[
-            "errors",
-            held_out.to_str().unwrap(),
-            "--calibration",
-            cal.to_str().unwrap(),
-            "--format",
-            "json",
-            "--by",
-            "log",
-        ],
-    );
-    assert_code(&o, 0);
-    let rows = json(&o);
-    let rmse = |axis: &str| {
-        rows.as_array()
-            .unwrap()
-            .iter()
-            .find(|r| r["kind"] == "tip" && r["axis"] == axis)
-            .unwrap()["rmse"]
-            .as_f64()
-            .unwrap()
-    };
+    let rows = tip_rmse_mm(d.path(), held_out, &["--calibration", cal.to_str().unwrap()]);
+    let rmse = |axis: &str| rows[axis];
     for axis in ["x", "y", "z"] {
         assert!(rmse(axis) <= 0.6, "held-out {axis} {} mm", rmse(axis));
     }
@@ -194,6 +201,16 @@ fn calibrating_the_twin_on_identify_predicts_a_held_out_combined_run() {
         (delay - TWIN_DELAY_S).abs() <= 0.010,
         "delay {delay} s, the twin's {TWIN_DELAY_S} s"
     );
+    // The joint rows compare like with like: the calibrated ones over the
+    // same samples as the nominal ones (the commanded joints say which
+    // samples show a bend), and nearer the tracked joints.
+    let nominal = rows_of(d.path(), held_out, "joint", &[]);
+    let calibrated = rows_of(d.path(), held_out, "joint", &["--calibration", cal.to_str().unwrap()]);
+    for joint in ["insertion", "proximal", "distal"] {
+        let ((n, ns), (c, cs)) = (nominal[joint], calibrated[joint]);
+        assert_eq!(ns, cs, "{joint}: {ns} nominal samples, {cs} calibrated");
+        assert!(c < n, "{joint}: calibrated {c} against nominal {n}");
+    }
 }
 
 /// The two-DoF notched tool on its own `identify`: the held-out run of the
@@ -218,28 +235,7 @@ fn calibrating_the_two_dof_tool_on_its_identify_reaches_the_noise_floor() {
     // The floor itself, measured again: the nominal model of the ideal-mechanics twin.
     let ideal = repo().join("fixtures/twin/ideal-mechanics.toml");
     let floor_log = rec("2", &["--twin-config", ideal.to_str().unwrap()]);
-    let o = cannula(
-        d.path(),
-        &[
-            "errors",
-            floor_log.to_str().unwrap(),
-            "--robot",
-            robot,
-            "--format",
-            "json",
-            "--by",
-            "log",
-        ],
-    );
-    assert_code(&o, 0);
-    let floor = json(&o)
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["kind"] == "tip" && r["axis"] == "norm")
-        .unwrap()["rmse"]
-        .as_f64()
-        .unwrap();
+    let floor = tip_rmse_mm(d.path(), &floor_log, &["--robot", robot])["norm"];
     assert!((floor - FLOOR_MM).abs() < 0.01, "floor {floor} mm");
     let cal = d.path().join("cal.toml");
     let j = calibrate_json(
@@ -277,28 +273,8 @@ fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
     let (nb, na) = (before["norm_mm"].as_f64().unwrap(), after["norm_mm"].as_f64().unwrap());
     assert!(na <= 0.5 * nb, "held-out norm {na} mm against nominal {nb} mm");
     // The same numbers come back from `errors --calibration` on the held-out log.
-    let o = cannula(
-        d.path(),
-        &[
-            "errors",
-            held_out.to_str().unwrap(),
-            "--calibration",
-            cal.to_str().unwrap(),
-            "--format",
-            "json",
-            "--by",
-            "log",
-        ],
-    );
-    assert_code(&o, 0);
-    let rows: serde_json::Value = json(&o);
-    let norm = rows
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["kind"] == "tip" && r["axis"] == "norm")
-        .unwrap();
-    assert!((norm["rmse"].as_f64().unwrap() - na).abs() < 1e-6, "{norm} vs {na}");
+    let norm = tip_rmse_mm(d.path(), held_out, &["--calibration", cal.to_str().unwrap()])["norm"];
+    assert!((norm - na).abs() < 1e-6, "{norm} vs {na}");
     // And the replay holds both models.
     let rrd = d.path().join("combined.rrd");
     let o = cannula(
@@ -343,30 +319,7 @@ fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
         ],
     );
     assert_code(&o, 0);
-    let tip_norm = |log: &Path, joints: &str| -> f64 {
-        let o = cannula(
-            d.path(),
-            &[
-                "errors",
-                log.to_str().unwrap(),
-                "--joints",
-                joints,
-                "--format",
-                "json",
-                "--by",
-                "log",
-            ],
-        );
-        assert_code(&o, 0);
-        json(&o)
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|r| r["kind"] == "tip" && r["axis"] == "norm")
-            .unwrap()["rmse"]
-            .as_f64()
-            .unwrap()
-    };
+    let tip_norm = |log: &Path, joints: &str| tip_rmse_mm(d.path(), log, &["--joints", joints])["norm"];
     let plain = tip_norm(held_out, "commanded");
     let with = tip_norm(&compensated, "desired");
     assert!(with < 0.8 * plain, "compensated {with} mm against plain {plain} mm");
@@ -418,19 +371,17 @@ fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
     assert!(stderr(&o).contains("/cannula/joints/desired"), "{}", stderr(&o));
 }
 
-#[test]
-fn calibrating_a_plant_that_is_not_the_twin_finds_its_delay_gain_and_backlash() {
-    let d = tempdir();
-    run_py("calibration_plant.py", &[d.path().to_str().unwrap()]);
+/// The plant that is not the twin (`calibration_plant.py`, with `plant`'s
+/// flags), calibrated on its training motion and checked on the held-out one
+/// with `--fit lag,static,hysteresis --hysteresis play` and `extra`: the
+/// plant's truth and `calibrate --json`'s answer.
+fn calibrate_plant(d: &Path, plant: &[&str], extra: &[&str]) -> (serde_json::Value, serde_json::Value) {
+    let mut py = vec![d.to_str().unwrap()];
+    py.extend(plant);
+    run_py("calibration_plant.py", &py);
     let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.path().join("truth.json")).unwrap()).unwrap();
-    let cal = d.path().join("cal.toml");
-    let names = [
-        "insertion=arm1_insertion_joint",
-        "rotation=arm1_rotation_joint",
-        "proximal=arm1_proximal_joint",
-        "distal=arm1_distal_joint",
-    ];
+        serde_json::from_str(&std::fs::read_to_string(d.join("truth.json")).unwrap()).unwrap();
+    let cal = d.join("cal.toml");
     let mut args = vec![
         "calibrate",
         "train.mcap",
@@ -450,12 +401,24 @@ fn calibrating_a_plant_that_is_not_the_twin_finds_its_delay_gain_and_backlash() 
         "--hysteresis",
         "play",
     ];
-    for n in &names {
+    args.extend(extra);
+    for n in [
+        "insertion=arm1_insertion_joint",
+        "rotation=arm1_rotation_joint",
+        "proximal=arm1_proximal_joint",
+        "distal=arm1_distal_joint",
+    ] {
         args.extend(["--joint-name", n]);
     }
-    let o = cannula(d.path(), &args);
+    let o = cannula(d, &args);
     assert_code(&o, 0);
-    let j = json(&o);
+    (truth, json(&o))
+}
+
+#[test]
+fn calibrating_a_plant_that_is_not_the_twin_finds_its_delay_gain_and_backlash() {
+    let d = tempdir();
+    let (truth, j) = calibrate_plant(d.path(), &[], &[]);
     let delay = truth["delay_s"].as_f64().unwrap();
     let lag = j["effective_delay_s"].as_f64().unwrap();
     assert!((lag - delay).abs() < 0.005, "delay {lag} s, truth {delay} s");
@@ -489,46 +452,8 @@ fn calibrating_a_plant_that_is_not_the_twin_finds_its_delay_gain_and_backlash() 
 #[test]
 fn a_tracker_without_orientation_is_fitted_on_positions_and_says_so() {
     let d = tempdir();
-    run_py(
-        "calibration_plant.py",
-        &[d.path().to_str().unwrap(), "--identity-orientation"],
-    );
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.path().join("truth.json")).unwrap()).unwrap();
+    let (truth, j) = calibrate_plant(d.path(), &["--identity-orientation"], &["--align", "rigid"]);
     assert_eq!(truth["identity_orientation"], true);
-    let cal = d.path().join("cal.toml");
-    let mut args = vec![
-        "calibrate",
-        "train.mcap",
-        "--validate",
-        "heldout.mcap",
-        "--out",
-        cal.to_str().unwrap(),
-        "--json",
-        "--joints-topic",
-        "/robot/joint_states",
-        "--tip-topic",
-        "/em/tip",
-        "--arm",
-        "1",
-        "--align",
-        "rigid",
-        "--fit",
-        "lag,static,hysteresis",
-        "--hysteresis",
-        "play",
-    ];
-    for n in [
-        "insertion=arm1_insertion_joint",
-        "rotation=arm1_rotation_joint",
-        "proximal=arm1_proximal_joint",
-        "distal=arm1_distal_joint",
-    ] {
-        args.extend(["--joint-name", n]);
-    }
-    let o = cannula(d.path(), &args);
-    assert_code(&o, 0);
-    let j = json(&o);
     assert_eq!(j["orientation_fitted"], false, "{j}");
     let notes = j["notes"].to_string();
     assert!(

@@ -140,6 +140,20 @@ impl Run {
         self.b.segment_with_ramp(name, ramp + HOLD_S, ramp, moves);
     }
 
+    /// Every joint in `joints` to `f` of the way from home to its far reach
+    /// (home at 0), at its speed: one move of `phase`.
+    fn pose(&mut self, phase: &str, joints: &[String], f: f64) {
+        let targets: Vec<(String, f64)> = joints
+            .iter()
+            .map(|j| {
+                let ax = self.axis(j);
+                (j.clone(), ax.home + f * (ax.far() - ax.home))
+            })
+            .collect();
+        let moves: Vec<(&str, f64)> = targets.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        self.go(phase, &moves, 1.0);
+    }
+
     /// One joint through `fractions` of its reach on its sides (reversals of
     /// several sizes), then home.
     fn reversals(&mut self, name: &str, label: &str, fractions: &[f64], speed: f64) {
@@ -192,19 +206,11 @@ pub fn identify(robot: &Robot, arm: usize) -> Result<Protocol, ProtocolError> {
     // Each bend while the others are held at half their far reach.
     if bends.len() > 1 {
         for bend in &bends {
-            let held: Vec<(String, f64)> = bends
-                .iter()
-                .filter(|o| *o != bend)
-                .map(|o| {
-                    let ax = run.axis(o);
-                    (o.clone(), ax.home + 0.5 * (ax.far() - ax.home))
-                })
-                .collect();
-            let moves: Vec<(&str, f64)> = held.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-            run.go(&format!("{bend}-with-others"), &moves, 1.0);
-            run.reversals(bend, &format!("{bend}-with-others"), &[0.5, 1.0], 1.0);
-            let home: Vec<(&str, f64)> = held.iter().map(|(n, _)| (n.as_str(), run.axis(n).home)).collect();
-            run.go(&format!("{bend}-with-others"), &home, 1.0);
+            let others: Vec<String> = bends.iter().filter(|o| *o != bend).cloned().collect();
+            let phase = format!("{bend}-with-others");
+            run.pose(&phase, &others, 0.5);
+            run.reversals(bend, &phase, &[0.5, 1.0], 1.0);
+            run.pose(&phase, &others, 0.0);
         }
     }
     // The rotation both ways, straight and at three bends (each bend at that
@@ -246,19 +252,10 @@ pub fn identify(robot: &Robot, arm: usize) -> Result<Protocol, ProtocolError> {
     // The insertion straight, then while bent.
     if let Some(i) = &insertion {
         run.reversals(i, &format!("{i}-straight"), &[0.6, 0.3], 1.0);
-        let pose: Vec<(String, f64)> = bends
-            .iter()
-            .map(|b| {
-                let ax = run.axis(b);
-                (b.clone(), ax.home + 0.7 * (ax.far() - ax.home))
-            })
-            .collect();
-        let moves: Vec<(&str, f64)> = pose.iter().map(|(n, v)| (n.as_str(), *v)).collect();
         let phase = format!("{i}-bent");
-        run.go(&phase, &moves, 1.0);
+        run.pose(&phase, &bends, 0.7);
         run.reversals(i, &phase, &[0.8, 0.4], 1.0);
-        let home: Vec<(&str, f64)> = bends.iter().map(|b| (b.as_str(), run.axis(b).home)).collect();
-        run.go(&phase, &home, 1.0);
+        run.pose(&phase, &bends, 0.0);
     }
     // Speeds: the last bend, and the rotation with the arm half bent.
     if let Some(last) = bends.last() {
@@ -270,24 +267,15 @@ pub fn identify(robot: &Robot, arm: usize) -> Result<Protocol, ProtocolError> {
         }
     }
     if let Some(r) = &rotation {
-        let half: Vec<(String, f64)> = bends
-            .iter()
-            .map(|b| {
-                let ax = run.axis(b);
-                (b.clone(), ax.home + 0.5 * (ax.far() - ax.home))
-            })
-            .collect();
-        let moves: Vec<(&str, f64)> = half.iter().map(|(n, v)| (n.as_str(), *v)).collect();
         let phase = format!("{r}-speeds");
-        run.go(&phase, &moves, 1.0);
+        run.pose(&phase, &bends, 0.5);
         let ax = run.axis(r).clone();
         for s in SPEEDS {
             run.go(&phase, &[(r, ax.at(1.0, 0.7))], s);
             run.go(&phase, &[(r, ax.at(-1.0, 0.7))], s);
         }
         run.go(&phase, &[(r, ax.home)], 1.0);
-        let home: Vec<(&str, f64)> = bends.iter().map(|b| (b.as_str(), run.axis(b).home)).collect();
-        run.go(&phase, &home, 1.0);
+        run.pose(&phase, &bends, 0.0);
     }
     // Every joint at once: waypoints every 2 s on incommensurate periods.
     all_at_once(&mut run, 60.0);
