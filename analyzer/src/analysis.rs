@@ -50,6 +50,20 @@ pub struct Association {
     pub dropped: usize,
 }
 
+/// The log's joint stream interpolated at each of `stamps_ns` (sorted), or
+/// `None` if one lies outside its span.
+pub fn joints_at(data: &LogData, stamps_ns: &[i64]) -> Option<Rows> {
+    let mut rows = Rows::with_capacity(data.joint_q.width(), stamps_ns.len());
+    let (mut hint, mut q) = (0, Vec::with_capacity(data.joint_q.width()));
+    for &t in stamps_ns {
+        if !interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint, &mut q) {
+            return None;
+        }
+        rows.push(&q);
+    }
+    Some(rows)
+}
+
 /// Linear interpolation of the joint stream at `t`, into `out`; false (and
 /// `out` untouched) outside the stream's span.
 fn interpolate(t_ns: &[i64], q: &Rows, t: i64, hint: &mut usize, out: &mut Vec<f64>) -> bool {

@@ -9,7 +9,7 @@ use crate::AnalyzeError;
 use cannula_model::Arm;
 use cannula_model::calibration::CalibratedArm;
 
-use crate::analysis::{Align, Association, JointRecovery, associate, register, tips_within_joint_span};
+use crate::analysis::{Align, Association, JointRecovery, associate, joints_at, register, tips_within_joint_span};
 use crate::frames::LogData;
 
 /// One row of an error table: one (log, segment, quantity).
@@ -155,9 +155,7 @@ fn measure(
     // With a calibration the joints are recovered like the nominal ones: over
     // the samples the commanded joints make observable, and in the tip's
     // frame (the tracked sensor through the calibration's own sensor pose).
-    let commanded = calibration
-        .map(|_| associate(data))
-        .filter(|a| a.tip_index == association.tip_index);
+    let commanded = calibration.and_then(|_| joints_at(data, &association.t_ns));
     let sensor_from_tip = calibration.map(|c| c.tip_from_sensor.inverse());
     let mut tables = Tables::new(data);
     for (k, &i) in association.tip_index.iter().enumerate() {
@@ -166,7 +164,7 @@ fn measure(
         let error = t.translation.vector - model.translation.vector;
         let q = association.q.row(k);
         let rec = match (&commanded, &sensor_from_tip) {
-            (Some(c), Some(s)) => recovery.recover_where(q, c.q.row(k), &(model * s), &(t * s)),
+            (Some(c), Some(s)) => recovery.recover_where(q, c.row(k), &(model * s), &(t * s)),
             _ => recovery.recover(q, model, &t),
         };
         let joint_error = |j: usize| rec.error(j, q);

@@ -75,6 +75,19 @@ fn shown(unit: &str, si: f64) -> (String, f64) {
     }
 }
 
+const NOT_EXCITED: &str = "not excited";
+const ABSORBED: &str = "absorbed by the registration";
+
+/// The names of the parameters whose status is `status`.
+fn with_status<'a>(result: &'a CalibrationResult, status: &str) -> Vec<&'a str> {
+    result
+        .parameters
+        .iter()
+        .filter(|p| p.status == status)
+        .map(|p| p.spec.name.as_str())
+        .collect()
+}
+
 fn rmse_json(r: &TipRmse) -> serde_json::Value {
     serde_json::json!({"x_mm": r.x_mm, "y_mm": r.y_mm, "z_mm": r.z_mm, "norm_mm": r.norm_mm, "samples": r.samples})
 }
@@ -114,8 +127,8 @@ fn to_json(result: &CalibrationResult, out: &Path) -> serde_json::Value {
             "blind_directions": d.blind_directions,
             "weakest": d.weakest,
         })),
-        "not_excited": result.parameters.iter().filter(|p| p.status == "not excited").map(|p| p.spec.name.clone()).collect::<Vec<_>>(),
-        "absorbed_by_registration": result.parameters.iter().filter(|p| p.status == "absorbed by the registration").map(|p| p.spec.name.clone()).collect::<Vec<_>>(),
+        "not_excited": with_status(result, NOT_EXCITED),
+        "absorbed_by_registration": with_status(result, ABSORBED),
         "evaluations": result.iterations,
         "notes": result.notes,
     })
@@ -181,22 +194,12 @@ fn print_table(result: &CalibrationResult, out: Option<&Path>) {
         row("held out, nominal", &v.before);
         row("held out, calibrated", &v.after);
     }
-    let not_excited: Vec<&str> = result
-        .parameters
-        .iter()
-        .filter(|p| p.status == "not excited")
-        .map(|p| p.spec.name.as_str())
-        .collect();
+    let not_excited = with_status(result, NOT_EXCITED);
     if !not_excited.is_empty() {
         println!();
         println!("not excited by these logs, left nominal: {}", not_excited.join(", "));
     }
-    let absorbed: Vec<&str> = result
-        .parameters
-        .iter()
-        .filter(|p| p.status == "absorbed by the registration")
-        .map(|p| p.spec.name.as_str())
-        .collect();
+    let absorbed = with_status(result, ABSORBED);
     if !absorbed.is_empty() {
         println!();
         println!(

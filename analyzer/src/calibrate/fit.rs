@@ -146,34 +146,34 @@ fn excitation(ctx: &Context<'_>, candidates: &[usize]) -> Vec<Option<Vec<f64>>> 
         .collect()
 }
 
-/// Whether parameter `i`'s typical change moves the modelled tip by one
+/// Those of `candidates` whose typical change moves the modelled tip by one
 /// constant vector at every sample (more than the excitation threshold, its
 /// spread less than a tenth of that): a translation the log's registration
 /// takes whole, so that no log registered by `home` or `rigid` can show it.
-fn absorbed_by_registration(ctx: &Context<'_>, i: usize) -> bool {
-    let base = nominal(&ctx.specs);
-    let mut moved = base.clone();
-    moved[i] = (moved[i] + ctx.specs[i].scale).min(ctx.specs[i].max);
+fn absorbed_by_registration(ctx: &Context<'_>, candidates: &[usize]) -> Vec<usize> {
     let tips = |values: &[f64]| -> Vec<nalgebra::Vector3<f64>> {
         let cal = ctx.arm_model(values);
         ctx.logs
             .iter()
-            .flat_map(|l| {
-                let e = cal.effective_joints_of(&l.joint_q);
-                let q = super::model::delayed_joints(&cal, &l.joint_t_ns, &e, &l.tip_t_ns);
-                super::model::sensor_poses(&cal, &q)
-                    .into_iter()
-                    .map(|p| p.translation.vector)
-                    .collect::<Vec<_>>()
-            })
+            .flat_map(|l| super::model::sensor_poses_at(&cal, &l.joint_t_ns, &l.joint_q, &l.tip_t_ns))
+            .map(|p| p.translation.vector)
             .collect()
     };
-    let (a, b) = (tips(&base), tips(&moved));
-    let d: Vec<nalgebra::Vector3<f64>> = a.iter().zip(&b).map(|(a, b)| (b - a) * 1e3).collect();
-    let n = d.len().max(1) as f64;
-    let mean = d.iter().sum::<nalgebra::Vector3<f64>>() / n;
-    let spread = (d.iter().map(|v| (v - mean).norm_squared()).sum::<f64>() / n).sqrt();
-    mean.norm() > EXCITATION_MM && spread < 0.1 * EXCITATION_MM
+    let base = nominal(&ctx.specs);
+    let at_base = tips(&base);
+    candidates
+        .iter()
+        .copied()
+        .filter(|&i| {
+            let mut moved = base.clone();
+            moved[i] = (moved[i] + ctx.specs[i].scale).min(ctx.specs[i].max);
+            let d: Vec<nalgebra::Vector3<f64>> = at_base.iter().zip(tips(&moved)).map(|(a, b)| (b - a) * 1e3).collect();
+            let n = d.len().max(1) as f64;
+            let mean = d.iter().sum::<nalgebra::Vector3<f64>>() / n;
+            let spread = (d.iter().map(|v| (v - mean).norm_squared()).sum::<f64>() / n).sqrt();
+            mean.norm() > EXCITATION_MM && spread < 0.1 * EXCITATION_MM
+        })
+        .collect()
 }
 
 /// RMS of a residual column, mm.
@@ -249,11 +249,8 @@ pub(crate) fn fit(
         options.align,
         crate::analysis::Align::Home | crate::analysis::Align::Rigid
     ) {
-        asked
-            .iter()
-            .copied()
-            .filter(|i| !free.contains(i) && absorbed_by_registration(ctx, *i))
-            .collect()
+        let unexcited: Vec<usize> = asked.iter().copied().filter(|i| !free.contains(i)).collect();
+        absorbed_by_registration(ctx, &unexcited)
     } else {
         Vec::new()
     };
@@ -355,9 +352,7 @@ fn start_values(
         .logs
         .iter()
         .map(|log| {
-            let eff = nominal_arm.effective_joints_of(&log.joint_q);
-            let q = super::model::delayed_joints(&nominal_arm, &log.joint_t_ns, &eff, &log.tip_t_ns);
-            super::model::sensor_poses(&nominal_arm, &q)
+            super::model::sensor_poses_at(&nominal_arm, &log.joint_t_ns, &log.joint_q, &log.tip_t_ns)
                 .iter()
                 .map(|p| p.translation.vector)
                 .collect()

@@ -69,6 +69,21 @@ fn significant(v: f64) -> String {
     }
 }
 
+/// Singular vector `v` (scaled) as a combination: the parameters with at
+/// least [`PART`] of its largest coefficient, largest first, each in its
+/// own unit per unit of the first; and those parameters' indices.
+fn combination(v: &[f64], names: &[String], scales: &[f64], std_scales: Option<f64>) -> (Vec<usize>, Combination) {
+    let lead = v.iter().copied().map(f64::abs).fold(0.0, f64::max);
+    let mut parts: Vec<usize> = (0..v.len()).filter(|&a| v[a].abs() >= PART * lead).collect();
+    parts.sort_by(|&a, &b| v[b].abs().total_cmp(&v[a].abs()));
+    let unit = parts.first().map_or(1.0, |&f| v[f] * scales[f]);
+    let terms = parts
+        .iter()
+        .map(|&a| (names[a].clone(), v[a] * scales[a] / unit))
+        .collect();
+    (parts, Combination { terms, std_scales })
+}
+
 /// The covariance of a fit and what it leaves free.
 #[derive(Debug, Clone)]
 pub struct Identifiability {
@@ -80,6 +95,8 @@ pub struct Identifiability {
     /// their standard errors say nothing.
     pub unfixed: Vec<bool>,
     pub combinations: Vec<Combination>,
+    /// The direction of the smallest singular value, written as a combination.
+    pub weakest: Option<Combination>,
     /// The singular values of the scaled Jacobian / √(residuals): RMS
     /// residual change (mm) of a unit of each direction, largest first.
     pub singular_rms_mm: Vec<f64>,
@@ -120,25 +137,18 @@ pub fn analyze(columns: &[Vec<f64>], names: &[String], scales: &[f64], sigma2: f
         }
         let std_scales = kept.then(|| (sigma2.max(0.0)).sqrt() / s);
         if std_scales.is_none_or(|x| x > POORLY_FIXED) {
-            let lead = v.iter().copied().map(f64::abs).fold(0.0, f64::max);
-            let mut parts: Vec<usize> = (0..n).filter(|&a| v[a].abs() >= PART * lead).collect();
-            parts.sort_by(|&a, &b| v[b].abs().total_cmp(&v[a].abs()));
-            let first = parts[0];
-            let unit = v[first] * scales[first];
+            let (parts, c) = combination(&v, names, scales, std_scales);
             if !kept {
-                for &a in &parts {
+                for a in parts {
                     unfixed[a] = true;
                 }
             }
-            combinations.push(Combination {
-                terms: parts
-                    .iter()
-                    .map(|&a| (names[a].clone(), v[a] * scales[a] / unit))
-                    .collect(),
-                std_scales,
-            });
+            combinations.push(c);
         }
     }
+    let weakest = order
+        .last()
+        .map(|&k| combination(&(0..n).map(|a| v_t[(k, a)]).collect::<Vec<_>>(), names, scales, None).1);
     let covariance = DMatrix::<f64>::from_fn(n, n, |a, b| cov_s[(a, b)] * scales[a] * scales[b]);
     let correlation = DMatrix::<f64>::from_fn(n, n, |a, b| {
         let d = (cov_s[(a, a)] * cov_s[(b, b)]).sqrt();
@@ -155,6 +165,7 @@ pub fn analyze(columns: &[Vec<f64>], names: &[String], scales: &[f64], sigma2: f
         correlation,
         unfixed,
         combinations,
+        weakest,
         singular_rms_mm: order.iter().map(|&k| sv[k] / (m as f64).sqrt()).collect(),
     })
 }
@@ -187,22 +198,7 @@ pub fn design(columns: &[Vec<f64>], names: &[String], threshold_mm: f64) -> Opti
     let n = id.singular_rms_mm.len();
     let floor = 1e-12;
     let min = id.singular_rms_mm.last().copied().unwrap_or(0.0);
-    // The weakest direction: the last of the SVD's order, written as a combination.
-    let m = columns[0].len();
-    let js = DMatrix::<f64>::from_fn(m, columns.len(), |i, a| columns[a][i]);
-    let svd = js.svd(false, true);
-    let v_t = svd.v_t?;
-    let k =
-        (0..svd.singular_values.len()).min_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]))?;
-    let v: Vec<f64> = (0..columns.len()).map(|a| v_t[(k, a)]).collect();
-    let lead = v.iter().copied().map(f64::abs).fold(0.0, f64::max);
-    let mut parts: Vec<usize> = (0..v.len()).filter(|&a| v[a].abs() >= PART * lead).collect();
-    parts.sort_by(|&a, &b| v[b].abs().total_cmp(&v[a].abs()));
-    let weakest = Combination {
-        terms: parts.iter().map(|&a| (names[a].clone(), v[a] / v[parts[0]])).collect(),
-        std_scales: None,
-    }
-    .text();
+    let weakest = id.weakest.as_ref().map(Combination::text).unwrap_or_default();
     Some(Design {
         parameters: n,
         min_rms_mm: min,

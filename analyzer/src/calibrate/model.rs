@@ -85,6 +85,18 @@ pub fn delayed_joints(cal: &CalibratedArm, joint_t_ns: &[i64], effective: &[f64]
     out
 }
 
+/// The modelled tip sensor frames of `cal` at `stamps_ns` along a joint
+/// stream from rest: its effective joints, delayed ([`delayed_joints`]), then FK.
+pub fn sensor_poses_at(
+    cal: &CalibratedArm,
+    joint_t_ns: &[i64],
+    joint_q: &crate::Rows,
+    stamps_ns: &[i64],
+) -> Vec<Isometry3<f64>> {
+    let effective = cal.effective_joints_of(joint_q);
+    sensor_poses(cal, &delayed_joints(cal, joint_t_ns, &effective, stamps_ns))
+}
+
 /// The modelled tip sensor frames for flat joints.
 pub fn sensor_poses(cal: &CalibratedArm, q_flat: &[f64]) -> Vec<Isometry3<f64>> {
     q_flat

@@ -20,7 +20,7 @@
 use cannula_model::calibration::CalibratedArm;
 
 use super::PreparedLog;
-use super::model::{delayed_joints, sensor_poses};
+use super::model::sensor_poses_at;
 
 pub const STILL_DEG: f64 = 1.0;
 pub const TURNS_DEG: f64 = 10.0;
@@ -32,9 +32,7 @@ pub fn uninformative(log: &PreparedLog, nominal: &CalibratedArm) -> Option<Strin
     if log.tracked_rot.is_empty() {
         return None;
     }
-    let effective = nominal.effective_joints_of(&log.joint_q);
-    let q = delayed_joints(nominal, &log.joint_t_ns, &effective, &log.tip_t_ns);
-    let model = sensor_poses(nominal, &q);
+    let model = sensor_poses_at(nominal, &log.joint_t_ns, &log.joint_q, &log.tip_t_ns);
     let (t0, m0) = (log.tracked_rot[0], model.first()?.rotation);
     let axis = nalgebra::Vector3::z();
     let tilt = |a: &nalgebra::UnitQuaternion<f64>, b: &nalgebra::UnitQuaternion<f64>| {

@@ -156,7 +156,7 @@ impl Run {
 
     /// One joint through `fractions` of its reach on its sides (reversals of
     /// several sizes), then home.
-    fn reversals(&mut self, name: &str, label: &str, fractions: &[f64], speed: f64) {
+    fn reversals(&mut self, name: &str, label: &str, fractions: &[f64]) {
         let a = self.axis(name).clone();
         let sides: Vec<f64> = if a.two_sided() {
             vec![1.0, -1.0]
@@ -167,9 +167,9 @@ impl Run {
         };
         for s in sides {
             for f in fractions {
-                self.go(label, &[(name, a.at(s, *f))], speed);
+                self.go(label, &[(name, a.at(s, *f))], 1.0);
             }
-            self.go(label, &[(name, a.home)], speed);
+            self.go(label, &[(name, a.home)], 1.0);
         }
     }
 }
@@ -201,7 +201,7 @@ pub fn identify(robot: &Robot, arm: usize) -> Result<Protocol, ProtocolError> {
     };
     // Each bend alone: out, back by a part, further, back, to the reach, home.
     for bend in &bends {
-        run.reversals(bend, &format!("{bend}-alone"), &[0.35, 0.15, 0.7, 0.45, 1.0], 1.0);
+        run.reversals(bend, &format!("{bend}-alone"), &[0.35, 0.15, 0.7, 0.45, 1.0]);
     }
     // Each bend while the others are held at half their far reach.
     if bends.len() > 1 {
@@ -209,52 +209,35 @@ pub fn identify(robot: &Robot, arm: usize) -> Result<Protocol, ProtocolError> {
             let others: Vec<String> = bends.iter().filter(|o| *o != bend).cloned().collect();
             let phase = format!("{bend}-with-others");
             run.pose(&phase, &others, 0.5);
-            run.reversals(bend, &phase, &[0.5, 1.0], 1.0);
+            run.reversals(bend, &phase, &[0.5, 1.0]);
             run.pose(&phase, &others, 0.0);
         }
     }
     // The rotation both ways, straight and at three bends (each bend at that
     // fraction of its far reach; the last one also to its other side).
     if let Some(r) = &rotation {
-        let levels: Vec<(String, Vec<(String, f64)>)> = [0.0, 0.4, 0.8]
-            .iter()
-            .map(|f| {
-                (
-                    format!("{:.0}", 100.0 * f),
-                    bends
-                        .iter()
-                        .map(|b| {
-                            let ax = run.axis(b);
-                            (b.clone(), ax.home + f * (ax.far() - ax.home))
-                        })
-                        .collect(),
-                )
-            })
-            .chain(bends.last().filter(|b| run.axis(b).two_sided()).map(|last| {
-                let ax = run.axis(last);
-                let other_side = if ax.far() >= ax.home { -1.0 } else { 1.0 };
-                ("other".to_owned(), vec![(last.clone(), ax.at(other_side, 0.8))])
-            }))
-            .collect();
-        for (label, pose) in &levels {
-            let moves: Vec<(&str, f64)> = pose.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-            let phase = format!("{r}-at-bend-{label}");
-            run.go(&phase, &moves, 1.0);
-            run.reversals(r, &phase, &[1.0, 0.5], 1.0);
+        let mut phase = String::new();
+        for f in [0.0, 0.4, 0.8] {
+            phase = format!("{r}-at-bend-{:.0}", 100.0 * f);
+            run.pose(&phase, &bends, f);
+            run.reversals(r, &phase, &[1.0, 0.5]);
         }
-        let home: Vec<(&str, f64)> = bends.iter().map(|b| (b.as_str(), run.axis(b).home)).collect();
-        run.go(
-            &format!("{r}-at-bend-{}", levels.last().map_or("0", |l| l.0.as_str())),
-            &home,
-            1.0,
-        );
+        if let Some(last) = bends.last().filter(|b| run.axis(b).two_sided()) {
+            let ax = run.axis(last);
+            let other_side = if ax.far() >= ax.home { -1.0 } else { 1.0 };
+            let other = ax.at(other_side, 0.8);
+            phase = format!("{r}-at-bend-other");
+            run.go(&phase, &[(last.as_str(), other)], 1.0);
+            run.reversals(r, &phase, &[1.0, 0.5]);
+        }
+        run.pose(&phase, &bends, 0.0);
     }
     // The insertion straight, then while bent.
     if let Some(i) = &insertion {
-        run.reversals(i, &format!("{i}-straight"), &[0.6, 0.3], 1.0);
+        run.reversals(i, &format!("{i}-straight"), &[0.6, 0.3]);
         let phase = format!("{i}-bent");
         run.pose(&phase, &bends, 0.7);
-        run.reversals(i, &phase, &[0.8, 0.4], 1.0);
+        run.reversals(i, &phase, &[0.8, 0.4]);
         run.pose(&phase, &bends, 0.0);
     }
     // Speeds: the last bend, and the rotation with the arm half bent.
