@@ -283,6 +283,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let validate_paths = super::log_paths(&args.validate)?;
     let train = read_all(&train_paths, &options)?;
     let validate = read_all(&validate_paths, &options)?;
+    // A log read only in part (cut off, a damaged chunk) still calibrates on
+    // what it holds, and says so.
+    let problems: Vec<String> = train_paths
+        .iter()
+        .zip(&train)
+        .chain(validate_paths.iter().zip(&validate))
+        .flat_map(|(p, d)| super::read_notes(p, d))
+        .collect();
+    for p in &problems {
+        eprintln!("warning: {p}");
+    }
     let bar = std::io::stderr().is_terminal().then(|| {
         let bar = indicatif::ProgressBar::new_spinner();
         bar.set_style(
@@ -325,12 +336,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         print_table(&result, written.then_some(args.out.as_path()));
     }
+    let partly = (!problems.is_empty()).then(|| {
+        format!(
+            "; {} problem(s) reading the logs above: the fit used what could be read",
+            problems.len()
+        )
+    });
     if worse {
         let what = format!(
             "the calibrated model fits its own training logs worse than the nominal one (norm RMSE {} mm against {} mm)",
             fixed(train.after.norm_mm, 3),
             fixed(train.before.norm_mm, 3)
         );
+        let what = format!("{what}{}", partly.unwrap_or_default());
         if written {
             return Err(super::DataSkipped(format!("{what}; wrote {} anyway (--force)", args.out.display())).into());
         }
@@ -338,6 +356,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "{what}; wrote no calibration (give --force to write it anyway)"
         ))
         .into());
+    }
+    if let Some(partly) = partly {
+        return Err(super::DataSkipped(format!("wrote {}{partly}", args.out.display())).into());
     }
     Ok(())
 }

@@ -80,7 +80,7 @@ pub fn rows_for(
     let done = AtomicU64::new(0);
     let one = |path: &PathBuf| {
         let out = match rows_of(path, &options, align, calibration) {
-            Ok((data, rows)) => (rows, read_notes(path, &data)),
+            Ok((data, rows)) => (rows, super::read_notes(path, &data)),
             Err(e) => (Vec::new(), vec![format!("{e}")]),
         };
         if let Some(bar) = &bar {
@@ -148,32 +148,6 @@ pub(crate) fn rows_of(
     } else {
         in_memory()
     }
-}
-
-/// What a person should know of how a log was read: its warnings, and the
-/// data lost to damage or a cut-off end.
-pub(crate) fn read_notes(path: &std::path::Path, data: &cannula_analyzer::LogData) -> Vec<String> {
-    let mut notes: Vec<String> = data
-        .warnings
-        .iter()
-        .map(|w| format!("{}: {w}", path.display()))
-        .collect();
-    if !data.report.complete {
-        notes.push(format!(
-            "{}: {}; analyzed the {} complete chunks ({} messages){}",
-            path.display(),
-            data.report
-                .lost(data.start_ns)
-                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
-            data.report.chunks,
-            data.report.messages,
-            data.report
-                .last_log_time_ns
-                .map(|t| format!(", up to {:.3} s", (t - data.start_ns) as f64 * 1e-9))
-                .unwrap_or_default()
-        ));
-    }
-    notes
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

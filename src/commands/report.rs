@@ -13,7 +13,8 @@ use rayon::prelude::*;
 
 use super::DataSkipped;
 use super::analysis_args::AnalysisArgs;
-use super::errors::{model_for, progress_bar, read_notes, rows_of};
+use super::errors::{model_for, progress_bar, rows_of};
+use super::read_notes;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
