@@ -44,6 +44,8 @@ enum Command {
     Recover(commands::recover::Args),
     /// Emulate the Aurora and the encoder board (byte level, driven by the twin) for tests and demos.
     Emulate(commands::emulate::Args),
+    /// Send one signed JSON command to a keyed `record --commands udp:HOST:PORT?key=FILE`.
+    Send(commands::send::Args),
 }
 
 fn main() -> ExitCode {
@@ -77,6 +79,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => commands::demo::run(args),
         Command::Recover(args) => commands::recover::run(args),
         Command::Emulate(args) => commands::emulate::run(args),
+        Command::Send(args) => commands::send::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -25,7 +25,7 @@ fn tiny_log() -> anyhow::Result<Vec<u8>> {
         name: "tiny".into(),
         description: "a fuzz seed".into(),
         arm: 1,
-        waypoints: [("distal".to_owned(), vec![(0.0, 0.0), (0.05, 0.0), (0.2, 0.3)])]
+        waypoints: [("distal".to_owned(), vec![(0.0, 0.0), (0.05, 0.0), (0.2, 0.2)])]
             .into_iter()
             .collect(),
         segments: vec![ProtocolSegment {
@@ -35,8 +35,10 @@ fn tiny_log() -> anyhow::Result<Vec<u8>> {
         }],
         duration_s: 0.2,
         tip_waypoints: Vec::new(),
+        origins: Default::default(),
     };
     let options = RecordOptions {
+        allow_slew: false,
         compensation: None,
         protocol,
         arm: None,

@@ -155,3 +155,33 @@ fn bend_without_gear_ratio_is_refused_with_its_line() {
     let err = Robot::from_toml_str(&text, "bad.toml").expect_err("must be refused");
     assert!(err.key.ends_with("actuation.gear_ratio"), "{err}");
 }
+
+#[test]
+fn maximum_speeds_load_in_si_and_bad_ones_are_named() {
+    let robot = Robot::three_arm_tool();
+    let speeds: Vec<f64> = robot.arms[0].joints.iter().map(|j| j.max_speed.unwrap()).collect();
+    let want = [
+        4.0e-3,
+        240f64.to_radians(),
+        30f64.to_radians(),
+        90f64.to_radians(),
+    ];
+    for (got, want) in speeds.iter().zip(want) {
+        assert!((got - want).abs() < 1e-12, "{speeds:?}");
+    }
+    // SI keys are taken as they are.
+    let text = DEFAULT_ROBOT_TOML.replacen("max_speed_mm_s = 4.0", "max_speed_m_s = 0.002", 1);
+    let r = Robot::from_toml_str(&text, "si.toml").unwrap();
+    assert_eq!(r.arms[0].joints[0].max_speed, Some(0.002));
+    // Without one, the joint has none.
+    let text = DEFAULT_ROBOT_TOML.replacen("max_speed_deg_s = 240.0, ", "", 1);
+    assert_eq!(Robot::from_toml_str(&text, "none.toml").unwrap().arms[0].joints[1].max_speed, None);
+    let (text, err) = load_modified("max_speed_mm_s = 4.0", "max_speed_mm_s = -4.0");
+    assert_eq!(err.key, "arm[1].segments[0].max_speed_mm_s");
+    assert_eq!(err.line, line_of(&text, "-4.0"));
+    let (_, err) = load_modified("max_speed_mm_s = 4.0", "max_speed_mm_s = 4.0, max_speed_m_s = 0.004");
+    assert!(err.message.contains("not both"), "{err}");
+    // A rotation's speed is an angle's.
+    let (_, err) = load_modified("max_speed_deg_s = 240.0", "max_speed_mm_s = 240.0");
+    assert_eq!(err.key, "arm[1].segments[1].max_speed_mm_s");
+}

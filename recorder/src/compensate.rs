@@ -18,6 +18,9 @@ pub(crate) struct Compensator<'a> {
     nominal: Option<&'a Arm>,
     cal: &'a CalibratedArm,
     state: EffectiveState,
+    /// The state before the last [`Compensator::commands`], to redo it with
+    /// what was sent ([`Compensator::sent`]).
+    before: EffectiveState,
     /// Position IK on the calibrated geometry.
     solver: Option<IkSolver<'a>>,
     /// Calibrated tip minus nominal tip at home, base frame, m: both models
@@ -46,6 +49,7 @@ impl<'a> Compensator<'a> {
             nominal,
             cal,
             state: cal.rest_state(),
+            before: cal.rest_state(),
             solver,
             home_offset_m,
             names: cal.arm.joints.iter().map(|j| j.name.clone()).collect(),
@@ -64,7 +68,17 @@ impl<'a> Compensator<'a> {
             .map(|n| protocol.value(n, t_s + self.cal.effective_delay_s()))
             .collect();
         let effective = self.effective(&ahead);
+        self.before = self.state.clone();
         self.cal.command_for(&mut self.state, &effective, &self.lo, &self.hi)
+    }
+
+    /// The commands that were sent after the last [`Compensator::commands`]
+    /// (calibrated arm's order): where the speed limiter slewed one, the
+    /// calibrated model's state follows what was sent, not what was planned.
+    pub(crate) fn sent(&mut self, sent: &[f64], planned: &[f64]) {
+        if sent.iter().zip(planned).any(|(a, b)| a != b) {
+            self.cal.sent(&mut self.state, &self.before, sent);
+        }
     }
 
     /// Where `joint` is in [`Compensator::commands`], if the arm has it.

@@ -6,6 +6,7 @@
 pub mod bench;
 mod compensate;
 pub mod emulator;
+pub mod limit;
 mod output;
 pub mod protocol;
 pub mod twin;
@@ -71,6 +72,9 @@ pub struct RecordOptions {
     /// Pre-compensate the commands for this calibrated model of the recorded
     /// arm; the protocol's joints are then logged as the desired ones.
     pub compensation: Option<cannula_model::calibration::CalibratedArm>,
+    /// Let the speed limiter slew a protocol that asks a joint to move faster
+    /// than the robot file allows, instead of refusing it at load.
+    pub allow_slew: bool,
 }
 
 /// What a recording wrote.
@@ -87,6 +91,8 @@ pub struct RecordSummary {
     pub tracker_frames: u64,
     /// Tracker frames without a valid tip-in-reference pose.
     pub frames_without_tip: u64,
+    /// Slews noted on `/cannula/events` (commands faster than a joint may move).
+    pub slewed: u64,
 }
 
 /// Errors of recording.
@@ -145,6 +151,9 @@ pub fn record(
     }
     protocol.resolve_tips(robot)?;
     protocol.check(robot)?;
+    if !options.allow_slew {
+        protocol.check_speeds(robot)?;
+    }
     let mut writer = LogWriter::create(&options.out, options.overwrite)?;
     let result = record_into(&mut writer, robot, &protocol, options, stop, &mut progress);
     // Whatever happened, close the file so that what was recorded stays readable.
@@ -222,7 +231,9 @@ fn record_into(
                 return false;
             }
             let t_ns = match &event {
-                TwinEvent::Joints { t_ns, .. } | TwinEvent::Tracker { t_ns, .. } => *t_ns,
+                TwinEvent::Joints { t_ns, .. } | TwinEvent::Tracker { t_ns, .. } | TwinEvent::Slewed { t_ns, .. } => {
+                    *t_ns
+                }
             };
             if options.realtime {
                 let due = Duration::from_nanos(t_ns.max(0) as u64);
@@ -255,6 +266,10 @@ fn record_into(
                         None => Ok(()),
                     })
                     .and_then(|()| out.measured(stamp, stamp, counts, measured)),
+                TwinEvent::Slewed { text, .. } => {
+                    summary.slewed += 1;
+                    out.event(stamp, "commands", cannula_schema::event_kind::SLEWED, &text)
+                }
                 TwinEvent::Tracker {
                     latency_ns,
                     frame_number,

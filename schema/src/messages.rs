@@ -149,6 +149,12 @@ pub mod event_kind {
     pub const GAP_END: &str = "gap_end";
     pub const REFUSED_COMMAND: &str = "refused_command";
     pub const WARNING: &str = "warning";
+    /// A command faster than its joint's maximum speed began to be slewed.
+    pub const SLEWED: &str = "slewed";
+    /// Datagrams dropped (bad or missing MAC, `seq` not rising): how many, from whom.
+    pub const DROPPED_DATAGRAMS: &str = "dropped_datagrams";
+    /// No valid datagram for a while: the last setpoints are held.
+    pub const COMMANDS_HELD: &str = "commands_held";
 }
 
 /// Status of one sensor in a tracker frame (`cannula_msgs/msg/SensorPose` constants).

@@ -101,6 +101,7 @@ fn record_as(
 ) -> anyhow::Result<PathBuf> {
     let out = out.to_owned();
     let options = RecordOptions {
+        allow_slew: false,
         compensation,
         protocol: protocol::resolve(name, robot, None)?,
         arm: None,

@@ -19,6 +19,7 @@ pub mod record;
 pub mod recover;
 pub mod replay;
 pub mod report;
+pub mod send;
 pub mod workspace;
 
 /// The command finished, but some data was skipped or lost (exit code 3).

@@ -20,7 +20,9 @@ pub struct Args {
     #[arg(long, required_unless_present = "commands", conflicts_with = "commands")]
     protocol: Option<String>,
     /// Commands instead of a protocol: csv:FILE (or FILE.csv) of `t_s,<joint>,...` rows (SI),
-    /// or udp:HOST:PORT for JSON lines like {"arm1/distal": 0.5} (SI).
+    /// or udp:HOST:PORT for JSON lines like {"arm1/distal": 0.5} (SI): on loopback only,
+    /// or from any address with udp:HOST:PORT?key=FILE, each datagram signed
+    /// (`cannula send`). Port 0 binds a free port and prints it.
     #[arg(long)]
     commands: Option<String>,
     /// Tracker: twin (default) or aurora:/dev/PORT[?baud=115200&reference=port:1&tip=port:2&mode=bx|tx].
@@ -64,6 +66,12 @@ pub struct Args {
     /// fitted delay, geometry, static models, hysteresis and coupling.
     #[arg(long, value_name = "CAL.toml")]
     calibration: Option<PathBuf>,
+    /// Slew a protocol or CSV that asks a joint to move faster than the robot
+    /// file's max_speed allows (or to start away from home), instead of
+    /// refusing it. Every command is slewed to the maximum speed either way;
+    /// each slew is noted on /cannula/events.
+    #[arg(long)]
+    allow_slew: bool,
     /// Overwrite the output if it exists.
     #[arg(long)]
     force: bool,
@@ -92,8 +100,12 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     let commands = match (&args.protocol, &args.commands) {
         (Some(p), _) => CommandSource::Protocol(protocol::resolve(p, &robot, args.arm)?),
         (None, Some(c)) => {
-            if let Some(addr) = c.strip_prefix("udp:") {
-                CommandSource::Udp(addr.to_owned())
+            if let Some(rest) = c.strip_prefix("udp:") {
+                CommandSource::Udp(
+                    bench::keyed::parse_udp_url(rest)
+                        .map_err(anyhow::Error::msg)
+                        .context("--commands")?,
+                )
             } else {
                 let path = c.strip_prefix("csv:").unwrap_or(c);
                 let text = std::fs::read_to_string(path).with_context(|| format!("reading commands {path}"))?;
@@ -163,6 +175,7 @@ fn record_with(
                 overwrite: args.force,
                 twin: (*args.twin).clone(),
                 tap,
+                allow_slew: args.allow_slew,
             };
             if let Some(d) = args.duration {
                 options.protocol.duration_s = options.protocol.duration_s.min(d);
@@ -177,6 +190,7 @@ fn record_with(
             if let Some(bar) = bar {
                 bar.finish_and_clear();
             }
+            note_slews(summary.slewed);
             let total: u64 = summary.messages.values().sum();
             if summary.interrupted {
                 eprintln!(
@@ -231,6 +245,7 @@ fn record_with(
                 source_text,
                 tap,
                 compensation: compensation_for(&args, &robot, arm)?,
+                allow_slew: args.allow_slew,
             };
             let summary = bench::record_bench(&robot, &options, &STOP, |t, total| {
                 if let Some(bar) = &bar {
@@ -245,6 +260,7 @@ fn record_with(
             if let Some(bar) = bar {
                 bar.finish_and_clear();
             }
+            note_slews(summary.slewed);
             let total: u64 = summary.messages.values().sum();
             eprintln!(
                 "{} {:.1} s, {total} messages ({} tracker frames, {} without a tip), to {}",
@@ -267,6 +283,15 @@ fn record_with(
                 None => Ok(()),
             }
         }
+    }
+}
+
+/// Says on stderr that commands were slewed, when they were.
+fn note_slews(slewed: u64) {
+    if slewed > 0 {
+        eprintln!(
+            "note: {slewed} commands were faster than their joints may move and were slewed to the robot file's maximum speeds (see /cannula/events)"
+        );
     }
 }
 

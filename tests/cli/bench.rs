@@ -13,7 +13,7 @@ use crate::util::{assert_code, bin, cannula, free_port, stderr, stdout, tempdir}
 pub(crate) struct Emulator {
     child: Child,
     pub aurora: Option<String>,
-    board: Option<String>,
+    pub board: Option<String>,
 }
 
 impl Drop for Emulator {
@@ -408,7 +408,7 @@ fn a_bench_recording_pre_compensates_a_protocol_for_a_calibration() {
 fn csv_commands_drive_the_twin() {
     let dir = tempdir();
     let csv = dir.path().join("cmds.csv");
-    std::fs::write(&csv, "t_s,distal,insertion\n0,0,0\n1,0.5,0.005\n2,0,0\n").unwrap();
+    std::fs::write(&csv, "t_s,distal,insertion\n0,0,0\n1,0.5,0.003\n2,0,0\n").unwrap();
     let log = dir.path().join("csv.mcap");
     let o = cannula(
         dir.path(),

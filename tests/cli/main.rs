@@ -6,6 +6,7 @@
 mod analyze;
 mod bench;
 mod calibrate;
+mod guards;
 mod hostile;
 mod hostile_table;
 mod interop;

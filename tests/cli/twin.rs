@@ -34,6 +34,7 @@ fn record_twin(
     let out = d.path().join("t.mcap");
     let robot = Robot::three_arm_tool();
     let options = RecordOptions {
+        allow_slew: false,
         compensation: None,
         protocol: protocol::resolve(protocol_name, &robot, None).unwrap(),
         arm: None,

@@ -454,6 +454,16 @@ impl CalibratedArm {
         u
     }
 
+    /// What [`CalibratedArm::command_for`] did to `state`, redone for the
+    /// commands actually sent (a speed limiter may have slewed some):
+    /// `before` is the state `command_for` started from.
+    pub fn sent(&self, state: &mut EffectiveState, before: &EffectiveState, sent: &[f64]) {
+        *state = before.clone();
+        let mut e = vec![0.0; self.joints.len()];
+        self.step(state, sent, &mut e);
+        state.last_command = Some(sent.to_vec());
+    }
+
     /// Number of joints per sample of [`CalibratedArm::effective_joints`].
     pub fn joint_count(&self) -> usize {
         self.joints.len()

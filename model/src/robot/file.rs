@@ -60,6 +60,10 @@ pub(super) struct RawSegment {
     pub(super) min_deg: Option<Spanned<f64>>,
     pub(super) max_deg: Option<Spanned<f64>>,
     pub(super) bend_toward_deg: Option<Spanned<f64>>,
+    pub(super) max_speed_mm_s: Option<Spanned<f64>>,
+    pub(super) max_speed_m_s: Option<Spanned<f64>>,
+    pub(super) max_speed_deg_s: Option<Spanned<f64>>,
+    pub(super) max_speed_rad_s: Option<Spanned<f64>>,
     pub(super) notch: Option<Spanned<RawNotch>>,
     pub(super) actuation: Option<Spanned<RawActuation>>,
 }
@@ -278,7 +282,7 @@ pub(super) fn build_notch(ctx: &Ctx<'_>, n: &Spanned<RawNotch>, prefix: &str) ->
 }
 
 impl RawSegment {
-    pub(super) fn present_keys(&self) -> [(&'static str, Option<Range<usize>>); 9] {
+    pub(super) fn present_keys(&self) -> [(&'static str, Option<Range<usize>>); 13] {
         [
             ("joint", self.joint.as_ref().map(|v| v.span())),
             ("length_mm", self.length_mm.as_ref().map(|v| v.span())),
@@ -287,6 +291,10 @@ impl RawSegment {
             ("min_deg", self.min_deg.as_ref().map(|v| v.span())),
             ("max_deg", self.max_deg.as_ref().map(|v| v.span())),
             ("bend_toward_deg", self.bend_toward_deg.as_ref().map(|v| v.span())),
+            ("max_speed_mm_s", self.max_speed_mm_s.as_ref().map(|v| v.span())),
+            ("max_speed_m_s", self.max_speed_m_s.as_ref().map(|v| v.span())),
+            ("max_speed_deg_s", self.max_speed_deg_s.as_ref().map(|v| v.span())),
+            ("max_speed_rad_s", self.max_speed_rad_s.as_ref().map(|v| v.span())),
             ("notch", self.notch.as_ref().map(|v| v.span())),
             ("actuation", self.actuation.as_ref().map(|v| v.span())),
         ]

@@ -19,6 +19,7 @@ pub use file::toml_error_key;
 pub const DEFAULT_ROBOT_TOML: &str = include_str!("../../../fixtures/robots/three-arm-tool.toml");
 
 const MM: f64 = 1e-3;
+const DEG: f64 = std::f64::consts::PI / 180.0;
 
 /// A robot file that could not be loaded, with where in the file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -140,6 +141,10 @@ pub struct Joint {
     pub min: f64,
     /// Upper limit, SI (m or rad).
     pub max: f64,
+    /// The fastest it may be commanded to move, SI per second (m/s or rad/s):
+    /// `max_speed_mm_s` / `max_speed_deg_s` in the file. `None` when the file
+    /// gives none: the twin then runs it unlimited, and a real bench refuses it.
+    pub max_speed: Option<f64>,
     /// Encoder counts ↔ joint value.
     pub actuation: ActuationChain,
 }

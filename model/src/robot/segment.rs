@@ -67,14 +67,16 @@ impl<'a> SegmentFile<'a> {
     /// Which keys each kind takes; anything else is refused with its key.
     fn check_keys(&self) -> Checked<()> {
         let allowed: &[&str] = match self.kind_name {
-            "insertion" => &["joint", "min_mm", "max_mm", "actuation"],
-            "rotation" => &["joint", "min_deg", "max_deg", "actuation"],
+            "insertion" => &["joint", "min_mm", "max_mm", "max_speed_mm_s", "max_speed_m_s", "actuation"],
+            "rotation" => &["joint", "min_deg", "max_deg", "max_speed_deg_s", "max_speed_rad_s", "actuation"],
             "bend" => &[
                 "joint",
                 "length_mm",
                 "min_deg",
                 "max_deg",
                 "bend_toward_deg",
+                "max_speed_deg_s",
+                "max_speed_rad_s",
                 "notch",
                 "actuation",
             ],
@@ -147,6 +149,7 @@ impl<'a> SegmentFile<'a> {
             kind: JointKind::Insertion,
             min: lo * MM,
             max: hi * MM,
+            max_speed: self.max_speed(("max_speed_mm_s", MM), ("max_speed_m_s", 1.0))?,
             actuation: chain,
         });
         Ok(SegmentKind::Insertion {
@@ -178,6 +181,7 @@ impl<'a> SegmentFile<'a> {
             kind: JointKind::Rotation,
             min: lo.to_radians(),
             max: hi.to_radians(),
+            max_speed: self.max_speed(("max_speed_deg_s", DEG), ("max_speed_rad_s", 1.0))?,
             actuation: chain,
         });
         Ok(SegmentKind::Rotation {
@@ -256,6 +260,7 @@ impl<'a> SegmentFile<'a> {
             kind: JointKind::Bend,
             min: lo_r,
             max: hi_r,
+            max_speed: self.max_speed(("max_speed_deg_s", DEG), ("max_speed_rad_s", 1.0))?,
             actuation: chain,
         });
         Ok(SegmentKind::Bend(BendSection {
@@ -337,6 +342,39 @@ impl<'a> SegmentFile<'a> {
             ));
         }
         Ok((lo_v, hi_v))
+    }
+
+    /// The joint's maximum speed, SI per second, from either of its two keys
+    /// (display unit, SI), each with its factor to SI; `None` when neither is given.
+    fn max_speed(&self, display: (&str, f64), si: (&str, f64)) -> Checked<Option<f64>> {
+        let get = |name: &str| match name {
+            "max_speed_mm_s" => self.s.max_speed_mm_s.as_ref(),
+            "max_speed_m_s" => self.s.max_speed_m_s.as_ref(),
+            "max_speed_deg_s" => self.s.max_speed_deg_s.as_ref(),
+            _ => self.s.max_speed_rad_s.as_ref(),
+        };
+        match (get(display.0), get(si.0)) {
+            (Some(_), Some(b)) => Err(self.ctx.error_at(
+                b.span(),
+                &self.key(si.0),
+                format!("give the maximum speed once: `{}` or `{}`, not both", display.0, si.0),
+            )),
+            (Some(v), None) => self.speed_of(v, display),
+            (None, Some(v)) => self.speed_of(v, si),
+            (None, None) => Ok(None),
+        }
+    }
+
+    fn speed_of(&self, v: &Spanned<f64>, (name, factor): (&str, f64)) -> Checked<Option<f64>> {
+        let x = *v.get_ref();
+        if !(x.is_finite() && x > 0.0) {
+            return Err(self.ctx.error_at(
+                v.span(),
+                &self.key(name),
+                format!("must be a positive speed, got {x}"),
+            ));
+        }
+        Ok(Some(x * factor))
     }
 
     /// An actuation value that must be positive, `default` if not given.

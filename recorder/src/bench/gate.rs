@@ -1,11 +1,14 @@
 //! The limits gate: every command a source wishes passes here before it
 //! becomes a setpoint. A joint that does not exist, or a value outside the
 //! robot file's limits (or not finite), is refused, never sent, and logged on
-//! `/cannula/events`.
+//! `/cannula/events`. What passes becomes the joint's target, which the speed
+//! limiter ([`crate::limit::Limiter`]) moves the setpoint toward, each tick,
+//! no faster than the joint may move and never outside its limits.
 
 use cannula_schema::event_kind;
 
 use crate::RecordError;
+use crate::limit::Limiter;
 use crate::output::Out;
 use crate::twin::JointCodec;
 
@@ -18,24 +21,40 @@ pub(super) struct Gate {
     pub names: Vec<String>,
     /// Each joint's (min, max), SI.
     limits: Vec<(f64, f64)>,
-    /// What each joint was last commanded (SI).
+    /// What each joint was last wished to go to (SI), within its limits.
+    targets: Vec<f64>,
+    limiter: Limiter,
+    /// What each joint was last commanded (SI): the limiter's setpoints.
     pub commanded: Vec<f64>,
     /// The setpoint counts last sent for each motor.
     pub setpoints: Vec<i64>,
     pub refused: u64,
+    /// Slews noted on `/cannula/events`.
+    pub slewed: u64,
     shown: usize,
+    /// Host time of the last tick, ns.
+    last_ns: Option<i64>,
 }
 
 impl Gate {
-    pub fn new(names: Vec<String>, limits: Vec<(f64, f64)>) -> Gate {
+    pub fn new(robot: &cannula_model::Robot, names: Vec<String>) -> Gate {
         let n = names.len();
+        let limiter = Limiter::new(robot);
         Gate {
             names,
-            limits,
-            commanded: vec![0.0; n],
+            limits: robot
+                .arms
+                .iter()
+                .flat_map(|a| a.joints.iter().map(|j| (j.min, j.max)))
+                .collect(),
+            targets: limiter.setpoints().to_vec(),
+            commanded: limiter.setpoints().to_vec(),
+            limiter,
             setpoints: vec![0; n],
             refused: 0,
+            slewed: 0,
             shown: 0,
+            last_ns: None,
         }
     }
 
@@ -46,16 +65,8 @@ impl Gate {
         Ok(())
     }
 
-    /// Lets the wishes within the limits through to the setpoints; `first`
-    /// sends every wish even when it equals what was last commanded.
-    pub fn admit(
-        &mut self,
-        out: &mut Out<'_>,
-        now_ns: i64,
-        wishes: Vec<(String, f64)>,
-        codec: &mut JointCodec,
-        first: bool,
-    ) -> Result<(), RecordError> {
+    /// Lets the wishes within the limits through to the targets.
+    pub fn admit(&mut self, out: &mut Out<'_>, now_ns: i64, wishes: Vec<(String, f64)>) -> Result<(), RecordError> {
         for (name, q) in wishes {
             let Some(i) = self.names.iter().position(|n| *n == name) else {
                 self.refuse(out, now_ns, &format!("no joint `{name}`"))?;
@@ -71,6 +82,30 @@ impl Gate {
                 self.refuse(out, now_ns, &text)?;
                 continue;
             }
+            self.targets[i] = q;
+        }
+        Ok(())
+    }
+
+    /// One tick at host time `now_ns` (`tick_s` the nominal tick, for the
+    /// first): moves the setpoints toward the targets through the speed
+    /// limiter and turns the ones that moved into counts; `first` turns every
+    /// joint into counts.
+    pub fn send(
+        &mut self,
+        out: &mut Out<'_>,
+        now_ns: i64,
+        tick_s: f64,
+        codec: &mut JointCodec,
+        first: bool,
+    ) -> Result<(), RecordError> {
+        let dt = self.last_ns.map_or(tick_s, |t| (now_ns - t) as f64 * 1e-9);
+        self.last_ns = Some(now_ns);
+        for text in self.limiter.tick(now_ns, dt, &self.targets) {
+            self.slewed += 1;
+            out.event(now_ns, "commands", event_kind::SLEWED, &text)?;
+        }
+        for (i, &q) in self.limiter.setpoints().iter().enumerate() {
             if q != self.commanded[i] || first {
                 self.setpoints[i] = codec.counts_from_joint(i, q)?;
                 self.commanded[i] = q;

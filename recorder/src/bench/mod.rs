@@ -35,6 +35,7 @@ use crate::twin::TwinConfig;
 
 pub mod devices;
 mod gate;
+pub mod keyed;
 mod recording;
 pub mod sources;
 
@@ -60,8 +61,9 @@ pub enum EncoderSource {
 pub enum CommandSource {
     /// A built-in or file protocol, or a CSV of timed commands.
     Protocol(Protocol),
-    /// JSON lines over UDP, `{"arm1/distal": 0.5, ...}` (SI), the latest value held.
-    Udp(String),
+    /// JSON lines over UDP, `{"arm1/distal": 0.5, ...}` (SI), the latest value
+    /// held; keyed ([`keyed`]) or on loopback only.
+    Udp(keyed::UdpSource),
 }
 
 /// What to record on the bench.
@@ -87,6 +89,9 @@ pub struct BenchOptions {
     /// arm (as the twin recording does); the protocol's joints are then
     /// logged as the desired ones.
     pub compensation: Option<cannula_model::calibration::CalibratedArm>,
+    /// Let the speed limiter slew a protocol or CSV that asks a joint to move
+    /// faster than the robot file allows, instead of refusing it at load.
+    pub allow_slew: bool,
 }
 
 /// What a bench recording wrote, and what it lost.
@@ -97,6 +102,10 @@ pub struct BenchSummary {
     pub interrupted: bool,
     pub gaps: Vec<Gap>,
     pub refused_commands: u64,
+    /// Commands slewed to their joints' maximum speeds (noted on `/cannula/events`).
+    pub slewed: u64,
+    /// Datagrams of a UDP stream dropped (bad or missing MAC, `seq` not rising).
+    pub dropped_datagrams: u64,
     /// Aurora replies dropped for a bad CRC or bad bytes; board lines that did not parse.
     pub bad_replies: u64,
     pub tracker_frames: u64,
@@ -127,6 +136,12 @@ impl BenchSummary {
                 self.refused_commands
             ));
         }
+        if self.dropped_datagrams > 0 {
+            parts.push(format!(
+                "{} UDP datagrams dropped (wrong or missing hmac, or a replayed seq; see /cannula/events)",
+                self.dropped_datagrams
+            ));
+        }
         if self.bad_replies > 0 {
             parts.push(format!(
                 "{} device replies dropped (bad CRC or bytes)",
@@ -150,18 +165,32 @@ pub fn record_bench(
             protocol: p.name.clone(),
             source,
         })?;
+        if !options.allow_slew {
+            p.check_speeds(robot)?;
+        }
+    }
+    // A real board moves real motors: every joint must have a speed limit.
+    if matches!(options.encoders, EncoderSource::Board(_)) {
+        for arm in &robot.arms {
+            if let Some(j) = arm.joints.iter().find(|j| j.max_speed.is_none()) {
+                return Err(RecordError::Device(format!(
+                    "robot {}: arm {}'s joint `{}` has no maximum speed; a bench with an encoder board needs one for every joint (max_speed_mm_s or max_speed_deg_s on its segment)",
+                    robot.name, arm.index, j.name
+                )));
+            }
+        }
     }
     robot.arm(options.arm).map_err(|source| crate::ProtocolError::Limits {
         protocol: "bench".into(),
         source,
     })?;
     let udp = match &options.commands {
-        CommandSource::Udp(addr) => {
+        CommandSource::Udp(source) => {
             let arm = robot.arm(options.arm).map_err(|source| crate::ProtocolError::Limits {
                 protocol: "bench".into(),
                 source,
             })?;
-            Some(sources::spawn_udp(addr, arm).map_err(RecordError::Device)?)
+            Some(sources::spawn_udp(source, arm).map_err(RecordError::Device)?)
         }
         CommandSource::Protocol(_) => None,
     };
@@ -181,6 +210,8 @@ pub fn record_bench(
         summary.recorded_s = end.recorded_s;
         summary.interrupted = end.interrupted;
         summary.refused_commands = end.refused_commands;
+        summary.slewed = end.slewed;
+        summary.dropped_datagrams = end.dropped_datagrams;
         summary.bad_replies = end.bad_replies;
         Ok(())
     })();
@@ -199,7 +230,10 @@ pub fn record_bench(
 fn write_header(writer: &mut LogWriter, robot: &Robot, options: &BenchOptions) -> Result<(), RecordError> {
     let (protocol, segments) = match &options.commands {
         CommandSource::Protocol(p) => (p.name.clone(), p.segments.clone()),
-        CommandSource::Udp(a) => (format!("udp:{a}"), Vec::new()),
+        CommandSource::Udp(a) => (
+            format!("udp:{}{}", a.addr, if a.key.is_some() { " (keyed)" } else { "" }),
+            Vec::new(),
+        ),
     };
     writer.write_metadata(&LogMetadata {
         software_version: env!("CARGO_PKG_VERSION").to_owned(),

@@ -14,7 +14,12 @@ use cannula_schema::joint_name;
 
 use super::devices::{self, BoardMsg, TrackerMsg, host_ns};
 use super::gate::Gate;
-use super::sources::UdpCommands;
+use super::sources::{UdpCommands, UdpMsg};
+use cannula_schema::event_kind;
+
+/// After this long without a valid datagram, a UDP stream says once that it
+/// holds the last setpoints.
+const UDP_HOLD_NS: i64 = 500_000_000;
 use super::{BenchOptions, CommandSource, EncoderSource, TrackerSource};
 use crate::RecordError;
 use crate::output::{self, Out};
@@ -42,12 +47,19 @@ struct Bench<'o> {
     tracker: Option<mpsc::Receiver<TrackerMsg>>,
     board: Option<(mpsc::Sender<Vec<i64>>, mpsc::Receiver<BoardMsg>)>,
     udp: Option<UdpCommands>,
+    /// When the last valid datagram came, and whether the hold since was said.
+    udp_last_ns: Option<i64>,
+    udp_held: bool,
+    /// Datagrams dropped.
+    dropped: u64,
     frame_clock: FrameClock,
     board_clock: BoardClock,
     /// When the clock started (every device had answered).
     t0: Instant,
     start: i64,
     sim_dt: f64,
+    /// The nominal tick, s.
+    tick_s: f64,
     sim_steps: u64,
     ticks: u64,
     tracker_every: u64,
@@ -74,11 +86,6 @@ pub(super) fn bench_into<'o>(
     let codec = JointCodec::new(robot);
     let names: Vec<String> = codec.joints.iter().map(|(a, j)| joint_name(*a, j)).collect();
     out.set_joint_names(&names)?;
-    let limits: Vec<(f64, f64)> = robot
-        .arms
-        .iter()
-        .flat_map(|a| a.joints.iter().map(|j| (j.min, j.max)))
-        .collect();
     let joint_rate = options.twin.joint_rate_hz.max(1);
     let done = std::sync::Arc::new(AtomicBool::new(false));
     let tracker = match &options.tracker {
@@ -101,17 +108,21 @@ pub(super) fn bench_into<'o>(
         devices::wait_for_devices(tracker.as_ref(), board.as_ref(), options, stop)?;
         let mut bench = Bench {
             options,
-            gate: Gate::new(names, limits),
+            gate: Gate::new(robot, names),
             plant: Plant::new(robot, &options.twin, options.seed, options.arm),
             codec,
             tracker,
             board,
             udp,
+            udp_last_ns: None,
+            udp_held: false,
+            dropped: 0,
             frame_clock: FrameClock::new(1.0 / options.twin.tracker_rate_hz.max(1) as f64),
             board_clock: BoardClock::default(),
             t0: Instant::now(),
             start: options.start_time_ns,
             sim_dt: 1.0 / options.twin.sim_rate_hz.max(1) as f64,
+            tick_s: 1.0 / joint_rate as f64,
             sim_steps: 0,
             ticks: 0,
             tracker_every: (joint_rate / options.twin.tracker_rate_hz.max(1)).max(1) as u64,
@@ -132,6 +143,8 @@ pub(super) struct BenchEnd {
     pub recorded_s: f64,
     pub interrupted: bool,
     pub refused_commands: u64,
+    pub slewed: u64,
+    pub dropped_datagrams: u64,
     pub bad_replies: u64,
 }
 
@@ -181,27 +194,31 @@ impl Bench<'_> {
             }
         }
         end.refused_commands = self.gate.refused;
+        end.slewed = self.gate.slewed;
+        end.dropped_datagrams = self.dropped;
         Ok(end)
     }
 
-    /// The command source's wishes for this tick, through the gate.
+    /// The command source's wishes for this tick, through the gate and the
+    /// speed limiter.
     fn commands(&mut self, out: &mut Out<'_>, now_ns: i64, t_s: f64) -> Result<(), RecordError> {
         let mut wishes: Vec<(String, f64)> = Vec::new();
+        let mut planned = None;
         match (&self.options.commands, &self.udp) {
             (CommandSource::Protocol(p), _) => {
                 // Pre-compensated: the commands whose effective joints are the
                 // desired ones a lag later (see twin::run_compensated).
-                let sent = self.compensator.as_mut().map(|c| {
+                planned = self.compensator.as_mut().map(|c| {
                     c.desired = self.gate.commanded.clone();
                     c.commands.commands(p, t_s)
                 });
                 for (i, (arm, name)) in self.codec.joints.iter().enumerate() {
                     if *arm == p.arm && p.waypoints.contains_key(name) {
                         let wanted = p.value(name, t_s);
-                        let q = match (&sent, self.compensator.as_mut()) {
-                            (Some(sent), Some(c)) => {
+                        let q = match (&planned, self.compensator.as_mut()) {
+                            (Some(planned), Some(c)) => {
                                 c.desired[i] = wanted;
-                                c.commands.index(name).map_or(wanted, |k| sent[k])
+                                c.commands.index(name).map_or(wanted, |k| planned[k])
                             }
                             _ => wanted,
                         };
@@ -212,14 +229,57 @@ impl Bench<'_> {
             (CommandSource::Udp(_), Some(rx)) => {
                 while let Ok(msg) = rx.try_recv() {
                     match msg {
-                        Ok(w) => wishes.extend(w),
-                        Err(e) => self.gate.refuse(out, now_ns, &e)?,
+                        UdpMsg::Command(c) => {
+                            self.udp_last_ns = Some(now_ns);
+                            self.udp_held = false;
+                            match c {
+                                Ok(w) => wishes.extend(w),
+                                Err(e) => self.gate.refuse(out, now_ns, &e)?,
+                            }
+                        }
+                        UdpMsg::Dropped { count, text } => {
+                            self.dropped += count;
+                            out.event(now_ns, "commands", event_kind::DROPPED_DATAGRAMS, &text)?;
+                        }
+                        UdpMsg::Alive => {}
                     }
+                }
+                if let Some(last) = self.udp_last_ns
+                    && !self.udp_held
+                    && now_ns - last > UDP_HOLD_NS
+                {
+                    self.udp_held = true;
+                    out.event(
+                        now_ns,
+                        "commands",
+                        event_kind::COMMANDS_HELD,
+                        &format!(
+                            "no valid datagram for {} ms: the last setpoints are held",
+                            UDP_HOLD_NS / 1_000_000
+                        ),
+                    )?;
                 }
             }
             (CommandSource::Udp(_), None) => {}
         }
-        self.gate.admit(out, now_ns, wishes, &mut self.codec, self.ticks == 1)
+        self.gate.admit(out, now_ns, wishes)?;
+        self.gate.send(out, now_ns, self.tick_s, &mut self.codec, self.ticks == 1)?;
+        // The calibrated model's state follows what was sent, slewed or not.
+        if let (Some(c), Some(planned), CommandSource::Protocol(p)) =
+            (self.compensator.as_mut(), planned, &self.options.commands)
+        {
+            let sent: Vec<f64> = (0..planned.len())
+                .map(|k| {
+                    self.codec
+                        .joints
+                        .iter()
+                        .position(|(a, n)| *a == p.arm && c.commands.index(n) == Some(k))
+                        .map_or(planned[k], |i| self.gate.commanded[i])
+                })
+                .collect();
+            c.commands.sent(&sent, &planned);
+        }
+        Ok(())
     }
 
     /// The encoder board's samples since the last tick (with its gaps and

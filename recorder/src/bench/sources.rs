@@ -12,8 +12,8 @@ use cannula_schema::joint_name;
 
 use super::{EncoderSource, TrackerSource};
 
-/// Each UDP datagram line: joint commands, or why it was refused.
-pub(super) type UdpCommands = mpsc::Receiver<Result<Vec<(String, f64)>, String>>;
+/// What the UDP thread hands on, in order.
+pub(super) type UdpCommands = mpsc::Receiver<UdpMsg>;
 
 /// One UDP command: joint values, or a tip position to reach by IK.
 #[derive(Debug, Clone, PartialEq)]
@@ -26,7 +26,7 @@ pub enum UdpCommand {
 
 /// Parses one UDP JSON command: an object of joint name → value (SI), or
 /// `{"joints": {...}}`, or `{"tip_mm": [x, y, z]}`. Names are `arm{j}/{joint}`,
-/// or a bare joint name of the recorded arm.
+/// or a bare joint name of the recorded arm; `t`, `stamp` and `seq` are not joints.
 pub fn parse_udp_command(text: &str, arm: usize) -> Result<UdpCommand, String> {
     let v: serde_json::Value = serde_json::from_str(text).map_err(|e| format!("not JSON: {e}"))?;
     if let Some(tip) = v.get("tip_mm") {
@@ -46,7 +46,7 @@ pub fn parse_udp_command(text: &str, arm: usize) -> Result<UdpCommand, String> {
         .ok_or_else(|| "expected an object of joint name → value, or {\"tip_mm\": [x, y, z]}".to_owned())?;
     let mut out = Vec::new();
     for (k, val) in obj {
-        if k == "t" || k == "stamp" {
+        if k == "t" || k == "stamp" || k == "seq" {
             continue;
         }
         let x = val.as_f64().ok_or_else(|| format!("`{k}`: not a number"))?;
@@ -111,36 +111,120 @@ impl<'a> TipSolver<'a> {
     }
 }
 
-/// Listens for JSON command lines on `addr`; every 200 ms without one, an
-/// empty command checks that the recorder is still listening.
-pub(super) fn spawn_udp(addr: &str, arm: &cannula_model::Arm) -> Result<UdpCommands, String> {
+/// What the UDP thread hands the recording loop.
+pub(super) enum UdpMsg {
+    /// A datagram taken: its joint commands (empty for a keyed keep-alive),
+    /// or why they were refused.
+    Command(Result<Vec<(String, f64)>, String>),
+    /// Datagrams dropped since the last report (at most one a second):
+    /// how many, and what and from whom.
+    Dropped { count: u64, text: String },
+    /// Nothing came for 200 ms; the thread is still listening.
+    Alive,
+}
+
+/// Dropped datagrams, reported at most once a second.
+struct Drops {
+    pending: u64,
+    from: std::collections::BTreeMap<String, u64>,
+    why: std::collections::BTreeMap<&'static str, u64>,
+    last_report: Option<std::time::Instant>,
+}
+
+impl Drops {
+    fn add(&mut self, from: std::net::SocketAddr, why: super::keyed::Drop) {
+        self.pending += 1;
+        *self.from.entry(from.to_string()).or_default() += 1;
+        *self.why.entry(why.reason()).or_default() += 1;
+    }
+
+    /// The report due now, if a second has passed since the last one.
+    fn due(&mut self) -> Option<UdpMsg> {
+        if self.pending == 0 || self.last_report.is_some_and(|t| t.elapsed() < Duration::from_secs(1)) {
+            return None;
+        }
+        self.last_report = Some(std::time::Instant::now());
+        fn list<K: std::fmt::Display>(m: &std::collections::BTreeMap<K, u64>) -> String {
+            m.iter().map(|(k, n)| format!("{k} ×{n}")).collect::<Vec<_>>().join(", ")
+        }
+        let text = format!(
+            "{} datagrams dropped, never sent to a joint ({}); from {}",
+            self.pending,
+            list(&self.why),
+            list(&self.from)
+        );
+        let count = std::mem::take(&mut self.pending);
+        self.from.clear();
+        self.why.clear();
+        Some(UdpMsg::Dropped { count, text })
+    }
+}
+
+/// Listens for JSON command lines on `source`; every 200 ms without one, an
+/// [`UdpMsg::Alive`] checks that the recorder is still listening. A keyed
+/// stream takes only signed datagrams with a rising `seq` ([`super::keyed`]).
+/// Says on stderr where it listens (the port bound, for port 0).
+pub(super) fn spawn_udp(source: &super::keyed::UdpSource, arm: &cannula_model::Arm) -> Result<UdpCommands, String> {
     let arm = arm.clone();
+    let addr = &source.addr;
     let socket = UdpSocket::bind(addr).map_err(|e| format!("udp:{addr}: cannot listen: {e}"))?;
     socket
         .set_read_timeout(Some(Duration::from_millis(200)))
         .map_err(|e| e.to_string())?;
+    let bound = socket.local_addr().map_err(|e| format!("udp:{addr}: {e}"))?;
+    eprintln!(
+        "listening for commands on udp:{bound}{}",
+        match &source.key {
+            Some(k) => format!(" (keyed: {})", k.path.display()),
+            None => " (loopback, no key)".to_owned(),
+        }
+    );
+    let key = source.key.clone();
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
         let mut tips = TipSolver::new(&arm);
         let mut buf = vec![0u8; 65_536];
+        let mut last_seq: Option<i64> = None;
+        let mut drops = Drops {
+            pending: 0,
+            from: Default::default(),
+            why: Default::default(),
+            last_report: None,
+        };
         loop {
-            match socket.recv(&mut buf) {
-                Ok(n) => {
-                    let text = String::from_utf8_lossy(&buf[..n]);
-                    for line in text.lines().filter(|l| !l.trim().is_empty()) {
-                        let command = parse_udp_command(line, arm.index).and_then(|c| tips.joints(c));
-                        if tx.send(command).is_err() {
-                            return;
+            let got = socket.recv_from(&mut buf);
+            let mut out: Vec<UdpMsg> = Vec::new();
+            match got {
+                Ok((n, from)) => match &key {
+                    Some(key) => match key.verify(&buf[..n]) {
+                        Ok((_, seq)) if last_seq.is_some_and(|l| seq <= l) => {
+                            drops.add(from, super::keyed::Drop::Replayed)
+                        }
+                        Ok((json, seq)) => {
+                            last_seq = Some(seq);
+                            let command = parse_udp_command(json, arm.index).and_then(|c| tips.joints(c));
+                            out.push(UdpMsg::Command(command));
+                        }
+                        Err(why) => drops.add(from, why),
+                    },
+                    None => {
+                        let text = String::from_utf8_lossy(&buf[..n]);
+                        for line in text.lines().filter(|l| !l.trim().is_empty()) {
+                            let command = parse_udp_command(line, arm.index).and_then(|c| tips.joints(c));
+                            out.push(UdpMsg::Command(command));
                         }
                     }
-                }
+                },
                 Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
-                    // Checks that the recorder is still listening.
-                    if tx.send(Ok(Vec::new())).is_err() {
-                        return;
-                    }
+                    out.push(UdpMsg::Alive);
                 }
                 Err(_) => return,
+            }
+            out.extend(drops.due());
+            for m in out {
+                if tx.send(m).is_err() {
+                    return;
+                }
             }
         }
     });

@@ -87,6 +87,7 @@ impl Builder {
             segments: self.segments,
             duration_s: self.t,
             tip_waypoints: Vec::new(),
+            origins: Default::default(),
         }
     }
 }

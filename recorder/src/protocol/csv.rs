@@ -62,6 +62,7 @@ pub fn from_csv_str(text: &str, source_name: &str, arm: usize) -> Result<Protoco
     }
     let mut waypoints: BTreeMap<String, Vec<(f64, f64)>> = joints.iter().map(|j| (j.clone(), Vec::new())).collect();
     let mut last_t = f64::NEG_INFINITY;
+    let mut origins: BTreeMap<String, Vec<String>> = BTreeMap::new();
     for (ln, line) in lines {
         let cells: Vec<&str> = line.split(',').map(str::trim).collect();
         if cells.len() != cols.len() {
@@ -93,6 +94,10 @@ pub fn from_csv_str(text: &str, source_name: &str, arm: usize) -> Result<Protoco
                 .map_err(|_| err(ln + 1, c + 1, cols[c], format!("`{cell}` is not a number")))?;
             if let Some(w) = waypoints.get_mut(&joints[c - 1]) {
                 w.push((t, v));
+                origins
+                    .entry(joints[c - 1].clone())
+                    .or_default()
+                    .push(format!("{source_name}:{}", ln + 1));
             }
         }
     }
@@ -109,6 +114,7 @@ pub fn from_csv_str(text: &str, source_name: &str, arm: usize) -> Result<Protoco
         segments: Vec::new(),
         duration_s: last_t,
         tip_waypoints: Vec::new(),
+        origins,
     })
 }
 

@@ -78,6 +78,7 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         None => 1,
     };
     let mut waypoints = BTreeMap::new();
+    let mut origins: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut duration: f64 = 0.0;
     let empty = Spanned::new(0..0, BTreeMap::new());
     let joints = raw.joints.as_ref().unwrap_or(&empty);
@@ -154,6 +155,11 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
                 ));
             }
             list.push((t, scale(v)));
+            let (line, column) = locate(&p.span());
+            origins
+                .entry(joint.to_owned())
+                .or_default()
+                .push(format!("{source_name}:{line}:{column}"));
         }
         duration = duration.max(list.last().map_or(0.0, |p| p.0));
         if waypoints.insert(joint.to_owned(), list).is_some() {
@@ -210,6 +216,7 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         segments,
         duration_s: duration,
         tip_waypoints,
+        origins,
     })
 }
 

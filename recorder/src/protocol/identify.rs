@@ -62,6 +62,9 @@ struct Axis {
     up: f64,
     down: f64,
     speed: f64,
+    /// The fastest the run moves it: just under the robot file's maximum
+    /// speed (infinite where it gives none).
+    max_speed: f64,
 }
 
 impl Axis {
@@ -82,6 +85,7 @@ impl Axis {
                 JointKind::Rotation => ROTATION_RAD_S,
                 JointKind::Insertion => INSERTION_M_S,
             },
+            max_speed: joint.max_speed.map_or(f64::INFINITY, |v| 0.98 * v),
         }
     }
 
@@ -123,6 +127,7 @@ impl Run {
             up: 0.0,
             down: 0.0,
             speed: 1.0,
+            max_speed: f64::INFINITY,
         };
         self.axes.iter().find(|a| a.name == name).unwrap_or(&STILL)
     }
@@ -131,7 +136,10 @@ impl Run {
     fn go(&mut self, name: &str, moves: &[(&str, f64)], speed: f64) {
         let ramp = moves
             .iter()
-            .map(|(j, v)| (v - self.b.value(j)).abs() / (self.axis(j).speed * speed))
+            .map(|(j, v)| {
+                let a = self.axis(j);
+                (v - self.b.value(j)).abs() / (a.speed * speed).min(a.max_speed)
+            })
             .fold(0.0, f64::max);
         if ramp <= 0.0 {
             return;
@@ -316,7 +324,7 @@ fn all_at_once(run: &mut Run, duration: f64) {
             .collect();
         let ramp = moves
             .iter()
-            .map(|(j, v)| (v - run.b.value(j)).abs() / run.axis(j).speed)
+            .map(|(j, v)| (v - run.b.value(j)).abs() / run.axis(j).speed.min(run.axis(j).max_speed))
             .fold(0.0, f64::max)
             .max(2.0);
         run.b.segment_with_ramp("all-joints", ramp, ramp, &moves);

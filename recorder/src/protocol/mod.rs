@@ -45,6 +45,9 @@ pub struct Protocol {
     /// Tip waypoints (`tip_mm` in a file), base frame, m; turned into every
     /// joint's waypoints by [`Protocol::resolve_tips`] for the robot and arm.
     pub tip_waypoints: Vec<TipWaypoint>,
+    /// Where each waypoint was written (`file:line:column`), joint → one per
+    /// waypoint; empty for a built-in protocol.
+    pub origins: BTreeMap<String, Vec<String>>,
 }
 
 /// One `tip_mm` waypoint of a protocol file.
@@ -92,6 +95,30 @@ pub enum ProtocolError {
         nearest_mm: [f64; 3],
         distance_mm: f64,
     },
+    #[error(
+        "{at}: {joint}: moves at {asked:.3} {unit}/s between {t0_s} s and {t1_s} s, faster than arm {arm}'s {joint} may move, {max:.3} {unit}/s (the robot file's max_speed_{unit}_s); slow the waypoints down, or pass --allow-slew to have the recorder slew it"
+    )]
+    TooFast {
+        at: String,
+        arm: usize,
+        joint: String,
+        t0_s: f64,
+        t1_s: f64,
+        /// Display units (mm or deg) per second.
+        asked: f64,
+        max: f64,
+        unit: &'static str,
+    },
+    #[error(
+        "{at}: {joint}: starts at {value:.3} {unit}, not at rest at home ({home:.3} {unit}): the first tick would step there; start the protocol at home, or pass --allow-slew to have the recorder slew it"
+    )]
+    StartsAway {
+        at: String,
+        joint: String,
+        value: f64,
+        home: f64,
+        unit: &'static str,
+    },
     #[error("protocol {protocol}: {source}")]
     Limits {
         protocol: String,
@@ -127,6 +154,7 @@ impl Protocol {
         })?;
         let mut from = solver.home();
         let mut joints: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+        let mut origins: BTreeMap<String, Vec<String>> = BTreeMap::new();
         for w in &self.tip_waypoints {
             let target = nalgebra::Vector3::from(w.position_m);
             // A waypoint within a micrometre of where the joints before put
@@ -141,6 +169,7 @@ impl Protocol {
             if let Some(q) = kept {
                 for (j, v) in arm.joints.iter().zip(&q) {
                     joints.entry(j.name.clone()).or_default().push((w.t_s, *v));
+                    origins.entry(j.name.clone()).or_default().push(w.at.clone());
                 }
                 from = q;
                 continue;
@@ -161,10 +190,70 @@ impl Protocol {
             }
             for (j, v) in arm.joints.iter().zip(&s.q) {
                 joints.entry(j.name.clone()).or_default().push((w.t_s, *v));
+                origins.entry(j.name.clone()).or_default().push(w.at.clone());
             }
             from = s.q;
         }
         self.waypoints = joints;
+        self.origins = origins;
+        Ok(())
+    }
+
+    /// Checks that no joint is asked to move faster than the robot file's
+    /// maximum speed (`max_speed_*`), nor to start away from home (which would
+    /// be a step at the first tick). The error names the waypoint's place in
+    /// the file (or the protocol) and its times. Joints without a maximum
+    /// speed are checked for the start only.
+    pub fn check_speeds(&self, robot: &Robot) -> Result<(), ProtocolError> {
+        let arm = robot.arm(self.arm).map_err(|source| ProtocolError::Limits {
+            protocol: self.name.clone(),
+            source,
+        })?;
+        for (name, points) in &self.waypoints {
+            let Some(joint) = arm.joints.iter().find(|j| j.name == *name) else {
+                continue;
+            };
+            let (unit, scale) = match joint.kind {
+                cannula_model::JointKind::Insertion => ("mm", 1e3),
+                _ => ("deg", 180.0 / std::f64::consts::PI),
+            };
+            let at = |k: usize| {
+                self.origins
+                    .get(name)
+                    .and_then(|o| o.get(k))
+                    .cloned()
+                    .unwrap_or_else(|| format!("protocol {}", self.name))
+            };
+            let home = 0.0_f64.clamp(joint.min, joint.max);
+            if let Some(&(_, v0)) = points.first()
+                && (v0 - home).abs() > 1e-9
+            {
+                return Err(ProtocolError::StartsAway {
+                    at: at(0),
+                    joint: name.clone(),
+                    value: v0 * scale,
+                    home: home * scale,
+                    unit,
+                });
+            }
+            let Some(max) = joint.max_speed else { continue };
+            for (k, pair) in points.windows(2).enumerate() {
+                let [(t0, v0), (t1, v1)] = [pair[0], pair[1]];
+                let speed = (v1 - v0).abs() / (t1 - t0);
+                if speed > max * (1.0 + 1e-6) + 1e-12 {
+                    return Err(ProtocolError::TooFast {
+                        at: at(k + 1),
+                        arm: self.arm,
+                        joint: name.clone(),
+                        t0_s: t0,
+                        t1_s: t1,
+                        asked: speed * scale,
+                        max: max * scale,
+                        unit,
+                    });
+                }
+            }
+        }
         Ok(())
     }
 
@@ -259,4 +348,78 @@ pub fn resolve(name_or_path: &str, robot: &Robot, arm: Option<usize>) -> Result<
             .collect::<Vec<_>>()
             .join(", "),
     })
+}
+
+#[cfg(test)]
+mod speed_tests {
+    use super::*;
+
+    fn robots() -> Vec<Robot> {
+        let two = Robot::from_toml_str(
+            include_str!("../../../fixtures/robots/two-dof-notched-tool.toml"),
+            "two-dof-notched-tool.toml",
+        )
+        .unwrap();
+        vec![Robot::three_arm_tool(), two]
+    }
+
+    #[test]
+    fn every_built_in_protocol_is_within_the_robots_speeds() {
+        for robot in robots() {
+            for arm in 1..=robot.arms.len() {
+                for p in builtin_for(&robot, arm).unwrap() {
+                    let mut p = p;
+                    p.arm = arm;
+                    p.check_speeds(&robot)
+                        .unwrap_or_else(|e| panic!("{} arm {arm}: {e}", robot.name));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_too_fast_waypoint_is_refused_with_its_line_and_time() {
+        let robot = Robot::three_arm_tool();
+        // distal 0 → 30° in 0.2 s is 150°/s; arm 1's distal may move at 90°/s.
+        let text = "[joints]\ndistal_deg = [[0, 0], [1, 0],\n  [1.2, 30], [3, 0]]\n";
+        let p = from_toml_str(text, "fast.toml").unwrap();
+        let e = p.check_speeds(&robot).unwrap_err().to_string();
+        assert!(
+            e.starts_with("fast.toml:3:3: distal: moves at 150.000 deg/s between 1 s and 1.2 s"),
+            "{e}"
+        );
+        assert!(e.contains("90.000 deg/s") && e.contains("--allow-slew"), "{e}");
+        // The same move over 0.4 s (75°/s) passes.
+        let ok = from_toml_str("[joints]\ndistal_deg = [[0, 0], [1, 0], [1.4, 30], [3, 0]]\n", "ok.toml").unwrap();
+        ok.check_speeds(&robot).unwrap();
+    }
+
+    #[test]
+    fn a_csv_that_starts_away_from_home_or_steps_is_refused_with_its_line() {
+        let robot = Robot::three_arm_tool();
+        let p = from_csv_str("t_s,distal\n0,0.5\n2,0\n", "away.csv", 1).unwrap();
+        let e = p.check_speeds(&robot).unwrap_err().to_string();
+        assert!(e.starts_with("away.csv:2: distal: starts at 28.648 deg"), "{e}");
+        // Insertion 0 → 10 mm in 1 s: 10 mm/s against 4 mm/s.
+        let p = from_csv_str("t_s,insertion\n0,0\n1,0\n2,0.01\n", "step.csv", 1).unwrap();
+        let e = p.check_speeds(&robot).unwrap_err().to_string();
+        assert!(e.starts_with("step.csv:4: insertion: moves at 10.000 mm/s"), "{e}");
+    }
+
+    #[test]
+    fn a_tip_waypoint_too_far_for_its_time_names_the_tip_line() {
+        let robot = Robot::three_arm_tool();
+        let arm = &robot.arms[0];
+        let far = arm.kinematics().tip_pose(&[0.02, 0.0, 0.0, 0.0]).translation.vector * 1e3;
+        let home = arm.kinematics().tip_pose(&[0.0; 4]).translation.vector * 1e3;
+        // 20 mm of insertion in 1 s: 20 mm/s.
+        let text = format!(
+            "tip_mm = [[0, {:.6}, {:.6}, {:.6}],\n  [1, {:.6}, {:.6}, {:.6}], [20, {:.6}, {:.6}, {:.6}]]\n",
+            home.x, home.y, home.z, far.x, far.y, far.z, home.x, home.y, home.z
+        );
+        let mut p = from_toml_str(&text, "tip.toml").unwrap();
+        p.resolve_tips(&robot).unwrap();
+        let e = p.check_speeds(&robot).unwrap_err().to_string();
+        assert!(e.starts_with("tip.toml:2:3: insertion: moves at"), "{e}");
+    }
 }

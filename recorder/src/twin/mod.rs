@@ -60,6 +60,9 @@ pub enum TwinEvent {
         reference: SensorReading,
         tip: SensorReading,
     },
+    /// A command faster than its joint may move began to be slewed
+    /// ([`crate::limit::Limiter`]); on `/cannula/events`.
+    Slewed { t_ns: i64, text: String },
 }
 
 /// The host's side of the actuation: joints → setpoint counts (with the
@@ -152,6 +155,9 @@ pub fn run_compensated(
     let tracker_every = (config.sim_rate_hz / config.tracker_rate_hz.max(1)).max(1) as u64;
     let steps = (protocol.duration_s * config.sim_rate_hz as f64).round() as u64;
     let mut commanded = vec![0.0; codec.len()];
+    let mut targets = vec![0.0; codec.len()];
+    let mut limiter = crate::limit::Limiter::new(robot);
+    let joint_dt = joint_every as f64 * dt;
     let mut desired = compensation.map(|_| vec![0.0; codec.len()]);
     let mut compensator = compensation.map(|cal| crate::compensate::Compensator::new(robot, protocol.arm, cal));
 
@@ -160,18 +166,38 @@ pub fn run_compensated(
         let t_ns = (step as i128 * 1_000_000_000 / config.sim_rate_hz as i128) as i64;
         // Commands change at the joint rate, as a host would send them.
         if step % joint_every == 0 {
-            let sent = compensator.as_mut().map(|c| c.commands(protocol, t));
+            let planned = compensator.as_mut().map(|c| c.commands(protocol, t));
             for (i, name) in &driven {
                 let wanted = protocol.value(name, t);
-                let q = match (&sent, &compensator) {
-                    (Some(sent), Some(c)) => c.index(name).map_or(wanted, |k| sent[k]),
+                let q = match (&planned, &compensator) {
+                    (Some(planned), Some(c)) => c.index(name).map_or(wanted, |k| planned[k]),
                     _ => wanted,
                 };
                 if let Some(d) = desired.as_mut() {
                     d[*i] = wanted;
                 }
-                commanded[*i] = q;
-                let counts = codec.counts_from_joint(*i, q)?;
+                targets[*i] = q;
+            }
+            // Every command, compensated or not, through the one limiter.
+            for text in limiter.tick(t_ns, joint_dt, &targets) {
+                if !sink(TwinEvent::Slewed { t_ns, text }) {
+                    return Ok(());
+                }
+            }
+            commanded.copy_from_slice(limiter.setpoints());
+            if let (Some(c), Some(planned)) = (compensator.as_mut(), &planned) {
+                let sent: Vec<f64> = (0..planned.len())
+                    .map(|k| {
+                        driven
+                            .iter()
+                            .find(|(_, n)| c.index(n) == Some(k))
+                            .map_or(planned[k], |(i, _)| commanded[*i])
+                    })
+                    .collect();
+                c.sent(&sent, planned);
+            }
+            for (i, _) in &driven {
+                let counts = codec.counts_from_joint(*i, commanded[*i])?;
                 plant.set_target_counts(*i, counts);
             }
         }
