@@ -61,6 +61,15 @@ fn text(bytes: &[u8]) -> Option<&str> {
     std::str::from_utf8(bytes).ok()
 }
 
+/// Targets that need the `analyzer` feature (the AFL++ harness has it off).
+pub const NEEDS_ANALYZER: &[&str] = &["mcap_frames"];
+
+#[cfg(not(feature = "analyzer"))]
+fn mcap_frames(_: &[u8]) -> Outcome {
+    "built without the analyzer".to_owned()
+}
+
+#[cfg(feature = "analyzer")]
 fn mcap_frames(bytes: &[u8]) -> Outcome {
     use cannula_analyzer::{Align, ReadOptions, analyze, read_log_bytes};
     let options = ReadOptions {
@@ -217,6 +226,58 @@ fn commands_csv(bytes: &[u8]) -> Outcome {
 fn udp_command(bytes: &[u8]) -> Outcome {
     let Some(t) = text(bytes) else { return "utf8".into() };
     outcome(cannula_recorder::bench::parse_udp_command(t, 1))
+}
+
+/// A keyed datagram under a fixed key: the MAC check, then the command.
+fn udp_keyed(bytes: &[u8]) -> Outcome {
+    use cannula_recorder::bench::keyed::Key;
+    let key = Key::from_bytes(vec![0x5a; 32], "fuzz.key".into()).unwrap_or_else(|e| panic!("{e}"));
+    match key.verify(bytes) {
+        Ok((json, _)) => outcome(cannula_recorder::bench::parse_udp_command(json, 1)),
+        Err(why) => why.reason().to_owned(),
+    }
+}
+
+fn twin_toml(bytes: &[u8]) -> Outcome {
+    let Some(t) = text(bytes) else { return "utf8".into() };
+    match cannula_recorder::TwinConfig::from_toml_str(t, "fuzz.toml") {
+        // A config that loads must build a plant that steps.
+        Ok(c) => {
+            let robot = cannula_model::Robot::three_arm_tool();
+            let mut plant = cannula_recorder::Plant::new(&robot, &c, 1, 1);
+            plant.set_target_counts(3, 500);
+            for _ in 0..20 {
+                plant.step(1e-3);
+            }
+            let _ = plant.tracker_frame();
+            "ok".into()
+        }
+        Err(e) => outcome::<(), _>(Err(e)),
+    }
+}
+
+fn calibration_toml(bytes: &[u8]) -> Outcome {
+    let Some(t) = text(bytes) else { return "utf8".into() };
+    match cannula_model::calibration::Calibration::from_toml_str(t, "fuzz.toml") {
+        // One that loads for the robot must evaluate and invert.
+        Ok(c) => {
+            let robot = cannula_model::Robot::three_arm_tool();
+            match c.model_for(&robot, c.arm, "fuzz.toml") {
+                Ok(cal) => {
+                    let mut state = cal.rest_state();
+                    let n = cal.joint_count();
+                    let mut e = vec![0.0; n];
+                    cal.step(&mut state, &vec![0.1; n], &mut e);
+                    let lo: Vec<f64> = cal.arm.joints.iter().map(|j| j.min).collect();
+                    let hi: Vec<f64> = cal.arm.joints.iter().map(|j| j.max).collect();
+                    let _ = cal.command_for(&mut state, &vec![0.05; n], &lo, &hi);
+                    "ok".into()
+                }
+                Err(e) => outcome::<(), _>(Err(e)),
+            }
+        }
+        Err(e) => outcome::<(), _>(Err(e)),
+    }
 }
 
 fn aurora_bx(bytes: &[u8]) -> Outcome {
@@ -399,6 +460,54 @@ pub const TARGETS: &[Target] = &[
             "]",
         ],
         run: udp_command,
+    },
+    Target {
+        name: "udp_keyed",
+        dictionary: &[
+            " hmac=",
+            "\"seq\"",
+            ":",
+            "{",
+            "}",
+            "\"arm1/distal\"",
+            "0123456789abcdef",
+        ],
+        run: udp_keyed,
+    },
+    Target {
+        name: "twin_toml",
+        dictionary: &[
+            "=",
+            "\n",
+            "_m",
+            "_rad",
+            "_s",
+            "_hz",
+            "seed",
+            "latency_s",
+            "sim_rate_hz",
+            "1e308",
+            "nan",
+            "-",
+            "0",
+        ],
+        run: twin_toml,
+    },
+    Target {
+        name: "calibration_toml",
+        dictionary: &[
+            "version = 2",
+            "robot",
+            "robot_sha256",
+            "arm = 1",
+            "[joints",
+            "=",
+            "\n",
+            "nan",
+            "1e308",
+            "-",
+        ],
+        run: calibration_toml,
     },
     Target {
         name: "aurora_bx",

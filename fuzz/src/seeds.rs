@@ -221,6 +221,32 @@ pub fn write_all(root: &Path) -> anyhow::Result<()> {
     )?;
 
     put(root, "aurora_bx", "two-tools", &p::encode_bx(&reply()))?;
+    let key = cannula_recorder::bench::keyed::Key::from_bytes(vec![0x5a; 32], "fuzz.key".into())
+        .map_err(anyhow::Error::msg)?;
+    put(
+        root,
+        "udp_keyed",
+        "signed",
+        key.sign(r#"{"arm1/distal": 0.5, "seq": 7}"#).as_bytes(),
+    )?;
+    put(
+        root,
+        "udp_keyed",
+        "signed-tip",
+        key.sign(r#"{"tip_mm": [1, 2, 357.8], "seq": 8}"#).as_bytes(),
+    )?;
+    put(
+        root,
+        "twin_toml",
+        "default.toml",
+        cannula_recorder::TwinConfig::default().to_toml().as_bytes(),
+    )?;
+    put(
+        root,
+        "twin_toml",
+        "two-keys.toml",
+        b"distal_backlash_m = 1e-4\nlatency_s = 0.02\n",
+    )?;
     let tx = p::text_reply(&p::format_tx(&reply()));
     put(root, "aurora_tx", "two-tools", &tx[..tx.len() - 1])?;
     let phsr = p::format_phsr(&[

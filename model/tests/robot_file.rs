@@ -160,12 +160,7 @@ fn bend_without_gear_ratio_is_refused_with_its_line() {
 fn maximum_speeds_load_in_si_and_bad_ones_are_named() {
     let robot = Robot::three_arm_tool();
     let speeds: Vec<f64> = robot.arms[0].joints.iter().map(|j| j.max_speed.unwrap()).collect();
-    let want = [
-        4.0e-3,
-        240f64.to_radians(),
-        30f64.to_radians(),
-        90f64.to_radians(),
-    ];
+    let want = [4.0e-3, 240f64.to_radians(), 30f64.to_radians(), 90f64.to_radians()];
     for (got, want) in speeds.iter().zip(want) {
         assert!((got - want).abs() < 1e-12, "{speeds:?}");
     }
@@ -175,7 +170,10 @@ fn maximum_speeds_load_in_si_and_bad_ones_are_named() {
     assert_eq!(r.arms[0].joints[0].max_speed, Some(0.002));
     // Without one, the joint has none.
     let text = DEFAULT_ROBOT_TOML.replacen("max_speed_deg_s = 240.0, ", "", 1);
-    assert_eq!(Robot::from_toml_str(&text, "none.toml").unwrap().arms[0].joints[1].max_speed, None);
+    assert_eq!(
+        Robot::from_toml_str(&text, "none.toml").unwrap().arms[0].joints[1].max_speed,
+        None
+    );
     let (text, err) = load_modified("max_speed_mm_s = 4.0", "max_speed_mm_s = -4.0");
     assert_eq!(err.key, "arm[1].segments[0].max_speed_mm_s");
     assert_eq!(err.line, line_of(&text, "-4.0"));

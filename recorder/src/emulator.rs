@@ -39,6 +39,8 @@ pub enum FaultKind {
     Stall,
     /// The link goes away (pty closed, TCP dropped and not listening) and comes back.
     Unplug,
+    /// Every setpoint is refused with `NAK` and not applied (board).
+    Nak,
 }
 
 /// A fault over a window of time, from the device's start (`TSTART`, board `START`).
@@ -68,14 +70,18 @@ impl std::str::FromStr for Fault {
             "missing-tool" => FaultKind::MissingTool,
             "stall" => FaultKind::Stall,
             "unplug" => FaultKind::Unplug,
+            "nak" => FaultKind::Nak,
             _ => {
                 return Err(format!(
-                    "`{s}`: the kind is crc, garbage, missing-tool, stall or unplug"
+                    "`{s}`: the kind is crc, garbage, missing-tool, stall, unplug or nak"
                 ));
             }
         };
         if kind == FaultKind::MissingTool && device == FaultDevice::Board {
             return Err(format!("`{s}`: missing-tool is an Aurora fault"));
+        }
+        if kind == FaultKind::Nak && device == FaultDevice::Aurora {
+            return Err(format!("`{s}`: nak is a board fault"));
         }
         let (start, dur) = when.split_once('+').unwrap_or((when, "0.1"));
         let start_s: f64 = start.parse().map_err(|_| usage())?;
@@ -578,6 +584,17 @@ fn board_loop(
                 line.push(b);
             }
             if b != b'\n' {
+                continue;
+            }
+            let refusing = clock.active(faults, FaultDevice::Board, FaultKind::Nak).is_some();
+            if refusing
+                && let Ok(cannula_devices::board::HostMessage::Set { seq, .. }) =
+                    cannula_devices::board::HostMessage::parse(&line)
+            {
+                out.extend_from_slice(&cannula_devices::board::frame(&format!(
+                    "NAK {seq} fault: refusing setpoints"
+                )));
+                line.clear();
                 continue;
             }
             if !stalled {

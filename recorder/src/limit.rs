@@ -63,7 +63,11 @@ impl Limiter {
     /// is not finite holds the joint) for a tick of `dt_s` ending at
     /// `now_ns`. Returns the notes of the slews that begin now.
     pub fn tick(&mut self, now_ns: i64, dt_s: f64, targets: &[f64]) -> Vec<String> {
-        let dt = if dt_s.is_finite() { dt_s.clamp(0.0, MAX_TICK_S) } else { 0.0 };
+        let dt = if dt_s.is_finite() {
+            dt_s.clamp(0.0, MAX_TICK_S)
+        } else {
+            0.0
+        };
         let mut notes = Vec::new();
         for (i, &target) in targets.iter().enumerate().take(self.setpoints.len()) {
             if !target.is_finite() {

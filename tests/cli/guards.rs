@@ -67,7 +67,13 @@ fn a_protocol_too_fast_is_refused_at_load_and_slewed_with_allow_slew() {
     )
     .unwrap();
     let log = dir.path().join("jump.mcap");
-    let args = ["record", "--protocol", p.to_str().unwrap(), "--out", log.to_str().unwrap()];
+    let args = [
+        "record",
+        "--protocol",
+        p.to_str().unwrap(),
+        "--out",
+        log.to_str().unwrap(),
+    ];
     let o = cannula(dir.path(), &args);
     assert_code(&o, 1);
     let err = stderr(&o);
@@ -88,7 +94,11 @@ fn csv_and_tip_protocols_on_the_emulated_board_stay_within_the_speeds() {
     let dir = tempdir();
     let emu = crate::bench::emulate(dir.path(), "encoder-board", &[]);
     let csv = dir.path().join("step.csv");
-    std::fs::write(&csv, "t_s,distal,rotation\n0,0,0\n1,0,0\n1.01,1.0,1.5\n2.5,1.0,1.5\n2.51,0,0\n3,0,0\n").unwrap();
+    std::fs::write(
+        &csv,
+        "t_s,distal,rotation\n0,0,0\n1,0,0\n1.01,1.0,1.5\n2.5,1.0,1.5\n2.51,0,0\n3,0,0\n",
+    )
+    .unwrap();
     let log = dir.path().join("csv.mcap");
     let o = cannula(
         dir.path(),
@@ -105,13 +115,24 @@ fn csv_and_tip_protocols_on_the_emulated_board_stay_within_the_speeds() {
     );
     assert_code(&o, 0);
     let joints = within_speeds(&log);
-    assert!(joints["arm1/distal"].0 > 0.9 * max_speed("distal"), "slewed at its speed: {joints:?}");
+    assert!(
+        joints["arm1/distal"].0 > 0.9 * max_speed("distal"),
+        "slewed at its speed: {joints:?}"
+    );
     // A tip protocol: every joint it solves for stays within its speed.
     let tip = crate::util::repo().join("fixtures/protocols/tip-square.toml");
     let log = dir.path().join("tip.mcap");
     let o = cannula(
         dir.path(),
-        &["record", "--protocol", tip.to_str().unwrap(), "--duration", "20", "--out", log.to_str().unwrap()],
+        &[
+            "record",
+            "--protocol",
+            tip.to_str().unwrap(),
+            "--duration",
+            "20",
+            "--out",
+            log.to_str().unwrap(),
+        ],
     );
     assert_code(&o, 0);
     within_speeds(&log);
@@ -161,7 +182,15 @@ fn an_unkeyed_stream_on_a_network_address_is_refused() {
     let dir = tempdir();
     let o = cannula(
         dir.path(),
-        &["record", "--commands", "udp:0.0.0.0:9000", "--duration", "1", "--out", "x.mcap"],
+        &[
+            "record",
+            "--commands",
+            "udp:0.0.0.0:9000",
+            "--duration",
+            "1",
+            "--out",
+            "x.mcap",
+        ],
     );
     assert_code(&o, 1);
     let err = stderr(&o);
@@ -190,7 +219,12 @@ fn signed(key: &Path, seq: i64, json: &str) -> String {
 
 /// Starts `record` on a keyed stream bound to port 0 and returns it with the
 /// port it printed; the rest of its stderr is collected by a thread.
-fn keyed_recording(dir: &Path, key: &Path, log: &Path, seconds: &str) -> (std::process::Child, u16, std::thread::JoinHandle<String>) {
+fn keyed_recording(
+    dir: &Path,
+    key: &Path,
+    log: &Path,
+    seconds: &str,
+) -> (std::process::Child, u16, std::thread::JoinHandle<String>) {
     let mut rec = Command::new(bin())
         .args(["record", "--commands"])
         .arg(format!("udp:127.0.0.1:0?key={}", key.display()))
@@ -243,7 +277,14 @@ fn a_keyed_stream_takes_only_signed_datagrams_with_a_rising_seq() {
     // Signed by `cannula send` (its seq, the clock in µs, is above 2): taken.
     let o = cannula(
         dir.path(),
-        &["send", "--to", &to, "--key", key.to_str().unwrap(), r#"{"arm1/proximal": 0.1}"#],
+        &[
+            "send",
+            "--to",
+            &to,
+            "--key",
+            key.to_str().unwrap(),
+            r#"{"arm1/proximal": 0.1}"#,
+        ],
     );
     assert_code(&o, 0);
     let o = rec.wait_with_output().unwrap();
@@ -254,13 +295,19 @@ fn a_keyed_stream_takes_only_signed_datagrams_with_a_rising_seq() {
     assert!(dropped >= 1, "dropped datagrams on /cannula/events");
     let (distal, proximal) = (joints["arm1/distal"], joints["arm1/proximal"]);
     assert!((distal.1 - 0.4).abs() < 1e-12, "distal ends at b's 0.4 rad: {distal:?}");
-    assert!((proximal.1 - 0.1).abs() < 1e-12, "cannula send's command was taken: {proximal:?}");
+    assert!(
+        (proximal.1 - 0.1).abs() < 1e-12,
+        "cannula send's command was taken: {proximal:?}"
+    );
     let o = crate::util::run_py(
         "read_topic_max.py",
         &[log.to_str().unwrap(), "/cannula/joints/commanded", "arm1/distal"],
     );
     let max: f64 = o.trim().parse().unwrap();
-    assert!((max - 0.4).abs() < 1e-12, "no dropped datagram moved the distal: max {max}");
+    assert!(
+        (max - 0.4).abs() < 1e-12,
+        "no dropped datagram moved the distal: max {max}"
+    );
     within_speeds(&log);
     // Each silence of over 0.5 s after a datagram is said once: at least
     // the one after the last (the Python signing between sends may make another).
@@ -291,4 +338,54 @@ fn a_key_file_others_can_read_is_refused() {
     );
     assert_code(&o, 1);
     assert!(stderr(&o).contains("chmod 600"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_flood_of_forged_datagrams_is_counted_in_at_most_one_event_a_second() {
+    let dir = tempdir();
+    let key = key_file(dir.path(), "lab.key", 0x33);
+    let log = dir.path().join("flood.mcap");
+    let (rec, port, rest) = keyed_recording(dir.path(), &key, &log, "4");
+    let to = format!("127.0.0.1:{port}");
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    // 10,000 forged datagrams in about a second (bounded: paced in bursts of 100).
+    let forged =
+        br#"{"arm1/distal": 1.2, "seq": 99} hmac=00000000000000000000000000000000000000000000000000000000000000ff"#;
+    let start = std::time::Instant::now();
+    let mut sent = 0u64;
+    for burst in 0..100u32 {
+        for _ in 0..100 {
+            if sock.send_to(forged, &to).is_ok() {
+                sent += 1;
+            }
+        }
+        let due = std::time::Duration::from_millis(10) * (burst + 1);
+        if let Some(wait) = due.checked_sub(start.elapsed()) {
+            std::thread::sleep(wait);
+        }
+    }
+    let valid = signed(&key, 1, r#"{"arm1/distal": 0.3}"#);
+    sock.send_to(valid.as_bytes(), &to).unwrap();
+    let o = rec.wait_with_output().unwrap();
+    let err = rest.join().unwrap();
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    // Every dropped datagram is counted, in events at most once a second.
+    let counted: u64 = err
+        .find(" UDP datagrams dropped")
+        .and_then(|at| err[..at].rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count of dropped datagrams in: {err}"));
+    // (Loopback may itself drop datagrams when the socket's buffer is full.)
+    assert!(counted <= sent && counted >= sent / 2, "{counted} of {sent} counted");
+    let (joints, events) = speeds(&log, "/cannula/joints/commanded", "dropped_datagrams");
+    assert!((1..=6).contains(&events), "{events} events in 4 s");
+    let o = crate::util::run_py(
+        "read_topic_max.py",
+        &[log.to_str().unwrap(), "/cannula/joints/commanded", "arm1/distal"],
+    );
+    let max: f64 = o.trim().parse().unwrap();
+    assert!(
+        (max - 0.3).abs() < 1e-12,
+        "only the valid datagram moved the distal: {max}, {joints:?}"
+    );
 }

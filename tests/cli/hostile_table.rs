@@ -147,6 +147,26 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             ),
         ),
         "CSV of commands with a cell that is not a number" => ("cmds.csv", b"t_s,distal\n0,0\n1,oops\n".to_vec()),
+        "protocol file that moves a joint faster than its maximum speed (too fast)" => (
+            "fast.toml",
+            b"[joints]\ndistal_deg = [[0, 0], [1, 0], [1.2, 30], [3, 0]]\n".to_vec(),
+        ),
+        "CSV of commands that starts away from home (a step at the first tick)" => {
+            ("away.csv", b"t_s,distal\n0,0.5\n2,0\n".to_vec())
+        }
+        "robot file without a maximum speed, on an encoder board" => (
+            "robot.toml",
+            robot.replacen("max_speed_deg_s = 90.0, ", "", 1).into_bytes(),
+        ),
+        "key file that others can read" | "key file of 16 bytes" => {
+            let p = path("lab.key");
+            let n = if input == "key file of 16 bytes" { 16 } else { 32 };
+            std::fs::write(&p, "ab".repeat(n)).unwrap();
+            use std::os::unix::fs::PermissionsExt;
+            let mode = if n == 16 { 0o600 } else { 0o644 };
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+            return p;
+        }
         "twin config with a misspelt key" => ("twin.toml", b"jitter_m = 2e-5\ndistal_backlash = 1e-4\n".to_vec()),
         "twin config with a negative backlash" => ("twin.toml", b"\ndistal_backlash_m = -1e-4\n".to_vec()),
         "robot file whose proximal bend has no gear ratio" => (
@@ -226,7 +246,8 @@ fn make(input: &str, dir: &Path) -> PathBuf {
         | "IK target that is not a number"
         | "IK target out of reach"
         | "IK start outside the limits"
-        | "report into a directory that is not there" => {
+        | "report into a directory that is not there"
+        | "unkeyed UDP commands on a network address" => {
             return PathBuf::new();
         }
         other => panic!("tests/hostile-inputs.md names an input this test cannot make: {other}"),
@@ -238,7 +259,9 @@ fn make(input: &str, dir: &Path) -> PathBuf {
 
 #[test]
 fn every_row_of_the_hostile_inputs_table() {
-    let table = std::fs::read_to_string(repo().join("tests/hostile-inputs.md")).unwrap();
+    let text = std::fs::read_to_string(repo().join("tests/hostile-inputs.md")).unwrap();
+    // The live inputs after it are tests of their own.
+    let table = text.split("\n## ").next().unwrap_or_default();
     let rows: Vec<Vec<String>> = table
         .lines()
         .filter(|l| l.starts_with('|') && !l.starts_with("| input") && !l.starts_with("|---"))

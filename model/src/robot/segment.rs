@@ -67,8 +67,22 @@ impl<'a> SegmentFile<'a> {
     /// Which keys each kind takes; anything else is refused with its key.
     fn check_keys(&self) -> Checked<()> {
         let allowed: &[&str] = match self.kind_name {
-            "insertion" => &["joint", "min_mm", "max_mm", "max_speed_mm_s", "max_speed_m_s", "actuation"],
-            "rotation" => &["joint", "min_deg", "max_deg", "max_speed_deg_s", "max_speed_rad_s", "actuation"],
+            "insertion" => &[
+                "joint",
+                "min_mm",
+                "max_mm",
+                "max_speed_mm_s",
+                "max_speed_m_s",
+                "actuation",
+            ],
+            "rotation" => &[
+                "joint",
+                "min_deg",
+                "max_deg",
+                "max_speed_deg_s",
+                "max_speed_rad_s",
+                "actuation",
+            ],
             "bend" => &[
                 "joint",
                 "length_mm",
@@ -368,11 +382,9 @@ impl<'a> SegmentFile<'a> {
     fn speed_of(&self, v: &Spanned<f64>, (name, factor): (&str, f64)) -> Checked<Option<f64>> {
         let x = *v.get_ref();
         if !(x.is_finite() && x > 0.0) {
-            return Err(self.ctx.error_at(
-                v.span(),
-                &self.key(name),
-                format!("must be a positive speed, got {x}"),
-            ));
+            return Err(self
+                .ctx
+                .error_at(v.span(), &self.key(name), format!("must be a positive speed, got {x}")));
         }
         Ok(Some(x * factor))
     }

@@ -2,7 +2,7 @@
 //!
 //! A keyed stream (`udp:HOST:PORT?key=FILE`) takes a datagram only when it is
 //! one JSON line with an integer `"seq"`, then one space and `hmac=` with the
-//! 64 hex digits of HMAC-SHA256 of the JSON's bytes under the key, and its
+//! 64 lower-case hex digits of HMAC-SHA256 of the JSON's bytes under the key, and its
 //! `seq` is above the last one taken. Anything else is dropped, counted, and
 //! never moves a joint. Without a key, a stream may listen on a loopback
 //! address only.
@@ -97,10 +97,11 @@ impl Key {
         let text = text.strip_suffix('\n').unwrap_or(text);
         let text = text.strip_suffix('\r').unwrap_or(text);
         let (json, tag) = text.rsplit_once(" hmac=").ok_or(Drop::NoMac)?;
-        let tag = match from_hex(tag) {
-            Some(t) if t.len() == 32 => t,
-            _ => return Err(Drop::BadMac),
-        };
+        // Lower-case only, as it is written: one datagram, one spelling.
+        if tag.len() != 64 || !tag.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
+            return Err(Drop::BadMac);
+        }
+        let tag = from_hex(tag).ok_or(Drop::BadMac)?;
         let mut mac = self.mac();
         mac.update(json.as_bytes());
         mac.verify_slice(&tag).map_err(|_| Drop::BadMac)?;
@@ -261,6 +262,10 @@ mod tests {
         let e = parse_udp_url("0.0.0.0:9000").unwrap_err();
         assert!(e.contains("loopback") && e.contains("?key=FILE"), "{e}");
         assert!(parse_udp_url("127.0.0.1:x").unwrap_err().contains("port"));
-        assert!(parse_udp_url("127.0.0.1:9000?colour=red").unwrap_err().contains("unknown option"));
+        assert!(
+            parse_udp_url("127.0.0.1:9000?colour=red")
+                .unwrap_err()
+                .contains("unknown option")
+        );
     }
 }

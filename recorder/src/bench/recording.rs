@@ -263,7 +263,8 @@ impl Bench<'_> {
             (CommandSource::Udp(_), None) => {}
         }
         self.gate.admit(out, now_ns, wishes)?;
-        self.gate.send(out, now_ns, self.tick_s, &mut self.codec, self.ticks == 1)?;
+        self.gate
+            .send(out, now_ns, self.tick_s, &mut self.codec, self.ticks == 1)?;
         // The calibrated model's state follows what was sent, slewed or not.
         if let (Some(c), Some(planned), CommandSource::Protocol(p)) =
             (self.compensator.as_mut(), planned, &self.options.commands)

@@ -145,7 +145,10 @@ impl Drops {
         }
         self.last_report = Some(std::time::Instant::now());
         fn list<K: std::fmt::Display>(m: &std::collections::BTreeMap<K, u64>) -> String {
-            m.iter().map(|(k, n)| format!("{k} ×{n}")).collect::<Vec<_>>().join(", ")
+            m.iter()
+                .map(|(k, n)| format!("{k} ×{n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
         }
         let text = format!(
             "{} datagrams dropped, never sent to a joint ({}); from {}",

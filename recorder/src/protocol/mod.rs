@@ -390,7 +390,11 @@ mod speed_tests {
         );
         assert!(e.contains("90.000 deg/s") && e.contains("--allow-slew"), "{e}");
         // The same move over 0.4 s (75°/s) passes.
-        let ok = from_toml_str("[joints]\ndistal_deg = [[0, 0], [1, 0], [1.4, 30], [3, 0]]\n", "ok.toml").unwrap();
+        let ok = from_toml_str(
+            "[joints]\ndistal_deg = [[0, 0], [1, 0], [1.4, 30], [3, 0]]\n",
+            "ok.toml",
+        )
+        .unwrap();
         ok.check_speeds(&robot).unwrap();
     }
 
