@@ -1,6 +1,8 @@
 //! Analysis of `cannula` logs, and of any ROS 2 MCAP log with a JointState and
 //! a PoseStamped topic: time association of the tracked and modelled tip,
-//! registration, error metrics and tables (polars), and Rerun export.
+//! registration, error metrics and tables (polars), in memory or streamed
+//! ([`stream`]); the calibration fit ([`calibrate`]); the HTML report
+//! ([`report`]); and Rerun export ([`rrd`]).
 
 pub mod analysis;
 pub mod calibrate;

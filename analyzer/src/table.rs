@@ -1,5 +1,6 @@
 //! Error tables in the formats of `cannula errors`: a table for a person,
-//! Markdown, CSV, JSON and Parquet, all with the columns of DESIGN.md.
+//! Markdown, CSV, JSON and Parquet, all with the columns of docs/model.md
+//! (*Error tables*).
 
 use std::io::Write;
 

@@ -1,6 +1,9 @@
-//! The robot model of `cannula`: the robot description file, the paper's
-//! product-of-exponentials (POE) forward kinematics, the joint static models
-//! (actuation chain) and workspace sampling.
+//! The robot model of `cannula`: the robot description file (with each
+//! joint's limits and maximum speed), the paper's product-of-exponentials
+//! (POE) forward kinematics, position inverse kinematics ([`ik`]), the joint
+//! static models (actuation chain), workspace sampling, and the calibrated
+//! model with its file ([`calibration`]). docs/model.md states the model and
+//! its reference values.
 //!
 //! Units are SI everywhere inside (m, rad); only the robot file's keys carry mm
 //! and degrees, and say so in their names (`w0_mm`, `phi0_deg`).

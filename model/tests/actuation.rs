@@ -1,4 +1,4 @@
-//! The joint static models against hand-computed values from DESIGN.md and the
+//! The joint static models against hand-computed values (docs/model.md) and the
 //! paper, and their round trips.
 
 // Test and bench helpers panic on purpose: a failed step is a failed test.
@@ -11,7 +11,7 @@ fn robot() -> Robot {
 }
 
 #[test]
-fn notch_model_strokes_match_design() {
+fn notch_model_strokes_match_the_reference() {
     let r = robot();
     let arm = r.arm(1).unwrap();
     let proximal = &arm.joints[2].actuation;

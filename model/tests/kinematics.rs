@@ -1,6 +1,6 @@
 //! The POE kinematics checked against things it does not compute itself: a
 //! closed-form constant-curvature arc built from planar geometry, the paper's
-//! printed twists and DESIGN.md's reference values.
+//! printed twists and the reference values of docs/model.md.
 
 // Test and bench helpers panic on purpose: a failed step is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -219,7 +219,7 @@ fn home_tip_matches_the_paper() {
 }
 
 #[test]
-fn combined_pose_matches_design_reference() {
+fn combined_pose_matches_the_reference() {
     let robot = Robot::three_arm_tool();
     let q = [0.010, 90f64.to_radians(), 8f64.to_radians(), 50f64.to_radians()];
     let g = robot.arms[0].kinematics().tip_pose(&q);
@@ -234,7 +234,7 @@ fn combined_pose_matches_design_reference() {
 }
 
 #[test]
-fn workspace_extents_match_design_reference() {
+fn workspace_extents_match_the_reference() {
     let robot = Robot::three_arm_tool();
     let w = workspace_extents(&robot, &WorkspaceSampling::default());
     let e = w.extents_m();

@@ -1,4 +1,7 @@
-//! Sources, the digital twin and the log writer of `cannula record`.
+//! What `cannula record` runs: protocols, the digital twin, the bench's
+//! devices and command streams, the speed limiter every command passes
+//! ([`limit`]), and the loops that write what they record through
+//! `cannula-schema`'s log writer.
 //!
 //! Everything is stamped on one clock: the virtual clock of the twin, started
 //! at `start_time_ns` (Unix epoch ns), paced to the wall clock on request.

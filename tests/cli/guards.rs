@@ -389,3 +389,33 @@ fn a_flood_of_forged_datagrams_is_counted_in_at_most_one_event_a_second() {
         "only the valid datagram moved the distal: {max}, {joints:?}"
     );
 }
+
+/// Two minutes of the fault soak (tests/interop/bench_soak.py; one hour of it
+/// is in BENCHMARKS.md): six faults, each marked, data lost only inside them,
+/// nothing moved by a dropped datagram, memory flat, the log analyzable.
+#[test]
+fn a_two_minute_fault_soak_marks_every_fault_and_loses_data_only_inside_them() {
+    let dir = tempdir();
+    let out = crate::util::run_py("bench_soak.py", &[bin(), "2", dir.path().to_str().unwrap()]);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(v["faults"], 6, "{v}");
+    for (fault, marked) in v["marked"].as_object().unwrap() {
+        assert_eq!(marked, true, "{fault} not marked on /cannula/events: {v}");
+    }
+    assert_eq!(v["gaps_outside_fault_windows"].as_array().unwrap().len(), 0, "{v}");
+    assert!(
+        v["commanded_distal_max"].as_f64().unwrap() <= 0.3 + 1e-9,
+        "a forged datagram moved the distal: {v}"
+    );
+    assert_eq!(
+        v["proximal_moved_after_start"], false,
+        "a replayed datagram moved the proximal: {v}"
+    );
+    assert_eq!(v["record_exit"], 3, "{v}");
+    assert!(matches!(v["errors_exit"].as_i64(), Some(0 | 3)), "{v}");
+    let (first, second) = (
+        v["rss_first_half_max_kib"].as_f64().unwrap(),
+        v["rss_second_half_max_kib"].as_f64().unwrap(),
+    );
+    assert!(second <= first * 1.2 + 4096.0, "memory grew: {first} → {second} KiB");
+}

@@ -257,6 +257,46 @@ fn make(input: &str, dir: &Path) -> PathBuf {
     p
 }
 
+/// Runs one row; `Err` says what did not hold.
+fn run_row(row: &[String], good: &Path) -> Result<(), String> {
+    let [input, command, exit, message] = row else {
+        return Err(format!("bad row {row:?}"));
+    };
+    let d = tempdir();
+    let f = make(input, d.path());
+    let out = d.path().join("out.mcap");
+    let line = command
+        .trim_matches('`')
+        .replace("{f}", f.to_str().unwrap())
+        .replace("{log}", good.to_str().unwrap())
+        .replace("{out}", out.to_str().unwrap());
+    let args: Vec<&str> = line.split_whitespace().collect();
+    let o = cannula(d.path(), &args);
+    let text = format!("{}{}", stdout(&o), stderr(&o));
+    let want: i32 = exit
+        .parse()
+        .map_err(|_| format!("{input}: exit `{exit}` is not a number"))?;
+    if o.status.code() != Some(want) {
+        return Err(format!(
+            "{input} / {command}: exit {:?}, not {want}: {text}",
+            o.status.code()
+        ));
+    }
+    if !text.contains(message.as_str()) {
+        return Err(format!("{input} / {command}: expected `{message}` in:\n{text}"));
+    }
+    if text.contains("panicked") {
+        return Err(format!("{input}: {text}"));
+    }
+    if (input == "existing output file" || input == "existing calibration file")
+        && std::fs::read(&f).ok().as_deref() != Some(b"precious".as_slice())
+    {
+        return Err(format!("{input}: the existing file was changed"));
+    }
+    Ok(())
+}
+
+/// Every row runs, and every row that fails is reported, not only the first.
 #[test]
 fn every_row_of_the_hostile_inputs_table() {
     let text = std::fs::read_to_string(repo().join("tests/hostile-inputs.md")).unwrap();
@@ -269,33 +309,20 @@ fn every_row_of_the_hostile_inputs_table() {
         .collect();
     assert!(rows.len() >= 15, "the table has {} rows", rows.len());
     let good = shared_log("fk-distal");
-    for row in &rows {
-        let [input, command, exit, message] = row.as_slice() else {
-            panic!("bad row {row:?}")
-        };
-        let d = tempdir();
-        let f = make(input, d.path());
-        let out = d.path().join("out.mcap");
-        let line = command
-            .trim_matches('`')
-            .replace("{f}", f.to_str().unwrap())
-            .replace("{log}", good.to_str().unwrap())
-            .replace("{out}", out.to_str().unwrap());
-        let args: Vec<&str> = line.split_whitespace().collect();
-        let o = cannula(d.path(), &args);
-        let text = format!("{}{}", stdout(&o), stderr(&o));
-        assert_eq!(
-            o.status.code(),
-            Some(exit.parse().unwrap()),
-            "{input} / {command}: {text}"
-        );
-        assert!(
-            text.contains(message.as_str()),
-            "{input} / {command}: expected `{message}` in:\n{text}"
-        );
-        assert!(!text.contains("panicked"), "{input}: {text}");
-        if input == "existing output file" || input == "existing calibration file" {
-            assert_eq!(std::fs::read(&f).unwrap(), b"precious");
-        }
-    }
+    let failures: Vec<String> = rows
+        .iter()
+        .filter_map(|row| {
+            // A row whose input cannot be made panics in `make`: that too is a failure of its row.
+            std::panic::catch_unwind(|| run_row(row, &good))
+                .unwrap_or_else(|_| Err(format!("{}: panicked while making or running it", row[0])))
+                .err()
+        })
+        .collect();
+    assert!(
+        failures.is_empty(),
+        "{} of {} rows failed:\n{}",
+        failures.len(),
+        rows.len(),
+        failures.join("\n\n")
+    );
 }

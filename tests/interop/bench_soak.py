@@ -27,12 +27,16 @@ os.makedirs(work, exist_ok=True)
 duration = 60.0 * minutes
 KINDS = ["aurora:unplug", "board:stall", "aurora:crc", "board:nak", "flood", "replay"]
 WINDOW_S = {"aurora:unplug": 5.0, "board:stall": 3.0, "aurora:crc": 2.0, "board:nak": 2.0, "flood": 2.0, "replay": 1.0}
-# One fault a minute, 20 s into it (the first at 20 s, so that a 2-minute soak has two).
+# One fault a minute, 20 s into it; a soak shorter than six minutes has the
+# six kinds evenly spread after its first 10 s.
 faults = []
-t, k = 20.0, 0
-while t + 10 < duration:
-    faults.append((KINDS[k % len(KINDS)], t, WINDOW_S[KINDS[k % len(KINDS)]]))
-    t, k = t + (60.0 if minutes >= 6 else duration / 6.0), k + 1
+if minutes >= 6:
+    starts = [60.0 * m + 20.0 for m in range(int(minutes)) if 60.0 * m + 30.0 < duration]
+else:
+    starts = [10.0 + k * (duration - 20.0) / 6.0 for k in range(6)]
+for k, t in enumerate(starts):
+    kind = KINDS[k % len(KINDS)]
+    faults.append((kind, round(t, 1), WINDOW_S[kind]))
 
 key_path = os.path.join(work, "soak.key")
 if os.path.exists(key_path):
@@ -84,15 +88,15 @@ def sign(command, seq):
 FORGED_DISTAL = 1.2  # never sent validly
 memory = []
 sent = {"valid": 0, "forged": 0, "replayed": 0}
-first = sign({"arm1/distal": 0.0}, 1)
-# A valid datagram, taken once at the start; the stream then holds the proximal
-# at 0, so a replay that was taken would move it again.
+# A valid datagram, taken once when the rest at home ends; the stream then
+# holds the proximal at 0, so a replay of it that was taken would move it again.
+REST_S = 8.0
 replay_me = sign({"arm1/proximal": 0.2}, 2)
-sock.sendto(first, to)
-sock.sendto(replay_me, to)
-sent["valid"] += 2
+sock.sendto(sign({"arm1/distal": 0.0}, 1), to)
+sent["valid"] += 1
 t0 = time.monotonic()
 seq = 10
+replay_taken = False
 pid = rec.pid
 fault_at = {start: (kind, width) for kind, start, width in faults}
 done_faults = set()
@@ -102,7 +106,12 @@ while rec.poll() is None:
     if now > duration + 5:
         break
     seq += 1
-    q = 0.3 * math.sin(2 * math.pi * now / 20.0)
+    if now >= REST_S and not replay_taken:
+        sock.sendto(replay_me, to)
+        sent["valid"] += 1
+        replay_taken = True
+    # At rest at home first (registration), then the sine.
+    q = 0.3 * math.sin(2 * math.pi * (now - REST_S) / 20.0) if now >= REST_S else 0.0
     sock.sendto(sign({"arm1/distal": q, "arm1/proximal": 0.0}, seq), to)
     sent["valid"] += 1
     for start, (kind, width) in fault_at.items():
@@ -153,12 +162,16 @@ for m in read_ros2_messages(log, topics=["/cannula/joints/commanded"]):
     msg = m.ros_msg
     d = dict(zip(msg.name, msg.position))
     commanded_distal_max = max(commanded_distal_max, d["arm1/distal"])
-    if (m.log_time_ns - start_ns) * 1e-9 > 5:
+    # The one valid proximal command is taken at the end of the rest (a few
+    # seconds before REST_S of log time, which starts when the devices are up).
+    if (m.log_time_ns - start_ns) * 1e-9 > REST_S + 5:
         proximal_after_start.append(d["arm1/proximal"])
 
 marked = {}
 for kind, start, width in faults:
-    lo, hi = start - 3, start + width + 10
+    # The emulator's fault clock starts at TSTART / START, a few seconds
+    # before the recorder's clock (which waits for both devices).
+    lo, hi = start - 8, start + width + 10
     if kind == "flood":
         want = lambda e: e[2] == "dropped_datagrams" and "wrong hmac" in e[3]
     elif kind == "replay":
@@ -170,7 +183,7 @@ for kind, start, width in faults:
     else:
         want = lambda e: e[2] == "gap_start"
     marked[f"{kind}@{start}"] = any(lo <= e[0] <= hi and want(e) for e in ev)
-windows = [(s - 3, s + w + 10) for _, s, w in faults]
+windows = [(s - 8, s + w + 10) for _, s, w in faults]
 gaps_outside = [e for e in ev if e[2] in ("gap_start", "gap_end") and not any(lo <= e[0] <= hi for lo, hi in windows)]
 errors = subprocess.run([binary, "errors", log], capture_output=True, text=True)
 rss = [r for _, r in memory]

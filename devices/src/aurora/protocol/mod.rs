@@ -185,7 +185,7 @@ pub use tracking::*;
 mod tests {
     use super::*;
 
-    /// The CRCs printed in NDI's documents and in DESIGN.md.
+    /// The CRCs printed in NDI's Aurora API guide (CRC-16/ARC of the reply's text).
     #[test]
     fn crc_matches_published_replies() {
         assert_eq!(crc16(b"OKAY"), 0xA896);
@@ -329,7 +329,7 @@ mod tests {
         }
     }
 
-    /// A BX reply written byte by byte from the layout in DESIGN.md, not by `encode_bx`.
+    /// A BX reply written byte by byte from NDI's documented layout (`tracking.rs`), not by `encode_bx`.
     #[test]
     fn bx_decodes_a_hand_built_reply() {
         let mut body = vec![1u8, 0x0A, 0x01];
