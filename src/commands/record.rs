@@ -142,6 +142,14 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     result
 }
 
+/// What both recording paths take from `run`.
+struct Recording {
+    robot: cannula_model::Robot,
+    start_time_ns: i64,
+    tap: Option<std::sync::mpsc::SyncSender<cannula_recorder::LiveSample>>,
+    bar: Option<indicatif::ProgressBar>,
+}
+
 #[allow(clippy::too_many_arguments)]
 fn record_with(
     args: Args,
@@ -161,128 +169,158 @@ fn record_with(
             "--calibration pre-compensates a protocol's or a CSV's desired joints; UDP commands are sent as they come"
         );
     }
+    let r = Recording {
+        robot,
+        start_time_ns,
+        tap,
+        bar,
+    };
     match commands {
-        CommandSource::Protocol(protocol) if !on_device => {
-            let compensation = compensation_for(&args, &robot, args.arm.unwrap_or(protocol.arm))?;
-            let mut options = RecordOptions {
-                compensation,
-                protocol,
-                arm: args.arm,
-                seed: args.seed,
-                start_time_ns,
-                realtime: args.realtime,
-                out: args.out.clone(),
-                overwrite: args.force,
-                twin: (*args.twin).clone(),
-                tap,
-                allow_slew: args.allow_slew,
-            };
-            if let Some(d) = args.duration {
-                options.protocol.duration_s = options.protocol.duration_s.min(d);
-            }
-            let summary = cannula_recorder::record(&robot, &options, &STOP, |t, total| {
-                if let Some(bar) = &bar {
-                    bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64);
-                    bar.set_message(format!("{t:.0} / {total:.0} s"));
-                }
-            })
-            .with_context(|| format!("recording {}", args.out.display()))?;
-            if let Some(bar) = bar {
-                bar.finish_and_clear();
-            }
-            note_slews(summary.slewed);
-            let total: u64 = summary.messages.values().sum();
-            if summary.interrupted {
-                eprintln!(
-                    "stopped at {:.1} s of {:.1} s; the log is complete up to there: {total} messages in {}",
-                    summary.recorded_s,
-                    summary.protocol_s,
-                    args.out.display()
-                );
-            } else if std::io::stderr().is_terminal() {
-                eprintln!(
-                    "recorded {:.1} s, {total} messages, to {}",
-                    summary.recorded_s,
-                    args.out.display()
-                );
-            }
-            Ok(())
+        CommandSource::Protocol(protocol) if !on_device => record_twin(args, r, protocol),
+        commands => record_bench(args, r, tracker, encoders, commands),
+    }
+}
+
+/// A protocol on the digital twin, on its virtual clock.
+fn record_twin(args: Args, r: Recording, protocol: protocol::Protocol) -> anyhow::Result<()> {
+    let Recording {
+        robot,
+        start_time_ns,
+        tap,
+        bar,
+    } = r;
+    let compensation = compensation_for(&args, &robot, args.arm.unwrap_or(protocol.arm))?;
+    let mut options = RecordOptions {
+        compensation,
+        protocol,
+        arm: args.arm,
+        seed: args.seed,
+        start_time_ns,
+        realtime: args.realtime,
+        out: args.out.clone(),
+        overwrite: args.force,
+        twin: (*args.twin).clone(),
+        tap,
+        allow_slew: args.allow_slew,
+    };
+    if let Some(d) = args.duration {
+        options.protocol.duration_s = options.protocol.duration_s.min(d);
+    }
+    let summary = cannula_recorder::record(&robot, &options, &STOP, |t, total| {
+        if let Some(bar) = &bar {
+            bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64);
+            bar.set_message(format!("{t:.0} / {total:.0} s"));
         }
-        commands => {
-            let arm = match (&commands, args.arm) {
-                (_, Some(a)) => a,
-                (CommandSource::Protocol(p), None) => p.arm,
-                (CommandSource::Udp(_), None) => 1,
-            };
-            let commands = match commands {
-                CommandSource::Protocol(mut p) => {
-                    p.arm = arm;
-                    p.resolve_tips(&robot)?;
-                    CommandSource::Protocol(p)
-                }
-                c => c,
-            };
-            let source_text = format!(
-                "tracker {} · encoders {} · commands {}",
-                args.tracker,
-                args.encoders,
-                args.commands
-                    .clone()
-                    .or(args.protocol.clone().map(|p| format!("protocol {p}")))
-                    .unwrap_or_default()
-            );
-            let options = BenchOptions {
-                tracker,
-                encoders,
-                commands,
-                arm,
-                seed: args.seed,
-                start_time_ns,
-                duration_s: args.duration,
-                out: args.out.clone(),
-                overwrite: args.force,
-                twin: (*args.twin).clone(),
-                source_text,
-                tap,
-                compensation: compensation_for(&args, &robot, arm)?,
-                allow_slew: args.allow_slew,
-            };
-            let summary = bench::record_bench(&robot, &options, &STOP, |t, total| {
-                if let Some(bar) = &bar {
-                    match total {
-                        Some(total) => bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64),
-                        None => bar.tick(),
-                    }
-                    bar.set_message(format!("{t:.0} s"));
-                }
-            })
-            .with_context(|| format!("recording {}", args.out.display()))?;
-            if let Some(bar) = bar {
-                bar.finish_and_clear();
-            }
-            note_slews(summary.slewed);
-            let total: u64 = summary.messages.values().sum();
-            eprintln!(
-                "{} {:.1} s, {total} messages ({} tracker frames, {} without a tip), to {}",
-                if summary.interrupted {
-                    "stopped after"
-                } else {
-                    "recorded"
-                },
-                summary.recorded_s,
-                summary.tracker_frames,
-                summary.frames_without_tip,
-                args.out.display()
-            );
-            match summary.losses() {
-                Some(lost) => Err(DataSkipped(format!(
-                    "{} is complete and readable, but data was lost: {lost}",
-                    args.out.display()
-                ))
-                .into()),
-                None => Ok(()),
-            }
+    })
+    .with_context(|| format!("recording {}", args.out.display()))?;
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    note_slews(summary.slewed);
+    let total: u64 = summary.messages.values().sum();
+    if summary.interrupted {
+        eprintln!(
+            "stopped at {:.1} s of {:.1} s; the log is complete up to there: {total} messages in {}",
+            summary.recorded_s,
+            summary.protocol_s,
+            args.out.display()
+        );
+    } else if std::io::stderr().is_terminal() {
+        eprintln!(
+            "recorded {:.1} s, {total} messages, to {}",
+            summary.recorded_s,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// A bench: real or emulated devices, or UDP commands, on the wall clock.
+fn record_bench(
+    args: Args,
+    r: Recording,
+    tracker: TrackerSource,
+    encoders: EncoderSource,
+    commands: CommandSource,
+) -> anyhow::Result<()> {
+    let Recording {
+        robot,
+        start_time_ns,
+        tap,
+        bar,
+    } = r;
+    let arm = match (&commands, args.arm) {
+        (_, Some(a)) => a,
+        (CommandSource::Protocol(p), None) => p.arm,
+        (CommandSource::Udp(_), None) => 1,
+    };
+    let commands = match commands {
+        CommandSource::Protocol(mut p) => {
+            p.arm = arm;
+            p.resolve_tips(&robot)?;
+            CommandSource::Protocol(p)
         }
+        c => c,
+    };
+    let source_text = format!(
+        "tracker {} · encoders {} · commands {}",
+        args.tracker,
+        args.encoders,
+        args.commands
+            .clone()
+            .or(args.protocol.clone().map(|p| format!("protocol {p}")))
+            .unwrap_or_default()
+    );
+    let options = BenchOptions {
+        tracker,
+        encoders,
+        commands,
+        arm,
+        seed: args.seed,
+        start_time_ns,
+        duration_s: args.duration,
+        out: args.out.clone(),
+        overwrite: args.force,
+        twin: (*args.twin).clone(),
+        source_text,
+        tap,
+        compensation: compensation_for(&args, &robot, arm)?,
+        allow_slew: args.allow_slew,
+    };
+    let summary = bench::record_bench(&robot, &options, &STOP, |t, total| {
+        if let Some(bar) = &bar {
+            match total {
+                Some(total) => bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64),
+                None => bar.tick(),
+            }
+            bar.set_message(format!("{t:.0} s"));
+        }
+    })
+    .with_context(|| format!("recording {}", args.out.display()))?;
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    note_slews(summary.slewed);
+    let total: u64 = summary.messages.values().sum();
+    eprintln!(
+        "{} {:.1} s, {total} messages ({} tracker frames, {} without a tip), to {}",
+        if summary.interrupted {
+            "stopped after"
+        } else {
+            "recorded"
+        },
+        summary.recorded_s,
+        summary.tracker_frames,
+        summary.frames_without_tip,
+        args.out.display()
+    );
+    match summary.losses() {
+        Some(lost) => Err(DataSkipped(format!(
+            "{} is complete and readable, but data was lost: {lost}",
+            args.out.display()
+        ))
+        .into()),
+        None => Ok(()),
     }
 }
 
