@@ -41,7 +41,8 @@ pub enum RecoverError {
     Read { path: PathBuf, source: std::io::Error },
     #[error("{path} is not an MCAP file (it does not start with the MCAP magic bytes)")]
     NotMcap { path: PathBuf },
-    #[error("{path} already exists (use --force to overwrite it)")]
+    /// The output exists; the command line says how to overwrite it.
+    #[error("{path} already exists")]
     Exists { path: PathBuf },
     #[error("writing {path}: {reason}")]
     Write { path: PathBuf, reason: String },

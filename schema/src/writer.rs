@@ -115,7 +115,8 @@ impl LogMetadata {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum WriteError {
-    #[error("{path} already exists (use --force to overwrite it)")]
+    /// The output exists; the command line says how to overwrite it.
+    #[error("{path} already exists")]
     Exists { path: PathBuf },
     #[error("cannot create {path}: {source}")]
     Create { path: PathBuf, source: std::io::Error },
