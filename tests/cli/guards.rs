@@ -408,6 +408,10 @@ fn a_two_minute_fault_soak_marks_every_fault_and_loses_data_only_inside_them() {
         "a forged datagram moved the distal: {v}"
     );
     assert_eq!(
+        v["replayed_datagram_was_taken_once"], true,
+        "the datagram replayed later was never taken, so the replay proves nothing: {v}"
+    );
+    assert_eq!(
         v["proximal_moved_after_start"], false,
         "a replayed datagram moved the proximal: {v}"
     );

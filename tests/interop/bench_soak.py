@@ -88,10 +88,11 @@ def sign(command, seq):
 FORGED_DISTAL = 1.2  # never sent validly
 memory = []
 sent = {"valid": 0, "forged": 0, "replayed": 0}
-# A valid datagram, taken once when the rest at home ends; the stream then
-# holds the proximal at 0, so a replay of it that was taken would move it again.
+# A valid datagram, taken once when the rest at home ends (signed then, with
+# the stream's next seq); the stream then holds the proximal at 0, so a replay
+# of it that was taken would move the proximal again.
 REST_S = 8.0
-replay_me = sign({"arm1/proximal": 0.2}, 2)
+replay_me = None
 sock.sendto(sign({"arm1/distal": 0.0}, 1), to)
 sent["valid"] += 1
 t0 = time.monotonic()
@@ -107,6 +108,8 @@ while rec.poll() is None:
         break
     seq += 1
     if now >= REST_S and not replay_taken:
+        replay_me = sign({"arm1/proximal": 0.2}, seq)
+        seq += 1
         sock.sendto(replay_me, to)
         sent["valid"] += 1
         replay_taken = True
@@ -129,7 +132,7 @@ while rec.poll() is None:
                 pause = 0.01 - (time.monotonic() - burst)
                 if pause > 0:
                     time.sleep(pause)
-        elif kind == "replay":
+        elif kind == "replay" and replay_me is not None:
             for _ in range(10):
                 sock.sendto(replay_me, to)
                 sent["replayed"] += 1
@@ -158,10 +161,12 @@ for m in read_ros2_messages(log, topics=["/cannula/joints/commanded"]):
 ev = [((t - start_ns) * 1e-9, s, k, x) for t, s, k, x in events]
 commanded_distal_max = -1e9
 proximal_after_start = []
+proximal_max = 0.0
 for m in read_ros2_messages(log, topics=["/cannula/joints/commanded"]):
     msg = m.ros_msg
     d = dict(zip(msg.name, msg.position))
     commanded_distal_max = max(commanded_distal_max, d["arm1/distal"])
+    proximal_max = max(proximal_max, d["arm1/proximal"])
     # The one valid proximal command is taken at the end of the rest (a few
     # seconds before REST_S of log time, which starts when the devices are up).
     if (m.log_time_ns - start_ns) * 1e-9 > REST_S + 5:
@@ -196,6 +201,9 @@ print(json.dumps({
     "sent": sent,
     "commanded_distal_max": commanded_distal_max,
     "forged_value": FORGED_DISTAL,
+    # The datagram later replayed was taken once (the proximal moved then)...
+    "replayed_datagram_was_taken_once": proximal_max > 1e-3,
+    # ...and never again.
     "proximal_moved_after_start": max(proximal_after_start, default=0.0) > 1e-9,
     "memory_kib": memory,
     "rss_first_half_max_kib": max(rss[:half]) if half else None,

@@ -38,6 +38,40 @@ type FrameOut = (
 /// An encoder sample to write: log time, stamp, counts (empty: the twin's motors now).
 type Sample = (i64, i64, Vec<i64>);
 
+/// Setpoints the board refused (`NAK`): each spell of them on
+/// `/cannula/events`, at most once a second with the count, never capped as
+/// warnings are, so that a board that refuses again an hour later still says so.
+#[derive(Debug, Default)]
+struct Naks {
+    pending: u64,
+    last: Option<String>,
+    last_event_ns: Option<i64>,
+}
+
+impl Naks {
+    fn add(&mut self, out: &mut Out<'_>, now_ns: i64, text: String) -> Result<(), RecordError> {
+        self.pending += 1;
+        self.last = Some(text);
+        self.flush(out, now_ns)
+    }
+
+    /// Writes the refusals since the last event, if a second has passed.
+    fn flush(&mut self, out: &mut Out<'_>, now_ns: i64) -> Result<(), RecordError> {
+        if self.pending == 0 || self.last_event_ns.is_some_and(|t| now_ns - t < 1_000_000_000) {
+            return Ok(());
+        }
+        let text = format!(
+            "the board refused {} setpoints (NAK); the last: {}",
+            self.pending,
+            self.last.as_deref().unwrap_or("")
+        );
+        out.event(now_ns, "encoders", event_kind::WARNING, &text)?;
+        self.pending = 0;
+        self.last_event_ns = Some(now_ns);
+        Ok(())
+    }
+}
+
 /// Everything the loop carries from tick to tick.
 struct Bench<'o> {
     options: &'o BenchOptions,
@@ -52,6 +86,8 @@ struct Bench<'o> {
     udp_held: bool,
     /// Datagrams dropped.
     dropped: u64,
+    /// Setpoints the board refused.
+    naks: Naks,
     frame_clock: FrameClock,
     board_clock: BoardClock,
     /// When the clock started (every device had answered).
@@ -117,6 +153,7 @@ pub(super) fn bench_into<'o>(
             udp_last_ns: None,
             udp_held: false,
             dropped: 0,
+            naks: Naks::default(),
             frame_clock: FrameClock::new(1.0 / options.twin.tracker_rate_hz.max(1) as f64),
             board_clock: BoardClock::default(),
             t0: Instant::now(),
@@ -316,7 +353,7 @@ impl Bench<'_> {
                             end.bad_replies += 1;
                             out.warning(now_ns, "encoders", &text)?;
                         }
-                        BoardMsg::Nak(text) => out.warning(now_ns, "encoders", &text)?,
+                        BoardMsg::Nak(text) => self.naks.add(out, now_ns, text)?,
                     }
                 }
             }
@@ -327,6 +364,7 @@ impl Bench<'_> {
                 samples.push((now_ns, now_ns, Vec::new()));
             }
         }
+        self.naks.flush(out, now_ns)?;
         // The twin's plant runs on the host clock: to now.
         let due_steps = ((now_ns - start) as f64 / 1e9 / self.sim_dt) as u64;
         while self.sim_steps < due_steps {
