@@ -113,6 +113,9 @@ while rec.poll() is None:
         sock.sendto(replay_me, to)
         sent["valid"] += 1
         replay_taken = True
+        # Alone this round: the next datagram, 50 ms on, brings the proximal back.
+        time.sleep(0.05)
+        continue
     # At rest at home first (registration), then the sine.
     q = 0.3 * math.sin(2 * math.pi * (now - REST_S) / 20.0) if now >= REST_S else 0.0
     sock.sendto(sign({"arm1/distal": q, "arm1/proximal": 0.0}, seq), to)
