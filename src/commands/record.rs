@@ -206,17 +206,9 @@ fn record_twin(args: Args, r: Recording, protocol: protocol::Protocol) -> anyhow
     if let Some(d) = args.duration {
         options.protocol.duration_s = options.protocol.duration_s.min(d);
     }
-    let summary = cannula_recorder::record(&robot, &options, &STOP, |t, total| {
-        if let Some(bar) = &bar {
-            bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64);
-            bar.set_message(format!("{t:.0} / {total:.0} s"));
-        }
-    })
-    .with_context(|| format!("recording {}", args.out.display()))?;
-    if let Some(bar) = bar {
-        bar.finish_and_clear();
-    }
-    note_slews(summary.slewed);
+    let summary = cannula_recorder::record(&robot, &options, &STOP, |t, total| show(&bar, t, Some(total)))
+        .with_context(|| format!("recording {}", args.out.display()))?;
+    finish(bar, summary.slewed);
     let total: u64 = summary.messages.values().sum();
     if summary.interrupted {
         eprintln!(
@@ -287,20 +279,9 @@ fn record_bench(
         compensation: compensation_for(&args, &robot, arm)?,
         allow_slew: args.allow_slew,
     };
-    let summary = bench::record_bench(&robot, &options, &STOP, |t, total| {
-        if let Some(bar) = &bar {
-            match total {
-                Some(total) => bar.set_position(((t / total.max(1e-9)) * 1000.0) as u64),
-                None => bar.tick(),
-            }
-            bar.set_message(format!("{t:.0} s"));
-        }
-    })
-    .with_context(|| format!("recording {}", args.out.display()))?;
-    if let Some(bar) = bar {
-        bar.finish_and_clear();
-    }
-    note_slews(summary.slewed);
+    let summary = bench::record_bench(&robot, &options, &STOP, |t, total| show(&bar, t, total))
+        .with_context(|| format!("recording {}", args.out.display()))?;
+    finish(bar, summary.slewed);
     let total: u64 = summary.messages.values().sum();
     eprintln!(
         "{} {:.1} s, {total} messages ({} tracker frames, {} without a tip), to {}",
@@ -322,6 +303,30 @@ fn record_bench(
         .into()),
         None => Ok(()),
     }
+}
+
+/// The progress bar at `t_s` of `total_s` (a spinner when the length is open).
+fn show(bar: &Option<indicatif::ProgressBar>, t_s: f64, total_s: Option<f64>) {
+    if let Some(bar) = bar {
+        match total_s {
+            Some(total) => {
+                bar.set_position(((t_s / total.max(1e-9)) * 1000.0) as u64);
+                bar.set_message(format!("{t_s:.0} / {total:.0} s"));
+            }
+            None => {
+                bar.tick();
+                bar.set_message(format!("{t_s:.0} s"));
+            }
+        }
+    }
+}
+
+/// The bar cleared, and the slews said.
+fn finish(bar: Option<indicatif::ProgressBar>, slewed: u64) {
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    note_slews(slewed);
 }
 
 /// Says on stderr that commands were slewed, when they were.

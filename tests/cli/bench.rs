@@ -291,11 +291,7 @@ fn commands_outside_the_limits_are_refused_and_logged() {
     assert!(stdout(&o).contains("refused    3 commands"), "{}", stdout(&o));
     // The accepted command reached the board: measured distal (read by
     // mcap-ros2-support) moved toward 0.4 rad, never toward 9.
-    let py = crate::util::run_py(
-        "read_topic_max.py",
-        &[log.to_str().unwrap(), "/cannula/joints/measured", "arm1/distal"],
-    );
-    let max: f64 = py.trim().parse().unwrap();
+    let max = crate::util::topic_max(&log, "/cannula/joints/measured", "arm1/distal");
     assert!(max > 0.2 && max < 0.45, "measured distal peaked at {max} rad");
 }
 
@@ -320,11 +316,7 @@ fn udp_tip_commands_go_through_ik_and_out_of_reach_is_refused() {
     );
     let o = cannula(dir.path(), &["info", log.to_str().unwrap()]);
     assert!(stdout(&o).contains("refused    1 commands"), "{}", stdout(&o));
-    let py = crate::util::run_py(
-        "read_topic_max.py",
-        &[log.to_str().unwrap(), "/cannula/joints/commanded", "arm1/insertion"],
-    );
-    let max: f64 = py.trim().parse().unwrap();
+    let max = crate::util::topic_max(&log, "/cannula/joints/commanded", "arm1/insertion");
     assert!(
         (max - 0.004).abs() < 1e-9,
         "commanded insertion {max} m, the IK of 4 mm up"
@@ -373,12 +365,7 @@ fn a_bench_recording_pre_compensates_a_protocol_for_a_calibration() {
     assert_eq!(c["/cannula/joints/desired"], c["/cannula/joints/commanded"], "{c:?}");
     // Read with mcap-ros2-support: the desired distal is the protocol's 30°;
     // the commands sent are not (the fitted gain and play are inverted).
-    let max = |topic: &str| -> f64 {
-        crate::util::run_py("read_topic_max.py", &[log.to_str().unwrap(), topic, "arm1/distal"])
-            .trim()
-            .parse()
-            .unwrap()
-    };
+    let max = |topic: &str| crate::util::topic_max(&log, topic, "arm1/distal");
     let (desired, sent) = (max("/cannula/joints/desired"), max("/cannula/joints/commanded"));
     // (On the wall clock, the tick nearest the 3 s peak is within a few ms of it.)
     assert!((desired - 30f64.to_radians()).abs() < 2e-3, "desired {desired}");

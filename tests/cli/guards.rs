@@ -299,11 +299,7 @@ fn a_keyed_stream_takes_only_signed_datagrams_with_a_rising_seq() {
         (proximal.1 - 0.1).abs() < 1e-12,
         "cannula send's command was taken: {proximal:?}"
     );
-    let o = crate::util::run_py(
-        "read_topic_max.py",
-        &[log.to_str().unwrap(), "/cannula/joints/commanded", "arm1/distal"],
-    );
-    let max: f64 = o.trim().parse().unwrap();
+    let max = crate::util::topic_max(&log, "/cannula/joints/commanded", "arm1/distal");
     assert!(
         (max - 0.4).abs() < 1e-12,
         "no dropped datagram moved the distal: max {max}"
@@ -379,11 +375,7 @@ fn a_flood_of_forged_datagrams_is_counted_in_at_most_one_event_a_second() {
     assert!(counted <= sent && counted >= sent / 2, "{counted} of {sent} counted");
     let (joints, events) = speeds(&log, "/cannula/joints/commanded", "dropped_datagrams");
     assert!((1..=6).contains(&events), "{events} events in 4 s");
-    let o = crate::util::run_py(
-        "read_topic_max.py",
-        &[log.to_str().unwrap(), "/cannula/joints/commanded", "arm1/distal"],
-    );
-    let max: f64 = o.trim().parse().unwrap();
+    let max = crate::util::topic_max(&log, "/cannula/joints/commanded", "arm1/distal");
     assert!(
         (max - 0.3).abs() < 1e-12,
         "only the valid datagram moved the distal: {max}, {joints:?}"

@@ -198,6 +198,15 @@ pub fn venv_tool(name: &str) -> PathBuf {
     python().parent().expect("venv bin").join(name)
 }
 
+/// The largest value of `joint` on the JointState topic `topic` of `log`, read
+/// by mcap-ros2-support (tests/interop/read_topic_max.py), not by our reader.
+pub fn topic_max(log: &Path, topic: &str, joint: &str) -> f64 {
+    let out = run_py("read_topic_max.py", &[log.to_str().unwrap(), topic, joint]);
+    out.trim()
+        .parse()
+        .unwrap_or_else(|_| panic!("read_topic_max.py: {out}"))
+}
+
 /// Runs a Python script from tests/interop with the venv, returning stdout; panics on failure.
 pub fn run_py(script: &str, args: &[&str]) -> String {
     let o = Command::new(python())
