@@ -328,22 +328,7 @@ fn a_bench_recording_pre_compensates_a_protocol_for_a_calibration() {
     let dir = tempdir();
     let protocol = short_protocol(dir.path());
     // A calibration of the distal joint's static model and play, from a sweep.
-    let cal = dir.path().join("cal.toml");
-    let sweep = crate::util::shared_log("distal-sweep");
-    let o = cannula(
-        dir.path(),
-        &[
-            "calibrate",
-            sweep.to_str().unwrap(),
-            "--fit",
-            "lag,static,hysteresis",
-            "--hysteresis",
-            "play",
-            "--out",
-            cal.to_str().unwrap(),
-        ],
-    );
-    assert_code(&o, 0);
+    let cal = crate::util::distal_calibration(dir.path());
     let emu = emulate(dir.path(), "encoder-board", &[]);
     let log = dir.path().join("comp.mcap");
     let o = cannula(

@@ -141,22 +141,7 @@ fn csv_and_tip_protocols_on_the_emulated_board_stay_within_the_speeds() {
 #[test]
 fn pre_compensated_commands_are_slewed_too() {
     let dir = tempdir();
-    let cal = dir.path().join("cal.toml");
-    let sweep = crate::util::shared_log("distal-sweep");
-    let o = cannula(
-        dir.path(),
-        &[
-            "calibrate",
-            sweep.to_str().unwrap(),
-            "--fit",
-            "lag,static,hysteresis",
-            "--hysteresis",
-            "play",
-            "--out",
-            cal.to_str().unwrap(),
-        ],
-    );
-    assert_code(&o, 0);
+    let cal = crate::util::distal_calibration(dir.path());
     let log = dir.path().join("comp.mcap");
     let o = cannula(
         dir.path(),

@@ -198,6 +198,28 @@ pub fn venv_tool(name: &str) -> PathBuf {
     python().parent().expect("venv bin").join(name)
 }
 
+/// A calibration of the distal joint's delay, static model and play, fitted
+/// on the shared distal-sweep log, written into `dir`.
+pub fn distal_calibration(dir: &Path) -> PathBuf {
+    let cal = dir.join("cal.toml");
+    let sweep = shared_log("distal-sweep");
+    let o = cannula(
+        dir,
+        &[
+            "calibrate",
+            sweep.to_str().unwrap(),
+            "--fit",
+            "lag,static,hysteresis",
+            "--hysteresis",
+            "play",
+            "--out",
+            cal.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    cal
+}
+
 /// The largest value of `joint` on the JointState topic `topic` of `log`, read
 /// by mcap-ros2-support (tests/interop/read_topic_max.py), not by our reader.
 pub fn topic_max(log: &Path, topic: &str, joint: &str) -> f64 {
