@@ -267,6 +267,13 @@ pub fn home_reference_from_tip(data: &LogData) -> Result<Isometry3<f64>, Analyze
     Ok(Isometry3::from_parts(Translation3::from(p), r))
 }
 
+/// A tracked orientation that turns less than this (deg) from its first
+/// sample, while the model's turns by more than [`TURNS_DEG`], carries no
+/// information: a position-only tracker logged as a pose.
+pub const STILL_DEG: f64 = 1.0;
+/// See [`STILL_DEG`].
+pub const TURNS_DEG: f64 = 10.0;
+
 /// Joint values recovered from the tracked tip pose (in the base frame): the
 /// paper's joint-space check of the static models.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -316,6 +323,17 @@ fn bend_plane(arm: &Arm) -> Option<(f64, Vec<(usize, f64)>)> {
     ))
 }
 
+/// The twist of `r` about the z axis in its swing–twist decomposition
+/// `r = swing · Rz(τ)`, where the swing turns about an axis normal to z: for
+/// the unit quaternion (w, x, y, z), `τ = 2 atan2(z, w)`. For the arm's tip
+/// `Rz(ψ+θ_r)·Rx(b)·Rz(−ψ) = [Rz(ψ+θ_r)·Rx(b)·Rz(−ψ−θ_r)]·Rz(θ_r)`, so the
+/// twist is the rotation joint `θ_r` at every bend `b`. A sensor tilted by β
+/// in the tip changes it by O(β²) only, where the ZXZ angles of a nearly
+/// straight tip swap branches.
+pub fn twist(r: &UnitQuaternion<f64>) -> f64 {
+    2.0 * r.k.atan2(r.w)
+}
+
 fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
@@ -343,8 +361,8 @@ impl JointRecovery {
     /// The joints recovered from `tracked`, near `q` and the model's `model`.
     ///
     /// For an arm with a rotation and bends in one plane the tip rotation is
-    /// `Rz(ψ+θ_r)·Rx(b)·Rz(−ψ)` with `b = Σ s_k θ_k`: ZXZ Euler angles give `b`
-    /// and `θ_r`. A single bend is recovered when the other bends are at zero in
+    /// `Rz(ψ+θ_r)·Rx(b)·Rz(−ψ)` with `b = Σ s_k θ_k`: ZXZ Euler angles give `b`,
+    /// and the tip's [`twist`] gives `θ_r`. A single bend is recovered when the other bends are at zero in
     /// the model; insertion from the position along the arm axis.
     pub fn recover(&self, q: &[f64], model: &Isometry3<f64>, tracked: &Isometry3<f64>) -> RecoveredJoints {
         self.recover_where(q, q, model, tracked)
@@ -367,6 +385,12 @@ impl JointRecovery {
         for &k in &self.insertion {
             out.values[k] = Some(q[k] + (tracked.translation.z - model.translation.z));
         }
+        if let Some(i) = self.rotation.filter(|&i| i < 8) {
+            // The tube's roll about its own axis, the twist of the tracked
+            // frame against the model's: defined at every bend, with no
+            // branch to switch (the bend plane `a` is not, near straight).
+            out.values[i] = Some(q[i] + wrap(twist(&tracked.rotation) - twist(&model.rotation)));
+        }
         let Some((psi, signs)) = &self.plane else {
             return out;
         };
@@ -378,24 +402,21 @@ impl JointRecovery {
         let model_b: f64 = signs.iter().map(|(j, s)| s * q[*j]).sum();
         // ZXZ: R22 = cos b, R02 = sin a sin b, R12 = −cos a sin b.
         let b_abs = m[(2, 2)].clamp(-1.0, 1.0).acos();
-        let (a, b) = if b_abs > 3f64.to_radians() {
+        // The bend's sign: of the twin ZXZ solutions (a, b) and (a + π, −b),
+        // the one whose bend plane `a` is nearer the model's; nearly
+        // straight, where `a` is not defined, the model's sign.
+        let b = if b_abs > 3f64.to_radians() {
             let a1 = m[(0, 2)].atan2(-m[(1, 2)]);
-            // The twin solution (a + π, −b): take the one nearer the model.
             if wrap(a1 - model_a).abs() <= wrap(a1 + std::f64::consts::PI - model_a).abs() {
-                (a1, b_abs)
+                b_abs
             } else {
-                (a1 + std::f64::consts::PI, -b_abs)
+                -b_abs
             }
+        } else if model_b >= 0.0 {
+            b_abs
         } else {
-            // Nearly straight: only a + c = ψ + θ_r − ψ is defined.
-            (
-                m[(1, 0)].atan2(m[(0, 0)]) + psi,
-                if model_b >= 0.0 { b_abs } else { -b_abs },
-            )
+            -b_abs
         };
-        if let Some(i) = rotation_joint.filter(|&i| i < 8) {
-            out.values[i] = Some(q[i] + wrap(a - model_a));
-        }
         for (j, s) in signs {
             let others_still = signs
                 .iter()
@@ -445,6 +466,60 @@ mod tests {
             assert!((a - b).norm() < 1e-12);
         }
         assert!(rigid_fit(&pts[..2], &pts[..2]).is_none());
+    }
+
+    /// The tube turned by δ more than the model says is recovered as δ at
+    /// every bend, straight included, and a sensor tilted by 1.7° in the tip,
+    /// registered at home, moves the recovered rotation of a straight sweep
+    /// by O(β²) only (the ZXZ bend-plane angle read its tilt's azimuth, by
+    /// tens of degrees near a half turn).
+    #[test]
+    fn the_rotation_is_the_twist_at_every_bend_and_a_tilted_sensor_does_not_move_it() {
+        let robot = cannula_model::Robot::three_arm_tool();
+        let arm = &robot.arms[0];
+        let kin = arm.kinematics();
+        let recovery = JointRecovery::new(arm);
+        let r = arm.joints.iter().position(|j| j.kind == JointKind::Rotation).unwrap();
+        let delta = 7f64.to_radians();
+        for (proximal, distal) in [(0.0, 0.0), (0.5, 1.0), (5.0, 15.0), (20.0, 45.0)] {
+            for theta_deg in [-170.0, -90.0, 0.0, 45.0, 135.0, 179.0] {
+                let mut q = vec![
+                    0.01,
+                    f64::to_radians(theta_deg),
+                    f64::to_radians(proximal),
+                    f64::to_radians(distal),
+                ];
+                let model = kin.tip_pose(&q);
+                q[r] += delta;
+                let tracked = kin.tip_pose(&q);
+                q[r] -= delta;
+                let got = recovery.recover(&q, &model, &tracked).error(r, &q).unwrap();
+                assert!(
+                    (got - delta).abs() < 1e-9,
+                    "bends {proximal}°/{distal}°, rotation {theta_deg}°: recovered {}° off, not 7°",
+                    got.to_degrees()
+                );
+            }
+        }
+        let sensor = UnitQuaternion::from_scaled_axis(Vector3::new(0.0243, 0.0168, 0.0));
+        let tip_from_sensor = Isometry3::from_parts(Translation3::identity(), sensor);
+        let q0 = [0.0, 0.0, 0.0, 0.0];
+        let base_from_reference = kin.tip_pose(&q0) * (kin.tip_pose(&q0) * tip_from_sensor).inverse();
+        let mut worst: f64 = 0.0;
+        for k in 0..=72 {
+            let q = [0.0, f64::to_radians(k as f64 * 5.0), 0.0, 0.0];
+            let model = kin.tip_pose(&q);
+            let tracked = base_from_reference * kin.tip_pose(&q) * tip_from_sensor;
+            let e = recovery.recover(&q, &model, &tracked).error(r, &q).unwrap();
+            worst = worst.max(e.abs());
+        }
+        let beta = sensor.angle();
+        assert!(
+            worst <= beta * beta,
+            "a {:.2}° tilt moved the rotation by {:.3}°",
+            beta.to_degrees(),
+            worst.to_degrees()
+        );
     }
 
     #[test]

@@ -300,7 +300,7 @@ impl Default for TwinConfig {
             rotation_slack_m: 1.45e-3,
             plays_start_centred: true,
             rotation_windup_m_per_rad: 6.2e-3,
-            sleeve_radius_error: 0.02,
+            sleeve_radius_error: 0.10,
             l_s_offset_m: 0.6e-3,
             w0_offset_m: 0.1e-3,
             phi0_offset_rad: 3f64.to_radians(),
