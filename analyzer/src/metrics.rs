@@ -2,14 +2,16 @@
 //! joint-space errors of the static models (mm, deg), for the whole log and
 //! for each protocol segment.
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
 use crate::AnalyzeError;
-use cannula_model::Arm;
 use cannula_model::calibration::CalibratedArm;
+use cannula_model::{Arm, JointKind};
 
-use crate::analysis::{Align, Association, JointRecovery, associate, joints_at, register, tips_within_joint_span};
+use crate::analysis::{
+    Align, Association, JointRecovery, STILL_DEG, TURNS_DEG, associate, joints_at, register, tips_within_joint_span,
+};
 use crate::frames::LogData;
 
 /// One row of an error table: one (log, segment, quantity).
@@ -66,6 +68,8 @@ pub struct LogAnalysis {
     /// Recovered − model joint values (SI) per associated sample and joint.
     pub joint_error: Vec<Vec<Option<f64>>>,
     pub rows: Vec<ErrorRow>,
+    /// What a reader of the rows must know (joint rows left out, and why).
+    pub notes: Vec<String>,
 }
 
 /// Associates, registers and measures one log with the nominal model.
@@ -148,7 +152,7 @@ fn measure(
     align: Align,
     calibration: Option<&CalibratedArm>,
     each: &mut EachSample<'_>,
-) -> Result<(Association, Isometry3<f64>, Vec<ErrorRow>), AnalyzeError> {
+) -> Result<Measured, AnalyzeError> {
     let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
     let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
     let recovery = JointRecovery::new(arm);
@@ -168,11 +172,26 @@ fn measure(
             _ => recovery.recover(q, model, &t),
         };
         let joint_error = |j: usize| rec.error(j, q);
-        tables.add(association.t_ns[k], &error, &joint_error);
+        tables.add(association.t_ns[k], (&t, model), &error, &joint_error);
         each(t, error, &joint_error);
     }
-    let rows = tables.rows(data, align);
-    Ok((association, base_from_reference, rows))
+    Ok(Measured {
+        rows: tables.rows(data, align),
+        notes: tables.notes(),
+        recoverable: (0..arm.joints.len()).map(|j| tables.recoverable(j)).collect(),
+        association,
+        base_from_reference,
+    })
+}
+
+/// What [`measure`] finds of one log.
+struct Measured {
+    association: Association,
+    base_from_reference: Isometry3<f64>,
+    rows: Vec<ErrorRow>,
+    notes: Vec<String>,
+    /// Per joint, whether the tracker can show it ([`Tables::recoverable`]).
+    recoverable: Vec<bool>,
 }
 
 /// Associates, registers and measures one log, with the calibrated model
@@ -187,31 +206,41 @@ pub fn analyze_with(
         .map_or(&data.robot.arms[data.arm - 1], |c| &c.arm)
         .joints
         .len();
-    let (mut tracked, mut tip_error_m, mut joint_error) = (Vec::new(), Vec::new(), Vec::new());
-    let (association, base_from_reference, rows) = measure(data, align, calibration, &mut |t, e, joint| {
+    let (mut tracked, mut tip_error_m, mut joint_error) = (Vec::new(), Vec::new(), Vec::<Vec<Option<f64>>>::new());
+    let m = measure(data, align, calibration, &mut |t, e, joint| {
         tracked.push(t);
         tip_error_m.push(e);
         joint_error.push((0..joints).map(joint).collect());
     })?;
+    // What cannot be recovered is not drawn either (Fig. 8).
+    for sample in &mut joint_error {
+        for (e, ok) in sample.iter_mut().zip(&m.recoverable) {
+            if !ok {
+                *e = None;
+            }
+        }
+    }
     Ok(LogAnalysis {
-        association,
+        association: m.association,
         align,
-        base_from_reference,
+        base_from_reference: m.base_from_reference,
         base_from_tip_tracked: tracked,
         tip_error_m,
         joint_error,
-        rows,
+        rows: m.rows,
+        notes: m.notes,
     })
 }
 
-/// The rows [`analyze_with`] gives, without keeping what it computes per
-/// sample: what `cannula errors` needs of a log in memory.
+/// The rows [`analyze_with`] gives, and its notes, without keeping what it
+/// computes per sample: what `cannula errors` needs of a log in memory.
 pub fn error_rows_with(
     data: &LogData,
     align: Align,
     calibration: Option<&CalibratedArm>,
-) -> Result<Vec<ErrorRow>, AnalyzeError> {
-    Ok(measure(data, align, calibration, &mut |_, _, _| {})?.2)
+) -> Result<(Vec<ErrorRow>, Vec<String>), AnalyzeError> {
+    let m = measure(data, align, calibration, &mut |_, _, _| {})?;
+    Ok((m.rows, m.notes))
 }
 
 /// The display name of a log in tables: its file name.
@@ -283,6 +312,39 @@ pub(crate) struct Tables<'a> {
     segments: Vec<(String, f64, f64)>,
     /// Per segment: x, y, z, norm, then each joint.
     acc: Vec<Vec<Acc>>,
+    turns: Turns,
+}
+
+/// How far the tracked and the modelled tip turn from their first sample,
+/// deg: a tracked orientation that stays within [`STILL_DEG`] while the
+/// model's turns by more than [`TURNS_DEG`] carries no information (a
+/// position-only tracker logged as a pose), and nothing can be recovered
+/// from it. A fixed sensor rotation S cannot hide a turn: the tracked turn
+/// `R_t(0)⁻¹ R_t(k)` is `S⁻¹ R_m(0)⁻¹ R_m(k) S`, of the model's angle.
+#[derive(Debug, Default)]
+struct Turns {
+    first: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
+    tracked_deg: f64,
+    model_deg: f64,
+}
+
+impl Turns {
+    fn add(&mut self, tracked: &UnitQuaternion<f64>, model: &UnitQuaternion<f64>) {
+        let (t0, m0) = *self.first.get_or_insert((*tracked, *model));
+        self.tracked_deg = self.tracked_deg.max(t0.angle_to(tracked).to_degrees());
+        self.model_deg = self.model_deg.max(m0.angle_to(model).to_degrees());
+    }
+
+    /// Why the tracked orientation says nothing, or `None`.
+    fn uninformative(&self) -> Option<String> {
+        (self.model_deg > TURNS_DEG && self.tracked_deg < STILL_DEG).then(|| {
+            format!(
+                "its tracked orientation stays within {:.2}° while the model's turns by {:.1}° (a position-only \
+                 tracker logged as a pose?): the joints recovered from it (rotation and bends) are left out",
+                self.tracked_deg, self.model_deg
+            )
+        })
+    }
 }
 
 impl<'a> Tables<'a> {
@@ -297,12 +359,21 @@ impl<'a> Tables<'a> {
             start_ns: data.start_ns,
             acc: vec![vec![Acc::default(); 4 + arm.joints.len()]; segments.len()],
             segments,
+            turns: Turns::default(),
         }
     }
 
-    /// One associated sample at stamp `t_ns`: its tip error (m) and each
+    /// One associated sample at stamp `t_ns`: the tracked and the modelled
+    /// tip frame (the same frame of both), its tip error (m) and each
     /// joint's recovered − model value (SI), where recovered.
-    pub(crate) fn add(&mut self, t_ns: i64, error_m: &Vector3<f64>, joint_error: &dyn Fn(usize) -> Option<f64>) {
+    pub(crate) fn add(
+        &mut self,
+        t_ns: i64,
+        (tracked, model): (&Isometry3<f64>, &Isometry3<f64>),
+        error_m: &Vector3<f64>,
+        joint_error: &dyn Fn(usize) -> Option<f64>,
+    ) {
+        self.turns.add(&tracked.rotation, &model.rotation);
         let t_rel = (t_ns - self.start_ns) as f64 * 1e-9;
         for (k, (_, s0, s1)) in self.segments.iter().enumerate() {
             if !(t_rel >= *s0 && t_rel < *s1) {
@@ -321,7 +392,24 @@ impl<'a> Tables<'a> {
         }
     }
 
-    /// The rows: a segment without samples has none, a joint never recovered none.
+    /// What a reader of the rows must know: why joint rows are missing.
+    pub(crate) fn notes(&self) -> Vec<String> {
+        self.turns.uninformative().into_iter().collect()
+    }
+
+    /// Whether joint `j` can be recovered from this log's tracker: the
+    /// insertion always (from positions), the others only when the tracked
+    /// orientation carries information.
+    pub(crate) fn recoverable(&self, j: usize) -> bool {
+        self.arm
+            .joints
+            .get(j)
+            .is_some_and(|joint| joint.kind == JointKind::Insertion)
+            || self.turns.uninformative().is_none()
+    }
+
+    /// The rows: a segment without samples has none, a joint never
+    /// recovered none, nor one that cannot be ([`Tables::recoverable`]).
     pub(crate) fn rows(&self, data: &LogData, align: Align) -> Vec<ErrorRow> {
         let row = |segment: &str, kind: &str, axis: &str, unit: &str, s: Stats| {
             error_row(data, align, segment, (kind, axis, unit), s)
@@ -335,7 +423,7 @@ impl<'a> Tables<'a> {
                 rows.push(row(name, "tip", axis, "mm", acc[i].stats()));
             }
             for (j, joint) in self.arm.joints.iter().enumerate() {
-                if acc[4 + j].n > 0 {
+                if acc[4 + j].n > 0 && self.recoverable(j) {
                     rows.push(row(
                         name,
                         "joint",
@@ -453,10 +541,10 @@ mod tests {
             .collect();
         assert_eq!(got, want);
         assert!(a.rows.iter().any(|r| r.kind == "joint"), "some joints are recovered");
-        assert_eq!(error_rows_with(&data, Align::None, None).unwrap(), a.rows);
+        assert_eq!(error_rows_with(&data, Align::None, None).unwrap().0, a.rows);
         for align in [Align::Home, Align::Rigid] {
             let full = analyze_with(&data, align, None).unwrap().rows;
-            assert_eq!(error_rows_with(&data, align, None).unwrap(), full, "{align:?}");
+            assert_eq!(error_rows_with(&data, align, None).unwrap().0, full, "{align:?}");
         }
     }
 }

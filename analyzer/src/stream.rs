@@ -171,8 +171,10 @@ pub fn error_rows(
     let Some(registered) = register(path, &options, align)? else {
         return Ok(None);
     };
-    let rows = measure(path, &options, &registered, &mut |_| {}, &mut |_, _| {})?;
-    Ok(Some((registered.data, rows)))
+    let (rows, notes) = measure(path, &options, &registered, &mut |_| {}, &mut |_, _| {})?;
+    let mut data = registered.data;
+    data.warnings.extend(notes);
+    Ok(Some((data, rows)))
 }
 
 /// What the first pass finds: the log (header, robot, warnings; no samples),
@@ -286,7 +288,7 @@ pub fn register(path: &Path, options: &ReadOptions, align: Align) -> Result<Opti
     }))
 }
 
-/// Pass 2: the errors, into accumulators per segment. Every sample is also
+/// Pass 2: the errors, into accumulators per segment, and their notes. Every sample is also
 /// handed on as it is read: the joints to `on_joints` (with every arm's when
 /// `options` keeps them), each associated tracked sample to `on_tip` with its
 /// tracked frame in the base frame. A replay draws from these.
@@ -296,7 +298,7 @@ pub fn measure(
     registered: &Registered,
     on_joints: &mut dyn FnMut(&Sample),
     on_tip: &mut dyn FnMut(&Associated, &Isometry3<f64>),
-) -> Result<Vec<ErrorRow>, AnalyzeError> {
+) -> Result<(Vec<ErrorRow>, Vec<String>), AnalyzeError> {
     let Registered {
         data,
         arm,
@@ -313,7 +315,7 @@ pub fn measure(
         on_tip(&a, &tracked);
         let e = tracked.translation.vector - a.model.translation.vector;
         let rec = recovery.recover(&a.q, &a.model, &tracked);
-        tables.add(a.t_ns, &e, &|j| rec.error(j, &a.q));
+        tables.add(a.t_ns, (&tracked, &a.model), &e, &|j| rec.error(j, &a.q));
     };
     let mut merger = Merger::new(arm);
     let mut sink = |s: Sample| {
@@ -332,6 +334,5 @@ pub fn measure(
     });
     drop(data2);
 
-    let rows = tables.rows(data, align);
-    Ok(rows)
+    Ok((tables.rows(data, align), tables.notes()))
 }

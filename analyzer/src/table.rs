@@ -116,21 +116,87 @@ fn write_csv(rows: &[ErrorRow], out: &mut dyn Write) -> std::io::Result<()> {
     out.write_all(&buf)
 }
 
+/// The nominal model's row beside each of `calibrated` (the same log,
+/// segment, arm, kind and axis), where `nominal` has one.
+pub fn nominal_beside<'a, 'b>(
+    nominal: &'a [ErrorRow],
+    calibrated: impl IntoIterator<Item = &'b ErrorRow>,
+) -> Vec<Option<&'a ErrorRow>> {
+    let key = |r: &'a ErrorRow| {
+        (
+            r.log.as_str(),
+            r.segment.as_str(),
+            r.arm,
+            r.kind.as_str(),
+            r.axis.as_str(),
+        )
+    };
+    let by_key: std::collections::HashMap<_, &ErrorRow> = nominal.iter().map(|r| (key(r), r)).collect();
+    calibrated
+        .into_iter()
+        .map(|r| {
+            by_key
+                .get(&(
+                    r.log.as_str(),
+                    r.segment.as_str(),
+                    r.arm,
+                    r.kind.as_str(),
+                    r.axis.as_str(),
+                ))
+                .copied()
+        })
+        .collect()
+}
+
+/// The change from `nominal` to `now`, in per cent, as a table shows it.
+pub fn change_percent(nominal: f64, now: f64) -> String {
+    if nominal.is_finite() && now.is_finite() && nominal > 0.0 {
+        format!("{:+.0}%", (now / nominal - 1.0) * 100.0)
+    } else {
+        "–".into()
+    }
+}
+
 /// The person-readable table; registration and joint source in the header.
 fn write_text(rows: &[ErrorRow], markdown: bool, out: &mut dyn Write) -> std::io::Result<()> {
+    write_text_beside(rows, None, markdown, out)
+}
+
+/// The person-readable table of a calibrated model's `rows`, with the
+/// nominal model's RMSE and the change beside each (`nominal`, one per row).
+pub fn write_compared(
+    rows: &[ErrorRow],
+    nominal: &[Option<&ErrorRow>],
+    markdown: bool,
+    out: &mut dyn Write,
+) -> std::io::Result<()> {
+    write_text_beside(rows, Some(nominal), markdown, out)
+}
+
+fn write_text_beside(
+    rows: &[ErrorRow],
+    nominal: Option<&[Option<&ErrorRow>]>,
+    markdown: bool,
+    out: &mut dyn Write,
+) -> std::io::Result<()> {
     let mut settings: Vec<String> = rows
         .iter()
         .map(|r| format!("align {}, joints {}", r.align, r.joints))
         .collect();
     settings.sort();
     settings.dedup();
-    let head = [
-        "log", "protocol", "segment", "arm", "kind", "axis", "unit", "RMSE", "MAE", "max", "samples",
-    ];
-    let cells: Vec<[String; 11]> = rows
+    let mut head: Vec<&str> = vec!["log", "protocol", "segment", "arm", "kind", "axis", "unit"];
+    if nominal.is_some() {
+        head.extend(["nominal RMSE", "RMSE", "change", "nominal samples"]);
+    } else {
+        head.push("RMSE");
+    }
+    head.extend(["MAE", "max", "samples"]);
+    let cells: Vec<Vec<String>> = rows
         .iter()
-        .map(|r| {
-            [
+        .enumerate()
+        .map(|(k, r)| {
+            let mut c = vec![
                 r.log.clone(),
                 r.protocol.clone(),
                 r.segment.clone(),
@@ -138,14 +204,21 @@ fn write_text(rows: &[ErrorRow], markdown: bool, out: &mut dyn Write) -> std::io
                 r.kind.clone(),
                 r.axis.clone(),
                 r.unit.clone(),
-                format!("{:.3}", r.rmse),
-                format!("{:.3}", r.mae),
-                format!("{:.3}", r.max),
-                r.samples.to_string(),
-            ]
+            ];
+            match nominal.map(|n| n.get(k).copied().flatten()) {
+                Some(beside) => c.extend([
+                    beside.map_or_else(|| "–".into(), |n| format!("{:.3}", n.rmse)),
+                    format!("{:.3}", r.rmse),
+                    beside.map_or_else(|| "–".into(), |n| change_percent(n.rmse, r.rmse)),
+                    beside.map_or_else(|| "–".into(), |n| n.samples.to_string()),
+                ]),
+                None => c.push(format!("{:.3}", r.rmse)),
+            }
+            c.extend([format!("{:.3}", r.mae), format!("{:.3}", r.max), r.samples.to_string()]);
+            c
         })
         .collect();
-    let mut width: Vec<usize> = head.iter().map(|h| h.len()).collect();
+    let mut width: Vec<usize> = head.iter().map(|h| h.chars().count()).collect();
     for row in &cells {
         for (w, c) in width.iter_mut().zip(row) {
             *w = (*w).max(c.chars().count());
@@ -170,21 +243,26 @@ fn write_text(rows: &[ErrorRow], markdown: bool, out: &mut dyn Write) -> std::io
             writeln!(out, "{}", parts.join("  ").trim_end())
         }
     };
+    let model = if nominal.is_some() {
+        "; the calibrated model, with the nominal one's RMSE and the change"
+    } else {
+        ""
+    };
     if markdown {
         writeln!(
             out,
-            "Tip errors in mm, joint errors in mm (insertion) or deg; {}.",
+            "Tip errors in mm, joint errors in mm (insertion) or deg; {}{model}.",
             settings.join("; ")
         )?;
         writeln!(out)?;
     } else {
         writeln!(
             out,
-            "errors: tip in mm, joints in mm (insertion) or deg; {}",
+            "errors: tip in mm, joints in mm (insertion) or deg; {}{model}",
             settings.join("; ")
         )?;
     }
-    line(out, &head.map(str::to_owned))?;
+    line(out, &head.iter().map(|h| (*h).to_owned()).collect::<Vec<_>>())?;
     if markdown {
         let rule: Vec<String> = width
             .iter()

@@ -258,6 +258,10 @@ fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How much above the nominal model's training error (relative) counts as
+/// a worse fit.
+const WORSE_TOLERANCE: f64 = 1e-9;
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.out.exists() && !args.force {
         bail!("{} exists; give --force to replace it", args.out.display());
@@ -324,7 +328,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let result = result?;
     let train = result.calibration.errors.train;
-    let worse = train.after.norm_mm > train.before.norm_mm;
+    // Worse by more than rounding: a fit that changes nothing the positions
+    // show (a delay on a straight arm's rotation) ends a few ulps either way.
+    let worse = train.after.norm_mm > train.before.norm_mm * (1.0 + WORSE_TOLERANCE);
     let written = !worse || args.force;
     if written {
         write_atomically(&args.out, &result.calibration.to_toml()?)?;

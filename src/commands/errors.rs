@@ -132,10 +132,11 @@ pub(crate) fn rows_of(
     // memory, unless its stamps go backwards (then it is read whole, to
     // be sorted). Memory per log is so bounded whatever its length.
     let in_memory = || -> Result<_, cannula_analyzer::AnalyzeError> {
-        let data = read_log(path, options)?;
+        let mut data = read_log(path, options)?;
         let model = model_for(calibration, &data)?;
-        let a = error_rows_with(&data, align, model.as_ref())?;
-        Ok((data, a))
+        let (rows, notes) = error_rows_with(&data, align, model.as_ref())?;
+        data.warnings.extend(notes);
+        Ok((data, rows))
     };
     // The streamed passes know only the nominal model: with a
     // calibration every log is read whole.
@@ -169,8 +170,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         calibration.as_ref().map(|(c, p)| (c, p.as_path())),
         true,
     )?;
+    // A person's table puts the nominal model's RMSE beside the calibrated
+    // one's; the machine formats stay the calibrated model's rows alone
+    // (run without --calibration for the nominal ones).
+    let text = matches!(format, Format::Table | Format::Markdown);
+    let mut nominal = match &calibration {
+        Some(_) if text => rows_for(&paths, &args.analysis, None, true)?.0,
+        _ => Vec::new(),
+    };
     if matches!(args.by, ByArg::Log) {
         rows.retain(|r| r.segment == "all");
+        nominal.retain(|r| r.segment == "all");
     }
     for p in &problems {
         eprintln!("warning: {p}");
@@ -185,9 +195,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // Stdout is line-buffered: one write per line of the table without this.
         None => Box::new(std::io::BufWriter::with_capacity(64 * 1024, std::io::stdout().lock())),
     };
-    let written = table::write(&rows, format, &mut out)
-        .map_err(anyhow::Error::from)
-        .and_then(|()| out.flush().map_err(anyhow::Error::from));
+    let written = if calibration.is_some() && text {
+        let beside = table::nominal_beside(&nominal, &rows);
+        table::write_compared(&rows, &beside, matches!(format, Format::Markdown), &mut out).map_err(anyhow::Error::from)
+    } else {
+        table::write(&rows, format, &mut out).map_err(anyhow::Error::from)
+    };
+    let written = written.and_then(|()| out.flush().map_err(anyhow::Error::from));
     if let Err(e) = written {
         // A reader that stopped early (`| head`) got what it wanted.
         let broken_pipe = e.chain().any(|c| {

@@ -44,8 +44,9 @@ pub fn replay(
         keep_all_arms: true,
         ..options.clone()
     };
-    let data = read_log(log, &options)?;
+    let mut data = read_log(log, &options)?;
     let a = analyze(&data, align)?;
+    data.warnings.extend(a.notes.iter().cloned());
     let calibrated = match calibration {
         Some((c, source)) => {
             let model = c.model_for(&data.robot, data.arm, &source.display().to_string())?;

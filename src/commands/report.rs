@@ -39,7 +39,8 @@ pub struct Args {
 /// What became of one log.
 enum Outcome {
     Drawn(Box<LogReport>),
-    Rows(Vec<ErrorRow>),
+    /// The rows, and with a calibration the nominal model's beside them.
+    Rows(Vec<ErrorRow>, Vec<ErrorRow>),
     Failed(String),
 }
 
@@ -51,13 +52,15 @@ fn draw(
     align: Align,
     calibration: Option<(&Calibration, &Path)>,
 ) -> Result<(LogReport, Vec<String>), AnalyzeError> {
-    let data = read_log(path, options)?;
+    let mut data = read_log(path, options)?;
     let nominal = analyze_with(&data, align, None)?;
     let calibrated = match model_for(calibration, &data)? {
         Some(model) => Some(analyze_with(&data, align, Some(&model))?),
         None => None,
     };
-    let rows = calibrated.as_ref().unwrap_or(&nominal).rows.clone();
+    let shown = calibrated.as_ref().unwrap_or(&nominal);
+    let rows = shown.rows.clone();
+    data.warnings.extend(shown.notes.iter().cloned());
     let notes = read_notes(path, &data);
     Ok((log_report(&data, &nominal, calibrated.as_ref(), rows), notes))
 }
@@ -96,8 +99,12 @@ pub fn build(
             let out = if draw_every_log {
                 outcome_of(draw(path, options, align, calibration))
             } else {
-                match rows_of(path, options, align, calibration) {
-                    Ok((data, rows)) => (Outcome::Rows(rows), read_notes(path, &data)),
+                let nominal = || match calibration {
+                    Some(_) => rows_of(path, options, align, None).map(|(_, rows)| rows),
+                    None => Ok(Vec::new()),
+                };
+                match rows_of(path, options, align, calibration).and_then(|(d, r)| Ok((d, r, nominal()?))) {
+                    Ok((data, rows, nominal)) => (Outcome::Rows(rows, nominal), read_notes(path, &data)),
                     Err(e) => (Outcome::Failed(e.to_string()), Vec::new()),
                 }
             };
@@ -116,8 +123,10 @@ pub fn build(
         .map(|(path, (outcome, _))| {
             let shown = path.display().to_string();
             match outcome {
+                Outcome::Drawn(r) if calibration.is_some() => OverviewRow::compared(&shown, &r.rows, &r.nominal_rows),
                 Outcome::Drawn(r) => OverviewRow::of(&shown, &r.rows),
-                Outcome::Rows(rows) => OverviewRow::of(&shown, rows),
+                Outcome::Rows(rows, nominal) if calibration.is_some() => OverviewRow::compared(&shown, rows, nominal),
+                Outcome::Rows(rows, _) => OverviewRow::of(&shown, rows),
                 Outcome::Failed(reason) => OverviewRow {
                     problem: Some(reason.clone()),
                     ..OverviewRow::of(&shown, &[])

@@ -206,11 +206,42 @@ fn calibrating_the_twin_on_identify_predicts_a_held_out_combined_run() {
     // samples show a bend), and nearer the tracked joints.
     let nominal = rows_of(d.path(), held_out, "joint", &[]);
     let calibrated = rows_of(d.path(), held_out, "joint", &["--calibration", cal.to_str().unwrap()]);
-    for joint in ["insertion", "proximal", "distal"] {
+    for joint in ["insertion", "rotation", "proximal", "distal"] {
         let ((n, ns), (c, cs)) = (nominal[joint], calibrated[joint]);
         assert_eq!(ns, cs, "{joint}: {ns} nominal samples, {cs} calibrated");
         assert!(c < n, "{joint}: calibrated {c} against nominal {n}");
     }
+    // A person's table puts the nominal model's RMSE beside the calibrated
+    // one's, with the change: the nominal one as `errors` without the
+    // calibration gives it.
+    let o = cannula(
+        d.path(),
+        &[
+            "errors",
+            held_out.to_str().unwrap(),
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--by",
+            "log",
+            "--format",
+            "markdown",
+        ],
+    );
+    assert_code(&o, 0);
+    let text = stdout(&o);
+    let line = text
+        .lines()
+        .find(|l| l.contains("| tip ") && l.contains("| norm "))
+        .unwrap_or_else(|| panic!("no norm row in\n{text}"));
+    let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+    let nominal_norm = tip_rmse_mm(d.path(), held_out, &[])["norm"];
+    assert_eq!(cells[8], format!("{nominal_norm:.3}"), "{line}");
+    assert_eq!(cells[9], format!("{:.3}", rmse("norm")), "{line}");
+    assert_eq!(
+        cells[10],
+        format!("{:+.0}%", (rmse("norm") / nominal_norm - 1.0) * 100.0),
+        "{line}"
+    );
 }
 
 /// The two-DoF notched tool on its own `identify`: the held-out run of the

@@ -51,11 +51,33 @@ fn fk_refuses_out_of_range_and_unknown() {
         "{}",
         stderr(&o)
     );
-    let o = cannula(
-        d.path(),
-        &["fk", "--arm", "1", "--proximal-deg", "45", "--clamp", "--json"],
+    // --clamp takes the joint to its limit, and the tip is the limit's.
+    let fk = |args: &[&str]| -> serde_json::Value {
+        let mut all = vec!["fk", "--arm", "1", "--json"];
+        all.extend(args);
+        let o = cannula(d.path(), &all);
+        assert_code(&o, 0);
+        serde_json::from_str(&stdout(&o)).unwrap()
+    };
+    let clamped = fk(&["--proximal-deg", "45", "--clamp"]);
+    let at_limit = fk(&["--proximal-deg", "30"]);
+    assert!(
+        (clamped["joints"]["proximal_deg"].as_f64().unwrap() - 30.0).abs() < 1e-9,
+        "{}",
+        clamped["joints"]
     );
-    assert_code(&o, 0);
+    for k in 0..3 {
+        let (a, b) = (&clamped["position_mm"][k], &at_limit["position_mm"][k]);
+        assert!(
+            (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-9,
+            "{a} against {b}"
+        );
+    }
+    assert_ne!(
+        clamped["position_mm"],
+        fk(&[])["position_mm"],
+        "the clamped tip is not home"
+    );
     let o = cannula(d.path(), &["fk", "--arm", "4"]);
     assert_code(&o, 1);
     assert!(stderr(&o).contains("arm 4 does not exist"), "{}", stderr(&o));

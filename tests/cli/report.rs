@@ -3,7 +3,9 @@
 
 use std::collections::BTreeMap;
 
-use crate::util::{assert_code, cannula, headless_chromium, run_py, shared_log, stderr, stdout, tempdir};
+use crate::util::{
+    assert_code, cannula, distal_calibration, headless_chromium, run_py, shared_log, stderr, stdout, tempdir,
+};
 
 /// Each `<figure class="plot" ...>…</figure>` of a page: its attributes' text and body.
 fn figures(dom: &str) -> Vec<(String, String)> {
@@ -243,4 +245,67 @@ fn bad_inputs_give_the_same_errors_as_errors_does() {
     let r = cannula(dir.path(), &["report", log.to_str().unwrap()]);
     assert_code(&r, 2);
     assert!(stderr(&r).contains("--out"), "{}", stderr(&r));
+}
+
+/// With a calibration, the overview and each log's table put the nominal
+/// model's RMSE beside the calibrated one's, with the change: the nominal
+/// numbers as `errors` without the calibration gives them, for the drawn
+/// logs and for those only tabled.
+#[test]
+fn a_calibrated_report_shows_the_nominal_errors_beside_with_the_change() {
+    let dir = tempdir();
+    let cal = distal_calibration(dir.path());
+    let archive = dir.path().join("archive");
+    std::fs::create_dir(&archive).unwrap();
+    for p in ["fk-distal", "distal-sweep", "fk-rotation"] {
+        std::fs::copy(shared_log(p), archive.join(format!("{p}.mcap"))).unwrap();
+    }
+    let page = dir.path().join("r.html");
+    let o = cannula(
+        dir.path(),
+        &[
+            "report",
+            archive.to_str().unwrap(),
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--figures",
+            "1",
+            "--out",
+            page.to_str().unwrap(),
+        ],
+    );
+    assert_code(&o, 0);
+    let html = std::fs::read_to_string(&page).unwrap();
+    let errors = stdout(&cannula(
+        dir.path(),
+        &["errors", archive.to_str().unwrap(), "--format", "json", "--by", "log"],
+    ));
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&errors).unwrap();
+    let overview = html
+        .split("id=\"overview-table\"")
+        .nth(1)
+        .unwrap()
+        .split("</table>")
+        .next()
+        .unwrap();
+    assert!(
+        overview.contains("<th>nominal RMSE</th><th>RMSE</th><th>change</th>"),
+        "{overview}"
+    );
+    for r in rows.iter().filter(|r| r["kind"] == "tip" && r["axis"] == "norm") {
+        let log = r["log"].as_str().unwrap();
+        let row = overview
+            .split("<tr title=")
+            .find(|row| row.contains(&format!(">{log}<")))
+            .unwrap_or_else(|| panic!("{log} in the overview"));
+        let nominal = format!("{:.3}", r["rmse"].as_f64().unwrap());
+        assert!(
+            row.contains(&format!(">{nominal}</td>")),
+            "{log}: nominal {nominal} in {row}"
+        );
+        assert!(row.contains("class=\"change\""), "{row}");
+    }
+    let section = html.split("<section class=\"log\"").nth(1).unwrap();
+    assert!(section.contains("beside the nominal model's"), "the drawn log's table");
+    assert!(section.contains("<th>nominal RMSE</th>"));
 }

@@ -22,8 +22,7 @@ use cannula_model::calibration::CalibratedArm;
 use super::PreparedLog;
 use super::model::sensor_poses_at;
 
-pub const STILL_DEG: f64 = 1.0;
-pub const TURNS_DEG: f64 = 10.0;
+pub use crate::analysis::{STILL_DEG, TURNS_DEG};
 pub const OFF_DEG: f64 = 3.0;
 pub const OFF_FRACTION: f64 = 0.5;
 

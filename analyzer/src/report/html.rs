@@ -20,6 +20,9 @@ pub struct OverviewRow {
     pub mae_norm_mm: f64,
     pub max_norm_mm: f64,
     pub samples: u64,
+    /// With a calibration (the row is then the calibrated model's), the
+    /// nominal model's RMSE of the norm, mm.
+    pub nominal_rmse_norm_mm: Option<f64>,
     /// The section's anchor, when the log is drawn.
     pub anchor: Option<String>,
     /// Why the log has no rows, when it could not be analyzed.
@@ -44,8 +47,18 @@ impl OverviewRow {
             mae_norm_mm: norm.map_or(f64::NAN, |r| r.mae),
             max_norm_mm: norm.map_or(f64::NAN, |r| r.max),
             samples: norm.map_or(0, |r| r.samples),
+            nominal_rmse_norm_mm: None,
             anchor: None,
             problem: None,
+        }
+    }
+
+    /// The row of a calibrated model's `rows`, with the nominal model's
+    /// RMSE of the norm from `nominal` beside it.
+    pub fn compared(path: &str, rows: &[ErrorRow], nominal: &[ErrorRow]) -> OverviewRow {
+        OverviewRow {
+            nominal_rmse_norm_mm: Some(OverviewRow::of(path, nominal).rmse_norm_mm()),
+            ..OverviewRow::of(path, rows)
         }
     }
 
@@ -150,9 +163,20 @@ fn section_anchor(overview: &[OverviewRow], section: &LogReport, i: usize) -> St
 }
 
 fn overview(h: &mut String, rows: &[OverviewRow]) {
-    h.push_str("<h2 id=\"overview\">overview</h2>\n<p>Whole-log tip errors (mm). Click a header to sort.</p>\n");
+    let compared = rows.iter().any(|r| r.nominal_rmse_norm_mm.is_some());
+    h.push_str("<h2 id=\"overview\">overview</h2>\n<p>Whole-log tip errors (mm)");
+    if compared {
+        h.push_str(" of the calibrated model, with the nominal model's RMSE and the change");
+    }
+    h.push_str(". Click a header to sort.</p>\n");
     h.push_str("<table class=\"sortable\" id=\"overview-table\"><thead><tr><th class=\"t\">log</th><th class=\"t\">protocol</th>");
-    h.push_str("<th>arm</th><th>RMSE x</th><th>RMSE y</th><th>RMSE z</th><th>RMSE</th><th>MAE</th><th>max</th><th>samples</th></tr></thead><tbody>\n");
+    h.push_str("<th>arm</th><th>RMSE x</th><th>RMSE y</th><th>RMSE z</th>");
+    if compared {
+        h.push_str("<th>nominal RMSE</th><th>RMSE</th><th>change</th>");
+    } else {
+        h.push_str("<th>RMSE</th>");
+    }
+    h.push_str("<th>MAE</th><th>max</th><th>samples</th></tr></thead><tbody>\n");
     for r in rows {
         let name = match &r.anchor {
             Some(a) => format!("<a href=\"#{}\">{}</a>", escape(a), escape(&r.label)),
@@ -166,31 +190,75 @@ fn overview(h: &mut String, rows: &[OverviewRow]) {
             r.arm
         );
         if let Some(p) = &r.problem {
-            let _ = writeln!(h, "<td class=\"t problem\" colspan=\"7\">{}</td></tr>", escape(p));
+            let span = if compared { 9 } else { 7 };
+            let _ = writeln!(h, "<td class=\"t problem\" colspan=\"{span}\">{}</td></tr>", escape(p));
             continue;
         }
-        for v in r.rmse_mm.iter().chain([&r.mae_norm_mm, &r.max_norm_mm]) {
-            let _ = write!(h, "<td data-v=\"{v}\">{}</td>", number(*v));
+        let cell = |h: &mut String, v: f64| {
+            let _ = write!(h, "<td data-v=\"{v}\">{}</td>", number(v));
+        };
+        for &v in &r.rmse_mm[..3] {
+            cell(h, v);
+        }
+        if compared {
+            let nominal = r.nominal_rmse_norm_mm.unwrap_or(f64::NAN);
+            cell(h, nominal);
+            cell(h, r.rmse_mm[3]);
+            change_cell(h, nominal, r.rmse_mm[3]);
+        } else {
+            cell(h, r.rmse_mm[3]);
+        }
+        for v in [r.mae_norm_mm, r.max_norm_mm] {
+            cell(h, v);
         }
         let _ = writeln!(h, "<td>{}</td></tr>", r.samples);
     }
     h.push_str("</tbody></table>\n");
 }
 
-fn rows_table(h: &mut String, rows: &[&ErrorRow]) {
+/// A cell with the change from `nominal` to `now`, per cent (sorts by it).
+fn change_cell(h: &mut String, nominal: f64, now: f64) {
+    let v = (now / nominal - 1.0) * 100.0;
+    let _ = write!(
+        h,
+        "<td class=\"change\" data-v=\"{v}\">{}</td>",
+        crate::table::change_percent(nominal, now)
+    );
+}
+
+/// The rows, and with `nominal` (one per row) the nominal model's RMSE and
+/// the change beside each.
+fn rows_table(h: &mut String, rows: &[&ErrorRow], nominal: Option<&[Option<&ErrorRow>]>) {
     h.push_str("<table class=\"sortable rows\"><thead><tr><th class=\"t\">segment</th><th class=\"t\">kind</th>");
-    h.push_str("<th class=\"t\">axis</th><th class=\"t\">unit</th><th>RMSE</th><th>MAE</th><th>max</th><th>samples</th></tr></thead><tbody>\n");
-    for r in rows {
-        let _ = writeln!(
+    h.push_str("<th class=\"t\">axis</th><th class=\"t\">unit</th>");
+    if nominal.is_some() {
+        h.push_str("<th>nominal RMSE</th><th>RMSE</th><th>change</th><th>nominal samples</th>");
+    } else {
+        h.push_str("<th>RMSE</th>");
+    }
+    h.push_str("<th>MAE</th><th>max</th><th>samples</th></tr></thead><tbody>\n");
+    for (k, r) in rows.iter().enumerate() {
+        let _ = write!(
             h,
-            "<tr><td class=\"t\">{}</td><td class=\"t\">{}</td><td class=\"t\">{}</td><td class=\"t\">{}</td>\
-             <td data-v=\"{}\">{}</td><td data-v=\"{}\">{}</td><td data-v=\"{}\">{}</td><td>{}</td></tr>",
+            "<tr><td class=\"t\">{}</td><td class=\"t\">{}</td><td class=\"t\">{}</td><td class=\"t\">{}</td>",
             escape(&r.segment),
             escape(&r.kind),
             escape(&r.axis),
             escape(&r.unit),
-            r.rmse,
-            number(r.rmse),
+        );
+        if let Some(nominal) = nominal {
+            let beside = nominal.get(k).copied().flatten();
+            let n = beside.map_or(f64::NAN, |n| n.rmse);
+            let _ = write!(h, "<td data-v=\"{n}\">{}</td>", number(n));
+            let _ = write!(h, "<td data-v=\"{}\">{}</td>", r.rmse, number(r.rmse));
+            change_cell(h, n, r.rmse);
+            let _ = write!(h, "<td>{}</td>", beside.map_or(0, |n| n.samples));
+        } else {
+            let _ = write!(h, "<td data-v=\"{}\">{}</td>", r.rmse, number(r.rmse));
+        }
+        let _ = writeln!(
+            h,
+            "<td data-v=\"{}\">{}</td><td data-v=\"{}\">{}</td><td>{}</td></tr>",
             r.mae,
             number(r.mae),
             r.max,
@@ -218,15 +286,19 @@ fn log_section(h: &mut String, s: &LogReport, anchor: &str) -> Result<(), String
     }
     let whole: Vec<&ErrorRow> = s.rows.iter().filter(|r| r.segment == "all").collect();
     let segments: Vec<&ErrorRow> = s.rows.iter().filter(|r| r.segment != "all").collect();
+    let beside = |rows: &[&ErrorRow]| crate::table::nominal_beside(&s.nominal_rows, rows.iter().copied());
+    let (whole_nominal, segments_nominal) = (beside(&whole), beside(&segments));
+    let compared = !s.nominal_rows.is_empty();
     let _ = writeln!(
         h,
-        "<p class=\"rows-model\">Errors of the {} model, tracked − model:</p>",
-        s.rows_model
+        "<p class=\"rows-model\">Errors of the {} model, tracked − model{}:</p>",
+        s.rows_model,
+        if compared { ", beside the nominal model's" } else { "" }
     );
-    rows_table(h, &whole);
+    rows_table(h, &whole, compared.then_some(&whole_nominal[..]));
     if !segments.is_empty() {
         h.push_str("<details><summary>per segment</summary>");
-        rows_table(h, &segments);
+        rows_table(h, &segments, compared.then_some(&segments_nominal[..]));
         h.push_str("</details>\n");
     }
     h.push_str("<div class=\"figures\">\n");

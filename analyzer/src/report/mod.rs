@@ -96,6 +96,9 @@ pub struct LogReport {
     pub rows: Vec<ErrorRow>,
     /// Which model the rows are of: `nominal` or `calibrated`.
     pub rows_model: &'static str,
+    /// With a calibration, the nominal model's rows, drawn beside `rows`
+    /// with the change; empty otherwise.
+    pub nominal_rows: Vec<ErrorRow>,
     pub figures: Vec<Figure>,
     /// Things a reader should know (decimation, missing figures).
     pub notes: Vec<String>,
@@ -277,6 +280,11 @@ pub fn log_report(
         duration_s: t.last().copied().unwrap_or(0.0),
         rows,
         rows_model: if calibrated.is_some() { "calibrated" } else { "nominal" },
+        nominal_rows: if calibrated.is_some() {
+            nominal.rows.clone()
+        } else {
+            Vec::new()
+        },
         figures,
         notes,
     }

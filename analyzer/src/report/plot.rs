@@ -152,25 +152,88 @@ mod tests {
         assert!(!svg.contains("<title>"));
     }
 
-    #[test]
-    fn a_histogram_draws_one_bar_per_bin() {
-        let bins = super::super::histogram(&[0.1, 0.2, 0.2, 0.9], 4);
-        let svg = svg(&figure(FigureKind::Histogram(bins))).unwrap();
-        // The background and the plot area are rects too; bins of 0 have no height.
-        let bars = svg.matches("<rect").count();
-        assert!(bars >= 4, "{bars} rects");
+    /// The value of attribute `name` in an SVG element's text.
+    fn attr(element: &str, name: &str) -> Option<f64> {
+        element
+            .split(&format!(" {name}=\""))
+            .nth(1)?
+            .split('"')
+            .next()?
+            .parse()
+            .ok()
+    }
+
+    /// The bars: every rect in the count colour, with a height, as
+    /// (x, height) in x order.
+    fn bars(svg: &str) -> Vec<(f64, f64)> {
+        let c = colour(Role::Count);
+        let fill = format!("#{:02X}{:02X}{:02X}", c.0, c.1, c.2);
+        let mut out: Vec<(f64, f64)> = svg
+            .split("<rect")
+            .skip(1)
+            .map(|r| r.split('>').next().unwrap_or(""))
+            .filter(|r| r.to_ascii_uppercase().contains(&fill))
+            .filter_map(|r| Some((attr(r, "x")?, attr(r, "height")?)))
+            .filter(|&(_, h)| h > 0.0)
+            .collect();
+        out.sort_by(|a, b| a.0.total_cmp(&b.0));
+        out
     }
 
     #[test]
+    fn a_histogram_draws_one_bar_per_bin() {
+        let bins = super::super::histogram(&[0.1, 0.2, 0.2, 0.9], 4);
+        let counts: Vec<u64> = bins.iter().map(|b| b.2).filter(|&n| n > 0).collect();
+        assert!(counts.contains(&2), "two samples share a bin: {bins:?}");
+        let svg = svg(&figure(FigureKind::Histogram(bins.clone()))).unwrap();
+        // One bar per non-empty bin, each as tall as its count (the frame's
+        // rects are in other colours, and an empty bin has no height).
+        let drawn = bars(&svg);
+        assert_eq!(drawn.len(), counts.len(), "{drawn:?} for {bins:?}");
+        let unit = drawn[0].1 / counts[0] as f64;
+        for ((_, h), n) in drawn.iter().zip(&counts) {
+            assert!(
+                (h / unit - *n as f64).abs() < 0.05,
+                "bar of {h} px for a count of {n}: {drawn:?}"
+            );
+        }
+        // Two bins of 1 and one of 2 must not draw as two bars.
+        let fewer = svg_of_bins(&[(0.0, 0.5, 1), (0.5, 1.0, 1)]);
+        assert_eq!(bars(&fewer).len(), 2);
+    }
+
+    fn svg_of_bins(bins: &[(f64, f64, u64)]) -> String {
+        svg(&figure(FigureKind::Histogram(bins.to_vec()))).unwrap()
+    }
+
+    /// An empty series draws a frame and nothing else; a single point and a
+    /// constant series draw each point, inside the plot (a range of zero
+    /// width is widened, so no coordinate is NaN or infinite).
+    #[test]
     fn empty_and_constant_series_still_draw() {
         for points in [vec![], vec![(1.0, 2.0)], vec![(0.0, 5.0), (1.0, 5.0)]] {
+            let n = points.len();
             let svg = svg(&figure(FigureKind::Xy(vec![Line {
                 role: Role::Model,
                 mark: Mark::Dots,
                 points,
-                samples: 0,
-            }])));
-            assert!(svg.is_ok(), "{svg:?}");
+                samples: n as u64,
+            }])))
+            .unwrap();
+            assert!(svg.starts_with("<svg") && svg.contains("a &lt;title&gt; &amp; more"));
+            assert!(!svg.contains("NaN") && !svg.contains("inf"), "{svg}");
+            let dots: Vec<(f64, f64)> = svg
+                .split("<circle")
+                .skip(1)
+                .filter_map(|c| Some((attr(c, "cx")?, attr(c, "cy")?)))
+                .collect();
+            assert_eq!(dots.len(), n, "{n} points, {} dots", dots.len());
+            for (x, y) in dots {
+                assert!(
+                    (0.0..SIZE.0 as f64).contains(&x) && (0.0..SIZE.1 as f64).contains(&y),
+                    "a dot at ({x}, {y}) outside the figure"
+                );
+            }
         }
     }
 }

@@ -94,6 +94,7 @@ impl Windows<'_> {
             tip_error_m: std::mem::take(&mut self.error_m),
             joint_error: Vec::new(),
             rows: Vec::new(),
+            notes: Vec::new(),
         };
         let window = Window {
             from_log_ns: self.carried.map_or(i64::MIN, |t| t.saturating_add(1)),
@@ -183,7 +184,7 @@ pub fn write_replay_streamed(
         failed: None,
     };
     let w = std::cell::RefCell::new(&mut w);
-    let rows = measure(
+    let (rows, notes) = measure(
         log,
         &options,
         &registered,
@@ -222,6 +223,7 @@ pub fn write_replay_streamed(
             .with_media_type(rerun::MediaType::markdown()),
     ))?;
     rec.flush_blocking().map_err(|x| e(x.to_string()))?;
-    let Registered { data, .. } = registered;
+    let Registered { mut data, .. } = registered;
+    data.warnings.extend(notes);
     Ok(Some((data, rows)))
 }
