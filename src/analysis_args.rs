@@ -71,7 +71,7 @@ impl AnalysisArgs {
             joint_names.insert(joint.trim().to_owned(), name.trim().to_owned());
         }
         let robot = match &self.robot {
-            Some(p) => Some(super::load_robot(Some(p))?),
+            Some(p) => Some(crate::commands::load_robot(Some(p))?),
             None => None,
         };
         Ok(ReadOptions {

@@ -7,7 +7,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod analysis_args;
 mod commands;
+mod live;
+mod progress;
 
 #[derive(Debug, Parser)]
 #[command(name = "cannula", version, about, propagate_version = true)]

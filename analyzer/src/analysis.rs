@@ -126,17 +126,104 @@ pub fn associate(data: &LogData) -> Association {
     out
 }
 
-/// Mean of unit quaternions (sign-aligned normalized sum), good for a tight cluster.
-fn mean_rotation(rotations: impl Iterator<Item = UnitQuaternion<f64>>) -> Option<UnitQuaternion<f64>> {
-    let mut sum = nalgebra::Vector4::zeros();
-    let mut first: Option<nalgebra::Vector4<f64>> = None;
-    for r in rotations {
-        let v = r.coords;
-        let f = *first.get_or_insert(v);
-        sum += if f.dot(&v) < 0.0 { -v } else { v };
-    }
-    (sum.norm() > 0.0).then(|| UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(sum)))
+/// Running mean of unit quaternions (sign-aligned normalized sum), good for
+/// a tight cluster.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct RotationSum {
+    first: Option<nalgebra::Vector4<f64>>,
+    sum: nalgebra::Vector4<f64>,
 }
+
+impl RotationSum {
+    pub(crate) fn add(&mut self, r: &UnitQuaternion<f64>) {
+        let v = r.coords;
+        let f = *self.first.get_or_insert(v);
+        self.sum += if f.dot(&v) < 0.0 { -v } else { v };
+    }
+
+    pub(crate) fn mean(&self) -> Option<UnitQuaternion<f64>> {
+        (self.sum.norm() > 0.0).then(|| UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(self.sum)))
+    }
+}
+
+/// Running mean of the tracked poses at rest: what `--align home`
+/// registers onto the model's home.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct HomeSums {
+    n: u64,
+    p: Vector3<f64>,
+    r: RotationSum,
+}
+
+impl HomeSums {
+    pub(crate) fn add(&mut self, pose: &Isometry3<f64>) {
+        self.n += 1;
+        self.p += pose.translation.vector;
+        self.r.add(&pose.rotation);
+    }
+
+    /// The mean pose, or `None` without samples.
+    pub(crate) fn mean(&self) -> Option<Isometry3<f64>> {
+        (self.n > 0).then(|| {
+            Isometry3::from_parts(
+                Translation3::from(self.p / self.n as f64),
+                self.r.mean().unwrap_or_default(),
+            )
+        })
+    }
+}
+
+/// What a registration is made from, gathered by either pass (in memory,
+/// [`register`]; streamed, `stream::register`): one finaliser,
+/// [`Registering::finish`], makes it.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Registering {
+    /// Tracked positions against the model's, for `--align rigid`.
+    pub rigid: RigidSums,
+    /// The tracked poses before the joints first move, for `--align home`.
+    pub home: HomeSums,
+}
+
+impl Registering {
+    /// base_from_reference for `align`: `tf` is the log's `/tf_static`
+    /// transform, `model_home` the model's tip at the first joint sample
+    /// (`None` without joint samples).
+    pub(crate) fn finish(
+        &self,
+        path: &std::path::Path,
+        align: Align,
+        tf: Option<Isometry3<f64>>,
+        model_home: Option<Isometry3<f64>>,
+    ) -> Result<Isometry3<f64>, AnalyzeError> {
+        let error = |reason: String| AnalyzeError::Registration {
+            path: path.to_owned(),
+            reason,
+        };
+        match align {
+            Align::None => Ok(Isometry3::identity()),
+            Align::Tf => tf.ok_or_else(|| {
+                error(
+                    "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)"
+                        .into(),
+                )
+            }),
+            Align::Rigid => self.rigid.fit().ok_or_else(|| {
+                error(format!(
+                    "a rigid fit needs at least 3 associated samples, got {}",
+                    self.rigid.n
+                ))
+            }),
+            Align::Home => {
+                let model_home = model_home.ok_or_else(|| error("no joint samples".into()))?;
+                let tracked_home = self.home.mean().ok_or_else(|| error(NO_HOME.into()))?;
+                Ok(model_home * tracked_home.inverse())
+            }
+        }
+    }
+}
+
+const NO_HOME: &str =
+    "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)";
 
 /// Least-squares rotation and translation taking `from` onto `to` (Kabsch/Umeyama
 /// without scale), with the reflection case handled.
@@ -202,69 +289,59 @@ fn fit_from_covariance(h: &Matrix3<f64>, ca: &Vector3<f64>, cb: &Vector3<f64>) -
 
 /// The registration base_from_reference for `align`.
 pub fn register(data: &LogData, assoc: &Association, align: Align) -> Result<Isometry3<f64>, AnalyzeError> {
-    let path = data.path.clone();
+    let mut sums = Registering::default();
     match align {
-        Align::None => Ok(Isometry3::identity()),
-        Align::Tf => data.base_from_reference_tf.ok_or_else(|| AnalyzeError::Registration {
-            path,
-            reason: "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)"
-                .to_owned(),
-        }),
         Align::Rigid => {
-            // The running sums `rigid_fit` makes, without the two point lists.
-            let mut sums = RigidSums::default();
             for (&i, model) in assoc.tip_index.iter().zip(&assoc.base_from_tip_model) {
-                sums.add(
+                sums.rigid.add(
                     &data.reference_from_tip[i].translation.vector,
                     &model.translation.vector,
                 );
             }
-            sums.fit().ok_or_else(|| AnalyzeError::Registration {
-                path,
-                reason: format!("a rigid fit needs at least 3 associated samples, got {}", sums.n),
-            })
         }
         Align::Home => {
-            let q0 = data.joint_q.first().ok_or_else(|| AnalyzeError::Registration {
-                path: path.clone(),
-                reason: "no joint samples".into(),
-            })?;
-            let reference_from_tip_home = home_reference_from_tip(data)?;
-            let base_from_tip_home = data.robot.arms[data.arm - 1].kinematics().tip_pose(q0);
-            Ok(base_from_tip_home * reference_from_tip_home.inverse())
+            for i in home_samples(data) {
+                sums.home.add(&data.reference_from_tip[i]);
+            }
         }
+        Align::None | Align::Tf => {}
     }
+    let model_home = data
+        .joint_q
+        .first()
+        .map(|q0| data.robot.arms[data.arm - 1].kinematics().tip_pose(q0));
+    sums.finish(&data.path, align, data.base_from_reference_tf, model_home)
 }
 
-/// The mean tracked pose (reference_from_tip) at rest, before the joint
-/// stream first changes: what `--align home` registers onto the model's home.
-pub fn home_reference_from_tip(data: &LogData) -> Result<Isometry3<f64>, AnalyzeError> {
-    let path = data.path.clone();
-    let q0 = data.joint_q.first().ok_or_else(|| AnalyzeError::Registration {
-        path: path.clone(),
-        reason: "no joint samples".into(),
-    })?;
-    // The joint stream first changes at the first sample that differs from the first.
+/// The tracked samples before the joint stream first changes (at the first
+/// sample that differs from the first), by index: the arm at rest.
+fn home_samples(data: &LogData) -> Vec<usize> {
+    let Some(q0) = data.joint_q.first() else {
+        return Vec::new();
+    };
     let moved = data
         .joint_q
         .iter()
         .position(|q| q.iter().zip(q0).any(|(a, b)| (a - b).abs() > 1e-7))
         .map_or(i64::MAX, |k| data.joint_t_ns[k]);
-    let home: Vec<usize> = (0..data.tip_t_ns.len()).filter(|&i| data.tip_t_ns[i] < moved).collect();
-    if home.is_empty() {
-        return Err(AnalyzeError::Registration {
-            path,
-            reason: "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)".into(),
-        });
+    (0..data.tip_t_ns.len()).filter(|&i| data.tip_t_ns[i] < moved).collect()
+}
+
+/// The mean tracked pose (reference_from_tip) at rest, before the joint
+/// stream first changes: what `--align home` registers onto the model's home.
+pub fn home_reference_from_tip(data: &LogData) -> Result<Isometry3<f64>, AnalyzeError> {
+    let error = |reason: &str| AnalyzeError::Registration {
+        path: data.path.clone(),
+        reason: reason.into(),
+    };
+    if data.joint_q.is_empty() {
+        return Err(error("no joint samples"));
     }
-    let n = home.len() as f64;
-    let p = home
-        .iter()
-        .map(|&i| data.reference_from_tip[i].translation.vector)
-        .sum::<Vector3<f64>>()
-        / n;
-    let r = mean_rotation(home.iter().map(|&i| data.reference_from_tip[i].rotation)).unwrap_or_default();
-    Ok(Isometry3::from_parts(Translation3::from(p), r))
+    let mut home = HomeSums::default();
+    for i in home_samples(data) {
+        home.add(&data.reference_from_tip[i]);
+    }
+    home.mean().ok_or_else(|| error(NO_HOME))
 }
 
 /// A tracked orientation that turns less than this (deg) from its first

@@ -2,7 +2,9 @@
 //! a PoseStamped topic: time association of the tracked and modelled tip,
 //! registration, error metrics and tables (polars), in memory or streamed
 //! ([`stream`]); the calibration fit ([`calibrate`]); the HTML report
-//! ([`report`]); and Rerun export ([`rrd`]).
+//! ([`report`]); and Rerun export ([`rrd`]). [`session`] is what a command
+//! calls: calibrations loaded, the streamed or in-memory pass chosen, rows
+//! with their notes, replays.
 
 pub mod analysis;
 pub mod calibrate;
@@ -11,6 +13,7 @@ pub mod metrics;
 pub mod report;
 pub mod rows;
 pub mod rrd;
+pub mod session;
 pub mod stream;
 pub mod table;
 

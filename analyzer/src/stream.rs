@@ -13,10 +13,10 @@ use std::collections::VecDeque;
 use std::path::Path;
 
 use cannula_model::{Arm, ArmKinematics};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Isometry3, Vector3};
 
 use crate::AnalyzeError;
-use crate::analysis::{Align, JointRecovery, RigidSums};
+use crate::analysis::{Align, JointRecovery, Registering};
 use crate::frames::{LogData, ReadOptions, Sample, stream_log};
 use crate::metrics::{ErrorRow, Tables};
 
@@ -121,24 +121,6 @@ impl Merger {
     }
 }
 
-/// Running sign-aligned quaternion sum, as `mean_rotation` in analysis.rs.
-#[derive(Default)]
-struct RotationSum {
-    first: Option<Vector4<f64>>,
-    sum: Vector4<f64>,
-}
-
-impl RotationSum {
-    fn add(&mut self, r: &UnitQuaternion<f64>) {
-        let v = r.coords;
-        let f = *self.first.get_or_insert(v);
-        self.sum += if f.dot(&v) < 0.0 { -v } else { v };
-    }
-    fn mean(&self) -> Option<UnitQuaternion<f64>> {
-        (self.sum.norm() > 0.0).then(|| UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(self.sum)))
-    }
-}
-
 /// The robot and arm (1-based) a read will use (as `read_log` resolves them).
 pub fn robot_for(path: &Path, options: &ReadOptions) -> Result<(cannula_model::Robot, usize), AnalyzeError> {
     let header = cannula_schema::LogReader::open(path)?.header()?;
@@ -200,17 +182,15 @@ pub fn register(path: &Path, options: &ReadOptions, align: Align) -> Result<Opti
     // Pass 1: what the registration needs.
     let mut q0: Option<Vec<f64>> = None;
     let mut moved_t: Option<i64> = None;
-    let (mut home_n, mut home_p, mut home_r) = (0u64, Vector3::zeros(), RotationSum::default());
-    let mut rigid = RigidSums::default();
+    let mut sums = Registering::default();
     let mut decided = |moved: Option<i64>, a: Option<Associated>, t: i64, iso: &Isometry3<f64>| {
         // Every joint at or before `t` has been seen here: if none moved yet, `t` is home.
         if moved.is_none_or(|m| t < m) {
-            home_n += 1;
-            home_p += iso.translation.vector;
-            home_r.add(&iso.rotation);
+            sums.home.add(iso);
         }
         if let Some(a) = a {
-            rigid.add(&a.reference_from_tip.translation.vector, &a.model.translation.vector);
+            sums.rigid
+                .add(&a.reference_from_tip.translation.vector, &a.model.translation.vector);
         }
     };
     let mut merger = Merger::new(&arm);
@@ -243,41 +223,13 @@ pub fn register(path: &Path, options: &ReadOptions, align: Align) -> Result<Opti
     }
     let moved = moved_t;
     merger.push_end(&mut |a, t, iso| decided(moved, a, t, iso));
-    let n = rigid.n;
-    if n == 0 {
+    if sums.rigid.n == 0 {
         return Err(AnalyzeError::NoOverlap {
             path: data.path.clone(),
         });
     }
-    let registration_error = |reason: String| AnalyzeError::Registration {
-        path: data.path.clone(),
-        reason,
-    };
-    let base_from_reference = match align {
-        Align::None => Isometry3::identity(),
-        Align::Tf => data.base_from_reference_tf.ok_or_else(|| {
-            registration_error(
-                "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)".into(),
-            )
-        })?,
-        Align::Rigid => rigid
-            .fit()
-            .ok_or_else(|| registration_error(format!("a rigid fit needs at least 3 associated samples, got {n}")))?,
-        Align::Home => {
-            let q0 = q0
-                .as_ref()
-                .ok_or_else(|| registration_error("no joint samples".into()))?;
-            if home_n == 0 {
-                return Err(registration_error(
-                    "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)".into(),
-                ));
-            }
-            let p = home_p / home_n as f64;
-            let r = home_r.mean().unwrap_or_default();
-            let reference_from_tip_home = Isometry3::from_parts(Translation3::from(p), r);
-            arm.kinematics().tip_pose(q0) * reference_from_tip_home.inverse()
-        }
-    };
+    let model_home = q0.as_ref().map(|q0| arm.kinematics().tip_pose(q0));
+    let base_from_reference = sums.finish(&data.path, align, data.base_from_reference_tf, model_home)?;
     Ok(Some(Registered {
         data,
         time_spans_ns: spans,

@@ -9,11 +9,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use cannula_analyzer::calibrate::{CalibrateOptions, CalibrationResult, calibrate};
 use cannula_analyzer::{LogData, ReadOptions, read_log};
-use cannula_model::calibration::{Calibration, Group, HysteresisModel, TipRmse};
+use cannula_model::calibration::{Group, HysteresisModel, TipRmse};
 use rayon::prelude::*;
 
-use super::analysis_args::AnalysisArgs;
 use super::fixed;
+use crate::analysis_args::AnalysisArgs;
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum HysteresisArg {
@@ -293,7 +293,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .zip(&train)
         .chain(validate_paths.iter().zip(&validate))
-        .flat_map(|(p, d)| super::read_notes(p, d))
+        .flat_map(|(p, d)| cannula_analyzer::session::read_notes(p, d))
         .collect();
     for p in &problems {
         eprintln!("warning: {p}");
@@ -367,17 +367,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Err(super::DataSkipped(format!("wrote {}{partly}", args.out.display())).into());
     }
     Ok(())
-}
-
-/// The calibration file `--calibration` names (for `errors` and `replay`),
-/// with its path for messages.
-pub fn load(path: Option<&Path>) -> anyhow::Result<Option<(Calibration, PathBuf)>> {
-    let Some(path) = path else {
-        return Ok(None);
-    };
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading calibration {}", path.display()))?;
-    Ok(Some((
-        Calibration::from_toml_str(&text, &path.display().to_string())?,
-        path.to_owned(),
-    )))
 }

@@ -10,8 +10,10 @@ use cannula_analyzer::{Align, ErrorRow, JointSource, ReadOptions};
 use cannula_model::Robot;
 use cannula_recorder::{RecordOptions, TwinConfig, protocol};
 
+use cannula_analyzer::report::build::build;
+use cannula_analyzer::session::{self, LoadedCalibration};
+
 use super::fixed;
-use super::replay::replay;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -127,19 +129,20 @@ fn demo_report(args: &Args, calibration: Option<&Path>) -> anyhow::Result<PathBu
         .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "mcap"))
         .collect();
     logs.sort();
-    let loaded = super::calibrate::load(calibration)?;
-    let built = super::report::build(
+    let loaded = LoadedCalibration::load_if(calibration)?;
+    let built = build(
         &logs,
         &ReadOptions::default(),
         Align::Home,
-        loaded.as_ref().map(|(c, p)| (c, p.as_path())),
+        loaded.as_ref(),
         logs.len(),
+        &|| {},
     )?;
     for p in &built.problems {
         eprintln!("note: {p}");
     }
     let out = args.out.join("report.html");
-    super::report::write(&built, &out)?;
+    eprintln!("{}", built.write(&out)?);
     Ok(out)
 }
 
@@ -248,8 +251,9 @@ fn measure(args: &Args, twin: &TwinConfig) -> anyhow::Result<(Vec<Option<ErrorRo
             ..Default::default()
         };
         let log = record(&robot, name, &args.out, args.seed, twin)?;
-        let (rows, n) = replay(&log, &log.with_extension("rrd"), &options, Align::Home, None)?;
-        notes.extend(n);
+        let replayed = session::replay(&log, &log.with_extension("rrd"), &options, Align::Home, None)?;
+        let rows = replayed.rows;
+        notes.extend(replayed.notes);
         for (i, r) in PAPER_ROWS.iter().enumerate() {
             if r.protocol == name {
                 out[i] = find(&rows, r.kind, r.axis).cloned();

@@ -5,12 +5,13 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, bail};
-use cannula_analyzer::{ErrorRow, Format, error_rows_with, read_log, stream, table};
-use cannula_model::calibration::Calibration;
+use cannula_analyzer::session::{LoadedCalibration, read_notes, rows_of};
+use cannula_analyzer::{ErrorRow, Format, table};
 use rayon::prelude::*;
 
 use super::DataSkipped;
-use super::analysis_args::AnalysisArgs;
+use crate::analysis_args::AnalysisArgs;
+use crate::progress::progress_bar;
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum FormatArg {
@@ -28,10 +29,6 @@ pub enum ByArg {
     /// Only the whole log.
     Log,
 }
-
-/// Logs larger than this (bytes) are analyzed in two streamed passes; their
-/// samples would take about 1.3× the file size in memory.
-pub(crate) const STREAM_ABOVE_BYTES: u64 = 64 * 1024 * 1024;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -52,26 +49,11 @@ pub struct Args {
     analysis: AnalysisArgs,
 }
 
-/// A progress bar on standard error for `len` logs, when there are several
-/// and a person is watching.
-pub(crate) fn progress_bar(wanted: bool, len: usize, doing: &str) -> Option<indicatif::ProgressBar> {
-    (wanted && len > 1 && std::io::stderr().is_terminal()).then(|| {
-        let bar = indicatif::ProgressBar::new(len as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(&format!(
-                "{{spinner}} {doing} [{{bar:40}}] {{pos}}/{{len}} logs, {{eta}} left"
-            ))
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        bar
-    })
-}
-
 /// The rows of every log, and what went wrong where (path, reason).
 pub fn rows_for(
     paths: &[PathBuf],
     analysis: &AnalysisArgs,
-    calibration: Option<(&Calibration, &std::path::Path)>,
+    calibration: Option<&LoadedCalibration>,
     progress: bool,
 ) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
     let options = analysis.read_options()?;
@@ -80,7 +62,7 @@ pub fn rows_for(
     let done = AtomicU64::new(0);
     let one = |path: &PathBuf| {
         let out = match rows_of(path, &options, align, calibration) {
-            Ok((data, rows)) => (rows, super::read_notes(path, &data)),
+            Ok((data, rows)) => (rows, read_notes(path, &data)),
             Err(e) => (Vec::new(), vec![format!("{e}")]),
         };
         if let Some(bar) = &bar {
@@ -107,50 +89,6 @@ pub fn rows_for(
     Ok((rows, problems))
 }
 
-/// The calibrated model of `calibration` for the log `data`, if one is given.
-pub(crate) fn model_for(
-    calibration: Option<(&Calibration, &std::path::Path)>,
-    data: &cannula_analyzer::LogData,
-) -> Result<Option<cannula_model::calibration::CalibratedArm>, cannula_analyzer::AnalyzeError> {
-    calibration
-        .map(|(c, source)| {
-            c.model_for(&data.robot, data.arm, &source.display().to_string())
-                .map_err(|e| cannula_analyzer::AnalyzeError::Usage(format!("{}: {e}", data.path.display())))
-        })
-        .transpose()
-}
-
-/// One log's rows, with what was read of it.
-pub(crate) fn rows_of(
-    path: &std::path::Path,
-    options: &cannula_analyzer::ReadOptions,
-    align: cannula_analyzer::Align,
-    calibration: Option<(&Calibration, &std::path::Path)>,
-) -> Result<(cannula_analyzer::LogData, Vec<ErrorRow>), cannula_analyzer::AnalyzeError> {
-    // A log up to STREAM_ABOVE_BYTES is analyzed in one pass with its
-    // samples in memory; a longer one in two streamed passes in flat
-    // memory, unless its stamps go backwards (then it is read whole, to
-    // be sorted). Memory per log is so bounded whatever its length.
-    let in_memory = || -> Result<_, cannula_analyzer::AnalyzeError> {
-        let mut data = read_log(path, options)?;
-        let model = model_for(calibration, &data)?;
-        let (rows, notes) = error_rows_with(&data, align, model.as_ref())?;
-        data.warnings.extend(notes);
-        Ok((data, rows))
-    };
-    // The streamed passes know only the nominal model: with a
-    // calibration every log is read whole.
-    let big = calibration.is_none() && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES);
-    if big {
-        stream::error_rows(path, options, align).and_then(|r| match r {
-            Some(done) => Ok(done),
-            None => in_memory(),
-        })
-    } else {
-        in_memory()
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     let paths = super::log_paths(&args.logs)?;
     let format = match args.format {
@@ -163,13 +101,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if matches!(format, Format::Parquet) && args.out.is_none() && std::io::stdout().is_terminal() {
         bail!("Parquet is binary: give --out FILE.parquet");
     }
-    let calibration = super::calibrate::load(args.calibration.as_deref())?;
-    let (mut rows, problems) = rows_for(
-        &paths,
-        &args.analysis,
-        calibration.as_ref().map(|(c, p)| (c, p.as_path())),
-        true,
-    )?;
+    let calibration = LoadedCalibration::load_if(args.calibration.as_deref())?;
+    let (mut rows, problems) = rows_for(&paths, &args.analysis, calibration.as_ref(), true)?;
     // A person's table puts the nominal model's RMSE beside the calibrated
     // one's; the machine formats stay the calibrated model's rows alone
     // (run without --calibration for the nominal ones).

@@ -73,11 +73,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         }
     };
-    let calibrated = match super::calibrate::load(args.calibration.as_deref())? {
-        Some((cal, path)) => Some(
-            cal.model_for(&robot, arm.index, &path.display().to_string())
-                .with_context(|| format!("--calibration {}", path.display()))?,
-        ),
+    let calibrated = match cannula_analyzer::session::LoadedCalibration::load_if(args.calibration.as_deref())? {
+        Some(cal) => Some(cal.for_arm(&robot, arm.index)?),
         None => None,
     };
     // With a calibration: the calibrated geometry, within the effective

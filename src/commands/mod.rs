@@ -5,7 +5,6 @@ use std::path::Path;
 use anyhow::Context;
 use cannula_model::Robot;
 
-pub mod analysis_args;
 pub mod calibrate;
 pub mod demo;
 pub mod emulate;
@@ -13,7 +12,6 @@ pub mod errors;
 pub mod fk;
 pub mod ik;
 pub mod info;
-pub mod live;
 pub mod protocols;
 pub mod record;
 pub mod recover;
@@ -57,30 +55,4 @@ pub fn fixed(value: f64, decimals: usize) -> String {
     } else {
         s
     }
-}
-
-/// What a person should know of how a log was read: its warnings, and the
-/// data lost to damage or a cut-off end.
-pub fn read_notes(path: &std::path::Path, data: &cannula_analyzer::LogData) -> Vec<String> {
-    let mut notes: Vec<String> = data
-        .warnings
-        .iter()
-        .map(|w| format!("{}: {w}", path.display()))
-        .collect();
-    if !data.report.complete {
-        notes.push(format!(
-            "{}: {}; analyzed the {} complete chunks ({} messages){}",
-            path.display(),
-            data.report
-                .lost(data.start_ns)
-                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
-            data.report.chunks,
-            data.report.messages,
-            data.report
-                .last_log_time_ns
-                .map(|t| format!(", up to {:.3} s", (t - data.start_ns) as f64 * 1e-9))
-                .unwrap_or_default()
-        ));
-    }
-    notes
 }

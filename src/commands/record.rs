@@ -33,7 +33,7 @@ pub struct Args {
     encoders: String,
     /// Stream the replay overlays to a running Rerun viewer while recording
     /// (default URL rerun+http://127.0.0.1:9876/proxy).
-    #[arg(long, num_args = 0..=1, default_missing_value = super::live::DEFAULT_URL)]
+    #[arg(long, num_args = 0..=1, default_missing_value = crate::live::DEFAULT_URL)]
     live: Option<String>,
     /// Seconds to record (default: the protocol's length; required for udp commands
     /// unless you stop with Ctrl-C).
@@ -129,7 +129,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         CommandSource::Udp(_) => 1,
     });
     let (tap, live) = match &args.live {
-        Some(url) => match super::live::Live::start(url, &robot, live_arm, start_time_ns)? {
+        Some(url) => match crate::live::Live::start(url, &robot, live_arm, start_time_ns)? {
             Some((tx, live)) => (Some(tx), Some(live)),
             None => (None, None),
         },
@@ -383,13 +383,12 @@ fn compensation_for(
     robot: &cannula_model::Robot,
     arm: usize,
 ) -> anyhow::Result<Option<cannula_model::calibration::CalibratedArm>> {
-    Ok(match super::calibrate::load(args.calibration.as_deref())? {
-        Some((cal, path)) => Some(
-            cal.model_for(robot, arm, &path.display().to_string())
-                .with_context(|| format!("--calibration {}", path.display()))?,
-        ),
-        None => None,
-    })
+    Ok(
+        match cannula_analyzer::session::LoadedCalibration::load_if(args.calibration.as_deref())? {
+            Some(cal) => Some(cal.for_arm(robot, arm)?),
+            None => None,
+        },
+    )
 }
 
 #[cfg(test)]

@@ -2,19 +2,15 @@
 //! rows and the paper's figures (Figs. 8–10), and for several logs a sortable
 //! overview.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, bail};
-use cannula_analyzer::report::html::{OverviewRow, Page, render};
-use cannula_analyzer::report::{LogReport, log_report};
-use cannula_analyzer::{Align, AnalyzeError, ErrorRow, ReadOptions, analyze_with, read_log};
-use cannula_model::calibration::Calibration;
-use rayon::prelude::*;
+use anyhow::bail;
+use cannula_analyzer::report::build::{Built, build};
+use cannula_analyzer::session::LoadedCalibration;
 
 use super::DataSkipped;
-use super::analysis_args::AnalysisArgs;
-use super::errors::{model_for, progress_bar, rows_of};
-use super::read_notes;
+use crate::analysis_args::AnalysisArgs;
+use crate::progress::progress_bar;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -36,189 +32,24 @@ pub struct Args {
     analysis: AnalysisArgs,
 }
 
-/// What became of one log.
-enum Outcome {
-    Drawn(Box<LogReport>),
-    /// The rows, and with a calibration the nominal model's beside them.
-    Rows(Vec<ErrorRow>, Vec<ErrorRow>),
-    Failed(String),
-}
-
-/// One log read once, analyzed with the nominal model (and the calibrated
-/// one), and turned into its section.
-fn draw(
-    path: &Path,
-    options: &ReadOptions,
-    align: Align,
-    calibration: Option<(&Calibration, &Path)>,
-) -> Result<(LogReport, Vec<String>), AnalyzeError> {
-    let mut data = read_log(path, options)?;
-    let nominal = analyze_with(&data, align, None)?;
-    let calibrated = match model_for(calibration, &data)? {
-        Some(model) => Some(analyze_with(&data, align, Some(&model))?),
-        None => None,
-    };
-    let shown = calibrated.as_ref().unwrap_or(&nominal);
-    let rows = shown.rows.clone();
-    data.warnings.extend(shown.notes.iter().cloned());
-    let notes = read_notes(path, &data);
-    Ok((log_report(&data, &nominal, calibrated.as_ref(), rows), notes))
-}
-
-fn outcome_of(result: Result<(LogReport, Vec<String>), AnalyzeError>) -> (Outcome, Vec<String>) {
-    match result {
-        Ok((r, notes)) => (Outcome::Drawn(Box::new(r)), notes),
-        Err(e) => (Outcome::Failed(e.to_string()), Vec::new()),
-    }
-}
-
-/// A report page, and what went into it.
-pub struct Built {
-    pub html: String,
-    pub logs: usize,
-    pub drawn: usize,
-    /// What could not be read or analyzed, one line each.
-    pub problems: Vec<String>,
-}
-
-/// The report of `paths`: figures of at most `figures` logs.
-pub fn build(
+/// [`build`] with a progress bar on standard error.
+pub fn build_with_progress(
     paths: &[PathBuf],
-    options: &ReadOptions,
-    align: Align,
-    calibration: Option<(&Calibration, &Path)>,
+    options: &cannula_analyzer::ReadOptions,
+    align: cannula_analyzer::Align,
+    calibration: Option<&LoadedCalibration>,
     figures: usize,
 ) -> anyhow::Result<Built> {
-    // A few logs are read once and drawn; an archive is first tabled, then
-    // only the logs to draw are read again.
-    let draw_every_log = paths.len() <= figures;
     let bar = progress_bar(true, paths.len(), "analyzing");
-    let mut outcomes: Vec<(Outcome, Vec<String>)> = paths
-        .par_iter()
-        .map(|path| {
-            let out = if draw_every_log {
-                outcome_of(draw(path, options, align, calibration))
-            } else {
-                let nominal = || match calibration {
-                    Some(_) => rows_of(path, options, align, None).map(|(_, rows)| rows),
-                    None => Ok(Vec::new()),
-                };
-                match rows_of(path, options, align, calibration).and_then(|(d, r)| Ok((d, r, nominal()?))) {
-                    Ok((data, rows, nominal)) => (Outcome::Rows(rows, nominal), read_notes(path, &data)),
-                    Err(e) => (Outcome::Failed(e.to_string()), Vec::new()),
-                }
-            };
-            if let Some(bar) = &bar {
-                bar.inc(1);
-            }
-            out
-        })
-        .collect();
+    let built = build(paths, options, align, calibration, figures, &|| {
+        if let Some(bar) = &bar {
+            bar.inc(1);
+        }
+    });
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
-    let mut overview: Vec<OverviewRow> = paths
-        .iter()
-        .zip(&outcomes)
-        .map(|(path, (outcome, _))| {
-            let shown = path.display().to_string();
-            match outcome {
-                Outcome::Drawn(r) if calibration.is_some() => OverviewRow::compared(&shown, &r.rows, &r.nominal_rows),
-                Outcome::Drawn(r) => OverviewRow::of(&shown, &r.rows),
-                Outcome::Rows(rows, nominal) if calibration.is_some() => OverviewRow::compared(&shown, rows, nominal),
-                Outcome::Rows(rows, _) => OverviewRow::of(&shown, rows),
-                Outcome::Failed(reason) => OverviewRow {
-                    problem: Some(reason.clone()),
-                    ..OverviewRow::of(&shown, &[])
-                },
-            }
-        })
-        .collect();
-    // The logs to draw: every one, or the worst by tip RMSE, worst first.
-    let mut chosen: Vec<usize> = (0..paths.len())
-        .filter(|&i| !matches!(outcomes[i].0, Outcome::Failed(_)))
-        .collect();
-    let mut summary = None;
-    if !draw_every_log {
-        chosen.sort_by(|&a, &b| {
-            let (x, y) = (overview[a].rmse_norm_mm(), overview[b].rmse_norm_mm());
-            y.partial_cmp(&x).unwrap_or_else(|| x.is_nan().cmp(&y.is_nan()))
-        });
-        chosen.truncate(figures);
-        summary = Some(format!(
-            "{} logs: the figures are of the {} with the largest whole-log tip RMSE, worst first; \
-             the overview lists every log. `--figures N` draws more (each drawn log adds about 0.3 MB to the page).",
-            paths.len(),
-            chosen.len()
-        ));
-        let drawn: Vec<(Outcome, Vec<String>)> = chosen
-            .par_iter()
-            .map(|&i| outcome_of(draw(&paths[i], options, align, calibration)))
-            .collect();
-        for (&i, (outcome, _)) in chosen.iter().zip(drawn) {
-            outcomes[i].0 = outcome;
-        }
-    }
-    let mut problems = Vec::new();
-    for (path, (outcome, notes)) in paths.iter().zip(&outcomes) {
-        problems.extend(notes.iter().cloned());
-        if let Outcome::Failed(reason) = outcome {
-            problems.push(if reason.contains(&path.display().to_string()) {
-                reason.clone()
-            } else {
-                format!("{}: {reason}", path.display())
-            });
-        }
-    }
-    let mut sections = Vec::new();
-    for &i in &chosen {
-        if let Outcome::Drawn(r) = &outcomes[i].0 {
-            overview[i].anchor = Some(format!("log-{i}"));
-            sections.push((**r).clone());
-        }
-    }
-    if sections.is_empty() && overview.iter().all(|o| o.problem.is_some()) {
-        for p in &problems {
-            eprintln!("warning: {p}");
-        }
-        bail!("no log could be analyzed ({} tried)", paths.len());
-    }
-    let settings = format!(
-        "align {}, joints {}, model {}",
-        align.as_str(),
-        options.joints.as_str(),
-        match calibration {
-            Some((_, p)) => format!("calibrated ({}) beside the nominal one", p.display()),
-            None => "nominal (the robot file's)".into(),
-        }
-    );
-    let page = Page {
-        settings,
-        overview: &overview,
-        sections: &sections,
-        summary,
-        problems: &problems,
-    };
-    let html = render(&page).map_err(anyhow::Error::msg)?;
-    Ok(Built {
-        html,
-        logs: paths.len(),
-        drawn: sections.len(),
-        problems,
-    })
-}
-
-/// Writes the page to `out` and says so.
-pub fn write(built: &Built, out: &Path) -> anyhow::Result<()> {
-    std::fs::write(out, &built.html).with_context(|| format!("writing {}", out.display()))?;
-    eprintln!(
-        "wrote {} ({} KB): {} log(s), figures of {}",
-        out.display(),
-        built.html.len().div_ceil(1024),
-        built.logs,
-        built.drawn
-    );
-    Ok(())
+    Ok(built?)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -232,14 +63,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let paths = super::log_paths(&args.logs)?;
-    let loaded = super::calibrate::load(args.calibration.as_deref())?;
-    let calibration = loaded.as_ref().map(|(c, p)| (c, p.as_path()));
+    let calibration = LoadedCalibration::load_if(args.calibration.as_deref())?;
     let options = args.analysis.read_options()?;
-    let built = build(&paths, &options, args.analysis.align(), calibration, args.figures)?;
+    let built = build_with_progress(
+        &paths,
+        &options,
+        args.analysis.align(),
+        calibration.as_ref(),
+        args.figures,
+    )?;
     for p in &built.problems {
         eprintln!("warning: {p}");
     }
-    write(&built, &args.out)?;
+    if built.nothing_analyzed {
+        bail!("no log could be analyzed ({} tried)", paths.len());
+    }
+    eprintln!("{}", built.write(&args.out)?);
     if !built.problems.is_empty() {
         return Err(DataSkipped(format!(
             "{} problem(s) above; the report holds what could be read",

@@ -7,6 +7,7 @@
 //! degrees, seconds); [`plot`] draws them with plotters' SVG backend and
 //! [`html`] lays out the page.
 
+pub mod build;
 pub mod html;
 pub mod plot;
 

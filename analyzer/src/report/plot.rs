@@ -184,7 +184,7 @@ mod tests {
     fn a_histogram_draws_one_bar_per_bin() {
         let bins = super::super::histogram(&[0.1, 0.2, 0.2, 0.9], 4);
         let counts: Vec<u64> = bins.iter().map(|b| b.2).filter(|&n| n > 0).collect();
-        assert!(counts.contains(&2), "two samples share a bin: {bins:?}");
+        assert!(counts.iter().any(|&n| n > 1), "samples share a bin: {bins:?}");
         let svg = svg(&figure(FigureKind::Histogram(bins.clone()))).unwrap();
         // One bar per non-empty bin, each as tall as its count (the frame's
         // rects are in other colours, and an empty bin has no height).
@@ -197,7 +197,7 @@ mod tests {
                 "bar of {h} px for a count of {n}: {drawn:?}"
             );
         }
-        // Two bins of 1 and one of 2 must not draw as two bars.
+        // Two bins of one sample each draw two bars of one height.
         let fewer = svg_of_bins(&[(0.0, 0.5, 1), (0.5, 1.0, 1)]);
         assert_eq!(bars(&fewer).len(), 2);
     }
@@ -217,7 +217,7 @@ mod tests {
                 role: Role::Model,
                 mark: Mark::Dots,
                 points,
-                samples: n as u64,
+                samples: n,
             }])))
             .unwrap();
             assert!(svg.starts_with("<svg") && svg.contains("a &lt;title&gt; &amp; more"));

@@ -1,0 +1,212 @@
+//! What a command needs to analyze logs, in one place: a calibration
+//! loaded and checked against each log's robot, the choice between the
+//! in-memory and the streamed pass, a log's rows with what a person must
+//! know of it, and a log replayed into a Rerun file. `errors`, `report`,
+//! `replay`, `demo`, `calibrate`, `record` and `ik` call these; no command
+//! calls another.
+
+use std::path::{Path, PathBuf};
+
+use cannula_model::calibration::{CalibratedArm, Calibration};
+
+use crate::metrics::{ErrorRow, analyze, analyze_with, error_rows_with};
+use crate::{Align, AnalyzeError, Format, LogData, ReadOptions, read_log, rrd, stream, table};
+
+/// Logs larger than this (bytes) are analyzed in two streamed passes; their
+/// samples would take about 1.3× the file size in memory.
+pub const STREAM_ABOVE_BYTES: u64 = 64 * 1024 * 1024;
+
+/// A calibration file, read and parsed, with where it came from.
+#[derive(Debug, Clone)]
+pub struct LoadedCalibration {
+    pub calibration: Calibration,
+    pub path: PathBuf,
+}
+
+impl LoadedCalibration {
+    /// Reads and checks the calibration file at `path`.
+    pub fn load(path: &Path) -> Result<LoadedCalibration, AnalyzeError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| AnalyzeError::Usage(format!("reading calibration {}: {e}", path.display())))?;
+        let calibration = Calibration::from_toml_str(&text, &path.display().to_string())
+            .map_err(|e| AnalyzeError::Usage(e.to_string()))?;
+        Ok(LoadedCalibration {
+            calibration,
+            path: path.to_owned(),
+        })
+    }
+
+    /// [`LoadedCalibration::load`] of `path`, if one is given.
+    pub fn load_if(path: Option<&Path>) -> Result<Option<LoadedCalibration>, AnalyzeError> {
+        path.map(LoadedCalibration::load).transpose()
+    }
+
+    /// The calibrated model of arm `arm` (1-based) of `robot`, for commands
+    /// that move it (`record --calibration`, `ik --calibration`).
+    pub fn for_arm(&self, robot: &cannula_model::Robot, arm: usize) -> Result<CalibratedArm, AnalyzeError> {
+        self.calibration
+            .model_for(robot, arm, &self.path.display().to_string())
+            .map_err(|e| AnalyzeError::Usage(format!("--calibration {}: {e}", self.path.display())))
+    }
+
+    /// The calibrated model for the log `data`'s robot and arm; an error
+    /// naming both when the calibration was made for another.
+    pub fn model_for(&self, data: &LogData) -> Result<CalibratedArm, AnalyzeError> {
+        self.calibration
+            .model_for(&data.robot, data.arm, &self.path.display().to_string())
+            .map_err(|e| AnalyzeError::Usage(format!("{}: {e}", data.path.display())))
+    }
+}
+
+/// The calibrated model of `calibration` for the log `data`, if one is given.
+pub fn model_for(
+    calibration: Option<&LoadedCalibration>,
+    data: &LogData,
+) -> Result<Option<CalibratedArm>, AnalyzeError> {
+    calibration.map(|c| c.model_for(data)).transpose()
+}
+
+/// Whether the log at `path` is analyzed in two streamed passes rather than
+/// read whole: a log over [`STREAM_ABOVE_BYTES`], with the nominal model
+/// (the streamed passes know no calibration).
+pub fn streamed(path: &Path, calibration: Option<&LoadedCalibration>) -> bool {
+    calibration.is_none() && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES)
+}
+
+/// One log's error rows, with what was read of it (its warnings carry the
+/// rows' notes). Memory per log is bounded whatever its length: a log over
+/// [`STREAM_ABOVE_BYTES`] is analyzed in two streamed passes in flat memory,
+/// unless its stamps go backwards (then it is read whole, to be sorted).
+pub fn rows_of(
+    path: &Path,
+    options: &ReadOptions,
+    align: Align,
+    calibration: Option<&LoadedCalibration>,
+) -> Result<(LogData, Vec<ErrorRow>), AnalyzeError> {
+    let in_memory = || -> Result<_, AnalyzeError> {
+        let mut data = read_log(path, options)?;
+        let model = model_for(calibration, &data)?;
+        let (rows, notes) = error_rows_with(&data, align, model.as_ref())?;
+        data.warnings.extend(notes);
+        Ok((data, rows))
+    };
+    if streamed(path, calibration) {
+        match stream::error_rows(path, options, align)? {
+            Some(done) => Ok(done),
+            None => in_memory(),
+        }
+    } else {
+        in_memory()
+    }
+}
+
+/// What a person should know about a log that was read: its warnings (each
+/// naming the log) and what was lost.
+pub fn read_notes(path: &Path, data: &LogData) -> Vec<String> {
+    let mut notes: Vec<String> = data
+        .warnings
+        .iter()
+        .map(|w| format!("{}: {w}", path.display()))
+        .collect();
+    if !data.report.complete {
+        notes.push(format!(
+            "{}: {}; analyzed the {} complete chunks ({} messages){}",
+            path.display(),
+            data.report
+                .lost(data.start_ns)
+                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
+            data.report.chunks,
+            data.report.messages,
+            data.report
+                .last_log_time_ns
+                .map(|t| format!(", up to {:.3} s", (t - data.start_ns) as f64 * 1e-9))
+                .unwrap_or_default()
+        ));
+    }
+    notes
+}
+
+/// What a person should know about a replayed log: its warnings and what was lost.
+fn replay_notes(log: &Path, data: &LogData) -> Vec<String> {
+    let mut notes = data.warnings.clone();
+    if !data.report.complete {
+        notes.push(format!(
+            "{}: {}; replayed the {} complete chunks",
+            log.display(),
+            data.report
+                .lost(data.start_ns)
+                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
+            data.report.chunks
+        ));
+    }
+    notes
+}
+
+/// What a replay gives back: the nominal model's rows, the notes a person
+/// must see (data lost or left out), and how many tracked samples lay
+/// outside the joint stream's span (dropped, said but not a loss).
+#[derive(Debug)]
+pub struct Replayed {
+    pub rows: Vec<ErrorRow>,
+    pub notes: Vec<String>,
+    pub dropped: usize,
+}
+
+/// Replays one log into the Rerun file `rrd_path`: the nominal model, and
+/// the calibrated one beside it when a calibration is given. A log over
+/// [`STREAM_ABOVE_BYTES`] (nominal model only) is replayed in two streamed
+/// passes in flat memory, as [`rows_of`] analyzes it.
+pub fn replay(
+    log: &Path,
+    rrd_path: &Path,
+    options: &ReadOptions,
+    align: Align,
+    calibration: Option<&LoadedCalibration>,
+) -> Result<Replayed, rrd::StreamedReplayError> {
+    if streamed(log, calibration)
+        && let Some((data, rows)) = rrd::write_replay_streamed(log, options, align, rrd_path)?
+    {
+        return Ok(Replayed {
+            rows,
+            notes: replay_notes(log, &data),
+            dropped: 0,
+        });
+    }
+    // The replay draws every arm, so it keeps every arm's joints.
+    let options = ReadOptions {
+        keep_all_arms: true,
+        ..options.clone()
+    };
+    let mut data = read_log(log, &options)?;
+    let a = analyze(&data, align)?;
+    data.warnings.extend(a.notes.iter().cloned());
+    let calibrated = match calibration {
+        Some(c) => {
+            let model = c.model_for(&data)?;
+            Some((analyze_with(&data, align, Some(&model))?, model))
+        }
+        None => None,
+    };
+    let output = |e: table::TableError| AnalyzeError::Output {
+        path: rrd_path.to_owned(),
+        reason: format!("formatting the error table: {e}"),
+    };
+    let mut md = Vec::new();
+    table::write(&a.rows, Format::Markdown, &mut md).map_err(output)?;
+    if let Some((c, _)) = &calibrated {
+        md.extend_from_slice(b"\n\n**Calibrated model**\n\n");
+        table::write(&c.rows, Format::Markdown, &mut md).map_err(output)?;
+    }
+    rrd::write_replay(
+        &data,
+        &a,
+        calibrated.as_ref().map(|(a, m)| (a, m)),
+        &String::from_utf8_lossy(&md),
+        rrd_path,
+    )?;
+    Ok(Replayed {
+        notes: replay_notes(log, &data),
+        dropped: a.association.dropped,
+        rows: a.rows,
+    })
+}
