@@ -8,6 +8,7 @@
 
 pub mod analysis;
 pub mod calibrate;
+pub mod calibrated;
 pub mod frames;
 pub mod metrics;
 pub mod report;

@@ -83,11 +83,11 @@ fn associate_calibrated(data: &LogData, cal: &CalibratedArm) -> Association {
     let tip_index = tips_within_joint_span(data);
     let t_ns: Vec<i64> = tip_index.iter().map(|&i| data.tip_t_ns[i]).collect();
     let effective = cal.effective_joints_of(&data.joint_q);
-    let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &t_ns);
+    let q = crate::calibrated::delayed_joints(cal, &data.joint_t_ns, &effective, &t_ns);
     let n = cal.joint_count().max(1);
     Association {
         dropped: data.tip_t_ns.len() - tip_index.len(),
-        base_from_tip_model: crate::calibrate::model::sensor_poses(cal, &q),
+        base_from_tip_model: crate::calibrated::sensor_poses(cal, &q),
         q: crate::Rows::from_flat(n, q),
         t_ns,
         tip_index,
@@ -100,7 +100,7 @@ fn register_calibrated(
     align: Align,
     cal: &CalibratedArm,
 ) -> Result<Isometry3<f64>, AnalyzeError> {
-    use crate::calibrate::model::{Registration, base_from_reference};
+    use crate::calibrated::{Registration, base_from_reference};
     let registration = Registration::of(data, align)?;
     let first = data.joint_q.first().map(|q| cal.effective_joints_of([q]));
     let home = cal.base_from_sensor(first.as_deref().unwrap_or(&[]));

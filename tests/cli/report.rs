@@ -156,14 +156,39 @@ fn the_report_renders_in_chromium_with_its_tables_plots_and_data() {
     );
 }
 
+/// A directory `archive` in `dir` with a copy of each of the shared logs named.
+fn archive_of(dir: &std::path::Path, logs: &[&str]) -> std::path::PathBuf {
+    let archive = dir.join("archive");
+    std::fs::create_dir(&archive).unwrap();
+    for p in logs {
+        std::fs::copy(shared_log(p), archive.join(format!("{p}.mcap"))).unwrap();
+    }
+    archive
+}
+
+/// The page's overview table, from its id to its end.
+fn overview_table(html: &str) -> &str {
+    html.split("id=\"overview-table\"")
+        .nth(1)
+        .expect("an overview")
+        .split("</table>")
+        .next()
+        .unwrap()
+}
+
+/// `errors --by log` of `archive` as JSON rows: the nominal whole-log errors.
+fn whole_log_rows(dir: &std::path::Path, archive: &std::path::Path) -> Vec<serde_json::Value> {
+    let errors = stdout(&cannula(
+        dir,
+        &["errors", archive.to_str().unwrap(), "--format", "json", "--by", "log"],
+    ));
+    serde_json::from_str(&errors).unwrap()
+}
+
 #[test]
 fn an_archive_gets_a_sortable_overview_and_only_its_worst_logs_drawn() {
     let dir = tempdir();
-    let archive = dir.path().join("archive");
-    std::fs::create_dir(&archive).unwrap();
-    for p in ["fk-distal", "fk-proximal", "fk-rotation"] {
-        std::fs::copy(shared_log(p), archive.join(format!("{p}.mcap"))).unwrap();
-    }
+    let archive = archive_of(dir.path(), &["fk-distal", "fk-proximal", "fk-rotation"]);
     std::fs::write(archive.join("broken.mcap"), b"not an mcap file at all").unwrap();
     let page = dir.path().join("r.html");
     let o = cannula(
@@ -181,24 +206,14 @@ fn an_archive_gets_a_sortable_overview_and_only_its_worst_logs_drawn() {
     assert_code(&o, 3);
     assert!(stderr(&o).contains("broken.mcap"), "{}", stderr(&o));
     let html = std::fs::read_to_string(&page).unwrap();
-    let table = html
-        .split("id=\"overview-table\"")
-        .nth(1)
-        .unwrap()
-        .split("</table>")
-        .next()
-        .unwrap();
+    let table = overview_table(&html);
     assert_eq!(table.matches("<tr title=").count(), 4, "one overview row per log");
     assert!(table.contains("broken.mcap") && table.contains("class=\"t problem\""));
     assert_eq!(html.matches("<section class=\"log\"").count(), 2, "--figures 2");
     assert!(html.contains("id=\"summary\""), "the page says how it was summarized");
     assert!(html.contains("the 2 with the largest whole-log tip RMSE"));
     // The drawn logs are the two worst, and the overview links to them.
-    let errors = stdout(&cannula(
-        dir.path(),
-        &["errors", archive.to_str().unwrap(), "--format", "json", "--by", "log"],
-    ));
-    let rows: Vec<serde_json::Value> = serde_json::from_str(&errors).unwrap();
+    let rows = whole_log_rows(dir.path(), &archive);
     let mut norms: Vec<(f64, String)> = rows
         .iter()
         .filter(|r| r["kind"] == "tip" && r["axis"] == "norm")
@@ -255,11 +270,7 @@ fn bad_inputs_give_the_same_errors_as_errors_does() {
 fn a_calibrated_report_shows_the_nominal_errors_beside_with_the_change() {
     let dir = tempdir();
     let cal = distal_calibration(dir.path());
-    let archive = dir.path().join("archive");
-    std::fs::create_dir(&archive).unwrap();
-    for p in ["fk-distal", "distal-sweep", "fk-rotation"] {
-        std::fs::copy(shared_log(p), archive.join(format!("{p}.mcap"))).unwrap();
-    }
+    let archive = archive_of(dir.path(), &["fk-distal", "distal-sweep", "fk-rotation"]);
     let page = dir.path().join("r.html");
     let o = cannula(
         dir.path(),
@@ -276,18 +287,8 @@ fn a_calibrated_report_shows_the_nominal_errors_beside_with_the_change() {
     );
     assert_code(&o, 0);
     let html = std::fs::read_to_string(&page).unwrap();
-    let errors = stdout(&cannula(
-        dir.path(),
-        &["errors", archive.to_str().unwrap(), "--format", "json", "--by", "log"],
-    ));
-    let rows: Vec<serde_json::Value> = serde_json::from_str(&errors).unwrap();
-    let overview = html
-        .split("id=\"overview-table\"")
-        .nth(1)
-        .unwrap()
-        .split("</table>")
-        .next()
-        .unwrap();
+    let rows = whole_log_rows(dir.path(), &archive);
+    let overview = overview_table(&html);
     assert!(
         overview.contains("<th>nominal RMSE</th><th>RMSE</th><th>change</th>"),
         "{overview}"

@@ -5,7 +5,7 @@
 mod fit;
 pub mod identifiability;
 mod lag;
-pub mod model;
+pub use crate::calibrated as model;
 pub mod orientation;
 mod weights;
 

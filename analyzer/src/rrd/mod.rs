@@ -534,7 +534,7 @@ fn log_calibrated(
     send_points(rec, "world/tip/calibrated", &tl, td, &model, path, i64::MIN)?;
     // The calibrated arm's shape at the joint samples (delayed, effective joints).
     let effective = cal.effective_joints_of(&data.joint_q);
-    let q = crate::calibrate::model::delayed_joints(cal, &data.joint_t_ns, &effective, &data.joint_t_ns);
+    let q = crate::calibrated::delayed_joints(cal, &data.joint_t_ns, &effective, &data.joint_t_ns);
     let kin = cal.arm.kinematics();
     let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
     let per = cal.joint_count().max(1);

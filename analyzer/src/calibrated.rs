@@ -1,7 +1,9 @@
-//! The calibrated model on one log: effective joints at the tracker stamps
-//! (delayed), the modelled tip sensor, and the registration. `analyze` (with
-//! `--calibration`) and the fit share these, so what the fit minimises is
-//! what the tables report.
+//! Applying a calibration to one log: the calibrated model's effective
+//! joints at the tracker stamps (through the first-order lag and the
+//! delay), the modelled tip sensor, and the registration. The tables and
+//! the replay (`metrics`, `rrd`) and the fit (`calibrate`) all call these,
+//! so what the fit minimises is what the tables report, and neither the
+//! tables nor the replay depend on the fitter.
 
 use cannula_model::calibration::CalibratedArm;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
