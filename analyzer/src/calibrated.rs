@@ -9,7 +9,7 @@ use cannula_model::calibration::CalibratedArm;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 
 use crate::AnalyzeError;
-use crate::analysis::{Align, RigidSums, home_reference_from_tip};
+use crate::analysis::{Align, Registering, RigidSums, home_reference_from_tip};
 use crate::frames::LogData;
 
 /// The effective joint stream through a first-order lag of time constant
@@ -128,15 +128,14 @@ impl Registration {
                 reference_from_sensor: home_reference_from_tip(data)?,
             },
             Align::Rigid => Registration::Rigid,
-            Align::None => Registration::Fixed(Isometry3::identity()),
-            Align::Tf => Registration::Fixed(data.base_from_reference_tf.ok_or_else(|| {
-                AnalyzeError::Registration {
-                    path: data.path.clone(),
-                    reason:
-                        "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)"
-                            .to_owned(),
-                }
-            })?),
+            // The finaliser of both analyses, with nothing gathered: the
+            // identity, or the log's transform.
+            Align::None | Align::Tf => Registration::Fixed(Registering::default().finish(
+                &data.path,
+                align,
+                data.base_from_reference_tf,
+                None,
+            )?),
         })
     }
 }
