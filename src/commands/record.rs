@@ -95,8 +95,8 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             "--duration {d}: must be a positive number of seconds"
         );
     }
-    let tracker = bench::parse_tracker_url(&args.tracker).map_err(anyhow::Error::msg)?;
-    let encoders = bench::parse_encoder_url(&args.encoders).map_err(anyhow::Error::msg)?;
+    let tracker = bench::parse_tracker_url(&args.tracker).map_err(|e| anyhow::anyhow!("--tracker {e}"))?;
+    let encoders = bench::parse_encoder_url(&args.encoders).map_err(|e| anyhow::anyhow!("--encoders {e}"))?;
     let commands = match (&args.protocol, &args.commands) {
         (Some(p), _) => CommandSource::Protocol(protocol::resolve(p, &robot, args.arm)?),
         (None, Some(c)) => {

@@ -40,7 +40,7 @@ mod recording;
 pub mod sources;
 
 pub use devices::{CONNECT_TIMEOUT, WAIT_REPORT_EVERY};
-pub use sources::{UdpCommand, parse_encoder_url, parse_tracker_url, parse_udp_command};
+pub use sources::{SourceUrlError, UdpCommand, parse_encoder_url, parse_tracker_url, parse_udp_command};
 
 /// Where tracker frames come from.
 #[derive(Debug, Clone)]

@@ -247,19 +247,38 @@ fn split_query(s: &str) -> (&str, Vec<(&str, &str)>) {
     }
 }
 
+/// A `--tracker` or `--encoders` URL that says no device this recorder
+/// knows: the URL, and what is wrong with it. The command line names the flag.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{url}`: {reason}")]
+pub struct SourceUrlError {
+    pub url: String,
+    pub reason: String,
+}
+
+impl SourceUrlError {
+    fn new(url: &str, reason: impl Into<String>) -> SourceUrlError {
+        SourceUrlError {
+            url: url.to_owned(),
+            reason: reason.into(),
+        }
+    }
+}
+
 /// `twin`, or `aurora:/dev/ttyUSB0[?baud=115200&reference=port:1&tip=serial:3A1B2C4D&mode=bx|tx]`.
-pub fn parse_tracker_url(url: &str) -> Result<TrackerSource, String> {
+pub fn parse_tracker_url(url: &str) -> Result<TrackerSource, SourceUrlError> {
+    let bad = |reason: String| SourceUrlError::new(url, reason);
     if url == "twin" {
         return Ok(TrackerSource::Twin);
     }
     let Some(rest) = url.strip_prefix("aurora:") else {
-        return Err(format!(
-            "--tracker `{url}`: expected twin or aurora:/dev/PORT[?baud=N&reference=port:N&tip=port:N&mode=bx|tx]"
+        return Err(bad(
+            "expected twin or aurora:/dev/PORT[?baud=N&reference=port:N&tip=port:N&mode=bx|tx]".into(),
         ));
     };
     let (path, query) = split_query(rest);
     if path.is_empty() {
-        return Err(format!("--tracker `{url}`: no serial device after aurora:"));
+        return Err(bad("no serial device after aurora:".into()));
     }
     let mut c = AuroraConfig {
         path: path.to_owned(),
@@ -268,49 +287,41 @@ pub fn parse_tracker_url(url: &str) -> Result<TrackerSource, String> {
     for (k, v) in query {
         match k {
             "baud" => {
-                c.baud = v
-                    .parse()
-                    .map_err(|_| format!("--tracker `{url}`: baud `{v}` is not a number"))?;
+                c.baud = v.parse().map_err(|_| bad(format!("baud `{v}` is not a number")))?;
                 if cannula_devices::aurora::comm_code(c.baud).is_none() {
-                    return Err(format!(
-                        "--tracker `{url}`: the Aurora has no {} baud setting (9600, 14400, 19200, 38400, 57600, 115200, 230400, 921600)",
+                    return Err(bad(format!(
+                        "the Aurora has no {} baud setting (9600, 14400, 19200, 38400, 57600, 115200, 230400, 921600)",
                         c.baud
-                    ));
+                    )));
                 }
             }
-            "reference" => c.reference = v.parse().map_err(|e| format!("--tracker reference: {e}"))?,
-            "tip" => c.tip = v.parse().map_err(|e| format!("--tracker tip: {e}"))?,
+            "reference" => c.reference = v.parse().map_err(|e| bad(format!("reference: {e}")))?,
+            "tip" => c.tip = v.parse().map_err(|e| bad(format!("tip: {e}")))?,
             "mode" => {
                 c.text_mode = match v {
                     "bx" => false,
                     "tx" => true,
-                    _ => return Err(format!("--tracker `{url}`: mode is bx or tx")),
+                    _ => return Err(bad("mode is bx or tx".into())),
                 }
             }
-            _ => {
-                return Err(format!(
-                    "--tracker `{url}`: unknown option `{k}` (baud, reference, tip, mode)"
-                ));
-            }
+            _ => return Err(bad(format!("unknown option `{k}` (baud, reference, tip, mode)"))),
         }
     }
     if c.reference == c.tip {
-        return Err(format!(
-            "--tracker `{url}`: the reference and the tip are the same tool ({})",
-            c.tip
-        ));
+        return Err(bad(format!("the reference and the tip are the same tool ({})", c.tip)));
     }
     Ok(TrackerSource::Aurora(c))
 }
 
 /// `twin`, `serial:/dev/ttyACM0[?baud=115200]` or `tcp:HOST:PORT`.
-pub fn parse_encoder_url(url: &str) -> Result<EncoderSource, String> {
+pub fn parse_encoder_url(url: &str) -> Result<EncoderSource, SourceUrlError> {
+    let bad = |reason: String| SourceUrlError::new(url, reason);
     if url == "twin" {
         return Ok(EncoderSource::Twin);
     }
     if let Some(addr) = url.strip_prefix("tcp:") {
         if addr.rsplit_once(':').is_none_or(|(_, p)| p.parse::<u16>().is_err()) {
-            return Err(format!("--encoders `{url}`: expected tcp:HOST:PORT"));
+            return Err(bad("expected tcp:HOST:PORT".into()));
         }
         return Ok(EncoderSource::Board(BoardAddress::Tcp(addr.to_owned())));
     }
@@ -319,25 +330,19 @@ pub fn parse_encoder_url(url: &str) -> Result<EncoderSource, String> {
         let mut baud = 115_200;
         for (k, v) in query {
             match k {
-                "baud" => {
-                    baud = v
-                        .parse()
-                        .map_err(|_| format!("--encoders `{url}`: baud `{v}` is not a number"))?
-                }
-                _ => return Err(format!("--encoders `{url}`: unknown option `{k}` (baud)")),
+                "baud" => baud = v.parse().map_err(|_| bad(format!("baud `{v}` is not a number")))?,
+                _ => return Err(bad(format!("unknown option `{k}` (baud)"))),
             }
         }
         if path.is_empty() {
-            return Err(format!("--encoders `{url}`: no serial device after serial:"));
+            return Err(bad("no serial device after serial:".into()));
         }
         return Ok(EncoderSource::Board(BoardAddress::Serial {
             path: path.to_owned(),
             baud,
         }));
     }
-    Err(format!(
-        "--encoders `{url}`: expected twin, serial:/dev/PORT[?baud=N] or tcp:HOST:PORT"
-    ))
+    Err(bad("expected twin, serial:/dev/PORT[?baud=N] or tcp:HOST:PORT".into()))
 }
 
 #[cfg(test)]
@@ -352,16 +357,15 @@ mod tests {
             panic!("aurora expected");
         };
         assert_eq!((c.path.as_str(), c.baud, c.text_mode), ("/dev/ttyUSB0", 230_400, true));
+        let e = parse_tracker_url("aurora:/dev/x?baud=12345").unwrap_err();
+        assert_eq!(e.url, "aurora:/dev/x?baud=12345");
+        assert!(e.reason.contains("no 12345 baud"), "{e}");
         assert!(
-            parse_tracker_url("aurora:/dev/x?baud=12345")
-                .unwrap_err()
-                .contains("baud")
+            !e.to_string().contains("--"),
+            "the flag is the command line's to add: {e}"
         );
-        assert!(
-            parse_tracker_url("aurora:/dev/x?reference=port:2")
-                .unwrap_err()
-                .contains("same tool")
-        );
+        let e = parse_tracker_url("aurora:/dev/x?reference=port:2").unwrap_err();
+        assert!(e.reason.contains("same tool"), "{e}");
         assert!(matches!(parse_tracker_url("twin"), Ok(TrackerSource::Twin)));
         assert!(matches!(
             parse_encoder_url("serial:/dev/ttyACM0?baud=115200"),
