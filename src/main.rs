@@ -125,11 +125,6 @@ fn flag_hint(err: &anyhow::Error) -> &'static str {
         ) || matches!(
             c.downcast_ref::<cannula_schema::RecoverError>(),
             Some(cannula_schema::RecoverError::Exists { .. })
-        ) || matches!(
-            c.downcast_ref::<cannula_recorder::RecordError>(),
-            Some(cannula_recorder::RecordError::Write(
-                cannula_schema::WriteError::Exists { .. }
-            ))
         )
     });
     if exists { " (use --force to overwrite it)" } else { "" }

@@ -104,7 +104,9 @@ pub struct RecordSummary {
 pub enum RecordError {
     #[error(transparent)]
     Protocol(#[from] ProtocolError),
-    #[error(transparent)]
+    /// Its text is the writer's; the writer's error is its source, so that
+    /// the command line can see what it was (an existing file, say).
+    #[error("{0}")]
     Write(#[from] WriteError),
     #[error("actuation: {0}")]
     Actuation(#[from] cannula_model::ActuationError),
