@@ -54,6 +54,11 @@ impl Limiter {
         }
     }
 
+    /// Motor `i`'s (min, max), SI, robot order.
+    pub fn limits(&self, i: usize) -> (f64, f64) {
+        self.limits[i]
+    }
+
     /// The setpoints after the last tick, SI, robot order.
     pub fn setpoints(&self) -> &[f64] {
         &self.setpoints

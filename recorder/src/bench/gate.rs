@@ -15,16 +15,16 @@ use crate::twin::JointCodec;
 /// Refused commands shown on stderr; more are only logged and counted.
 const SHOWN: usize = 5;
 
-/// The joints a bench may command and their limits, with what was last sent.
+/// The joints a bench may command (their limits are the limiter's), with
+/// what was last sent.
 pub(super) struct Gate {
     /// `arm{j}/{joint}` of every motor, in robot order.
     pub names: Vec<String>,
-    /// Each joint's (min, max), SI.
-    limits: Vec<(f64, f64)>,
     /// What each joint was last wished to go to (SI), within its limits.
     targets: Vec<f64>,
     limiter: Limiter,
-    /// What each joint was last commanded (SI): the limiter's setpoints.
+    /// What each joint was last commanded (SI): the limiter's setpoints as
+    /// of the last [`Gate::send`], kept to see which ones the tick moved.
     pub commanded: Vec<f64>,
     /// The setpoint counts last sent for each motor.
     pub setpoints: Vec<i64>,
@@ -42,11 +42,6 @@ impl Gate {
         let limiter = Limiter::new(robot);
         Gate {
             names,
-            limits: robot
-                .arms
-                .iter()
-                .flat_map(|a| a.joints.iter().map(|j| (j.min, j.max)))
-                .collect(),
             targets: limiter.setpoints().to_vec(),
             commanded: limiter.setpoints().to_vec(),
             limiter,
@@ -72,7 +67,7 @@ impl Gate {
                 self.refuse(out, now_ns, &format!("no joint `{name}`"))?;
                 continue;
             };
-            let (lo, hi) = self.limits[i];
+            let (lo, hi) = self.limiter.limits(i);
             if !(q.is_finite() && q >= lo - 1e-12 && q <= hi + 1e-12) {
                 let text = format!("{name} = {q} outside [{lo}, {hi}] (SI); not sent");
                 if self.shown < SHOWN {
