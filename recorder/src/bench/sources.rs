@@ -194,9 +194,10 @@ pub(super) fn spawn_udp(source: &super::keyed::UdpSource, arm: &cannula_model::A
             why: Default::default(),
             last_report: None,
         };
+        // Reused: a flood of datagrams allocates nothing per datagram.
+        let mut out: Vec<UdpMsg> = Vec::new();
         loop {
             let got = socket.recv_from(&mut buf);
-            let mut out: Vec<UdpMsg> = Vec::new();
             match got {
                 Ok((n, from)) => match &key {
                     Some(key) => match key.verify(&buf[..n]) {
@@ -224,7 +225,7 @@ pub(super) fn spawn_udp(source: &super::keyed::UdpSource, arm: &cannula_model::A
                 Err(_) => return,
             }
             out.extend(drops.due());
-            for m in out {
+            for m in out.drain(..) {
                 if tx.send(m).is_err() {
                     return;
                 }
