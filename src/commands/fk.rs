@@ -75,7 +75,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         q[i] = arm.joints[i].kind.from_display(*shown);
     }
     if args.clamp {
+        let asked = q.clone();
         arm.clamp(&mut q);
+        // Say what was changed: a clamped pose is not the one asked for.
+        for ((joint, a), c) in arm.joints.iter().zip(&asked).zip(&q) {
+            if a != c {
+                let (unit, shown) = (joint.kind.display_unit(), |v: f64| joint.kind.to_display(v));
+                eprintln!(
+                    "note: arm {} {} = {} {unit} clamped to its limit, {} {unit}",
+                    arm.index,
+                    joint.name,
+                    super::fixed(shown(*a), 3),
+                    super::fixed(shown(*c), 3)
+                );
+            }
+        }
     }
     arm.check_limits(&q)?;
     let pose = arm.kinematics().tip_pose(&q);

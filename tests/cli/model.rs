@@ -59,6 +59,15 @@ fn fk_refuses_out_of_range_and_unknown() {
         assert_code(&o, 0);
         serde_json::from_str(&stdout(&o)).unwrap()
     };
+    let o = cannula(
+        d.path(),
+        &["fk", "--arm", "1", "--json", "--proximal-deg", "45", "--clamp"],
+    );
+    assert!(
+        stderr(&o).contains("arm 1 proximal = 45.000 deg clamped to its limit, 30.000 deg"),
+        "the clamp is said: {}",
+        stderr(&o)
+    );
     let clamped = fk(&["--proximal-deg", "45", "--clamp"]);
     let at_limit = fk(&["--proximal-deg", "30"]);
     assert!(
