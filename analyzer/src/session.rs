@@ -100,6 +100,35 @@ pub fn rows_of(
     }
 }
 
+/// One log's rows of a calibrated model with the nominal model's beside
+/// them ([`rows_beside_nominal`]).
+#[derive(Debug)]
+pub struct Beside {
+    /// What was read of the log (its warnings carry the rows' notes).
+    pub data: LogData,
+    /// The calibrated model's rows.
+    pub rows: Vec<ErrorRow>,
+    /// The nominal model's rows, or why it alone could not be registered.
+    pub nominal: Result<Vec<ErrorRow>, AnalyzeError>,
+}
+
+/// [`rows_of`] of a calibrated model, and the nominal model's rows of the
+/// same log: the log is read once for both. A calibration is never
+/// streamed, so this is the in-memory path of [`rows_of`].
+pub fn rows_beside_nominal(
+    path: &Path,
+    options: &ReadOptions,
+    align: Align,
+    calibration: &LoadedCalibration,
+) -> Result<Beside, AnalyzeError> {
+    let mut data = read_log(path, options)?;
+    let model = calibration.model_for(&data)?;
+    let (rows, notes) = error_rows_with(&data, align, Some(&model))?;
+    let nominal = error_rows_with(&data, align, None).map(|(rows, _)| rows);
+    data.warnings.extend(notes);
+    Ok(Beside { data, rows, nominal })
+}
+
 /// What a person should know about a log that was read: its warnings (each
 /// naming the log) and what was lost.
 pub fn read_notes(path: &Path, data: &LogData) -> Vec<String> {

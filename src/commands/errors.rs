@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, bail};
-use cannula_analyzer::session::{LoadedCalibration, read_notes, rows_of};
+use cannula_analyzer::session::{LoadedCalibration, read_notes, rows_beside_nominal, rows_of};
 use cannula_analyzer::{ErrorRow, Format, table};
 use rayon::prelude::*;
 
@@ -49,21 +49,30 @@ pub struct Args {
     analysis: AnalysisArgs,
 }
 
-/// The rows of every log, and what went wrong where (path, reason).
+/// The rows of every log, with a calibration and `beside` the nominal
+/// model's rows of each too (read with the same pass; where the nominal
+/// model alone fails, its rows are missing), and what went wrong where.
 pub fn rows_for(
     paths: &[PathBuf],
     analysis: &AnalysisArgs,
     calibration: Option<&LoadedCalibration>,
+    beside: bool,
     progress: bool,
-) -> anyhow::Result<(Vec<ErrorRow>, Vec<String>)> {
+) -> anyhow::Result<(Vec<ErrorRow>, Vec<ErrorRow>, Vec<String>)> {
     let options = analysis.read_options()?;
     let align = analysis.align();
     let bar = progress_bar(progress, paths.len(), "analyzing");
     let done = AtomicU64::new(0);
     let one = |path: &PathBuf| {
-        let out = match rows_of(path, &options, align, calibration) {
-            Ok((data, rows)) => (rows, read_notes(path, &data)),
-            Err(e) => (Vec::new(), vec![format!("{e}")]),
+        let tabled = match calibration {
+            Some(c) if beside => {
+                rows_beside_nominal(path, &options, align, c).map(|b| (b.data, b.rows, b.nominal.unwrap_or_default()))
+            }
+            _ => rows_of(path, &options, align, calibration).map(|(data, rows)| (data, rows, Vec::new())),
+        };
+        let out = match tabled {
+            Ok((data, rows, nominal)) => (rows, nominal, read_notes(path, &data)),
+            Err(e) => (Vec::new(), Vec::new(), vec![format!("{e}")]),
         };
         if let Some(bar) = &bar {
             bar.set_position(done.fetch_add(1, Ordering::Relaxed) + 1);
@@ -72,7 +81,7 @@ pub fn rows_for(
     };
     // One log is read on this thread (its reader decompresses on a thread of
     // its own); several share the pool, a log to a worker.
-    let results: Vec<(Vec<ErrorRow>, Vec<String>)> = if paths.len() == 1 {
+    let results: Vec<(Vec<ErrorRow>, Vec<ErrorRow>, Vec<String>)> = if paths.len() == 1 {
         paths.iter().map(one).collect()
     } else {
         paths.par_iter().map(one).collect()
@@ -80,13 +89,13 @@ pub fn rows_for(
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
-    let mut rows = Vec::new();
-    let mut problems = Vec::new();
-    for (r, p) in results {
+    let (mut rows, mut nominal, mut problems) = (Vec::new(), Vec::new(), Vec::new());
+    for (r, n, p) in results {
         rows.extend(r);
+        nominal.extend(n);
         problems.extend(p);
     }
-    Ok((rows, problems))
+    Ok((rows, nominal, problems))
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -102,15 +111,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("Parquet is binary: give --out FILE.parquet");
     }
     let calibration = LoadedCalibration::load_if(args.calibration.as_deref())?;
-    let (mut rows, problems) = rows_for(&paths, &args.analysis, calibration.as_ref(), true)?;
     // A person's table puts the nominal model's RMSE beside the calibrated
     // one's; the machine formats stay the calibrated model's rows alone
     // (run without --calibration for the nominal ones).
     let text = matches!(format, Format::Table | Format::Markdown);
-    let mut nominal = match &calibration {
-        Some(_) if text => rows_for(&paths, &args.analysis, None, true)?.0,
-        _ => Vec::new(),
-    };
+    let (mut rows, mut nominal, problems) = rows_for(&paths, &args.analysis, calibration.as_ref(), text, true)?;
     if matches!(args.by, ByArg::Log) {
         rows.retain(|r| r.segment == "all");
         nominal.retain(|r| r.segment == "all");

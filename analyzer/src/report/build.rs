@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::html::{OverviewRow, Page, render};
 use super::{LogReport, log_report};
-use crate::session::{LoadedCalibration, model_for, read_notes, rows_of};
+use crate::session::{LoadedCalibration, model_for, read_notes, rows_beside_nominal, rows_of};
 use crate::{Align, AnalyzeError, ErrorRow, ReadOptions, analyze_with, read_log};
 
 /// What became of one log.
@@ -76,11 +76,13 @@ pub fn build(
             let out = if draw_every_log {
                 outcome_of(draw(path, options, align, calibration))
             } else {
-                let nominal = || match calibration {
-                    Some(_) => rows_of(path, options, align, None).map(|(_, rows)| rows),
-                    None => Ok(Vec::new()),
+                let tabled = match calibration {
+                    Some(c) => {
+                        rows_beside_nominal(path, options, align, c).and_then(|b| Ok((b.data, b.rows, b.nominal?)))
+                    }
+                    None => rows_of(path, options, align, None).map(|(d, r)| (d, r, Vec::new())),
                 };
-                match rows_of(path, options, align, calibration).and_then(|(d, r)| Ok((d, r, nominal()?))) {
+                match tabled {
                     Ok((data, rows, nominal)) => (Outcome::Rows(rows, nominal), read_notes(path, &data)),
                     Err(e) => (Outcome::Failed(e.to_string()), Vec::new()),
                 }
