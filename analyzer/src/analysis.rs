@@ -351,6 +351,45 @@ pub const STILL_DEG: f64 = 1.0;
 /// See [`STILL_DEG`].
 pub const TURNS_DEG: f64 = 10.0;
 
+/// How far the tracked and the modelled tip turn from their first sample,
+/// deg: a tracked orientation that stays within [`STILL_DEG`] while the
+/// model's turns by more than [`TURNS_DEG`] carries no information (a
+/// position-only tracker logged as a pose). A fixed sensor rotation S
+/// cannot hide a turn: the tracked turn `R_t(0)⁻¹ R_t(k)` is
+/// `S⁻¹ R_m(0)⁻¹ R_m(k) S`, of the model's angle. The tables
+/// (`metrics::Tables`) and the fit (`calibrate::orientation`) both ask it.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Turns {
+    first: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
+    /// The largest turn of the tracked orientation so far, deg.
+    pub tracked_deg: f64,
+    /// The largest turn of the model's, deg.
+    pub model_deg: f64,
+}
+
+impl Turns {
+    pub(crate) fn add(&mut self, tracked: &UnitQuaternion<f64>, model: &UnitQuaternion<f64>) {
+        let (t0, m0) = *self.first.get_or_insert((*tracked, *model));
+        self.tracked_deg = self.tracked_deg.max(t0.angle_to(tracked).to_degrees());
+        self.model_deg = self.model_deg.max(m0.angle_to(model).to_degrees());
+    }
+
+    /// Whether the tracked orientation says nothing (see [`Turns`]).
+    pub(crate) fn says_nothing(&self) -> bool {
+        self.model_deg > TURNS_DEG && self.tracked_deg < STILL_DEG
+    }
+
+    /// Why the tracked orientation says nothing, or `None`.
+    pub(crate) fn uninformative(&self) -> Option<String> {
+        self.says_nothing().then(|| {
+            format!(
+                "its tracked orientation stays within {:.2}° while the model's turns by {:.1}° (a position-only tracker logged as a pose?)",
+                self.tracked_deg, self.model_deg
+            )
+        })
+    }
+}
+
 /// Joint values recovered from the tracked tip pose (in the base frame): the
 /// paper's joint-space check of the static models.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

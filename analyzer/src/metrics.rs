@@ -2,7 +2,7 @@
 //! joint-space errors of the static models (mm, deg), for the whole log and
 //! for each protocol segment.
 
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 use crate::AnalyzeError;
@@ -10,7 +10,7 @@ use cannula_model::calibration::CalibratedArm;
 use cannula_model::{Arm, JointKind};
 
 use crate::analysis::{
-    Align, Association, JointRecovery, STILL_DEG, TURNS_DEG, associate, joints_at, register, tips_within_joint_span,
+    Align, Association, JointRecovery, Turns, associate, joints_at, register, tips_within_joint_span,
 };
 use crate::frames::LogData;
 
@@ -315,38 +315,6 @@ pub(crate) struct Tables<'a> {
     turns: Turns,
 }
 
-/// How far the tracked and the modelled tip turn from their first sample,
-/// deg: a tracked orientation that stays within [`STILL_DEG`] while the
-/// model's turns by more than [`TURNS_DEG`] carries no information (a
-/// position-only tracker logged as a pose), and nothing can be recovered
-/// from it. A fixed sensor rotation S cannot hide a turn: the tracked turn
-/// `R_t(0)⁻¹ R_t(k)` is `S⁻¹ R_m(0)⁻¹ R_m(k) S`, of the model's angle.
-#[derive(Debug, Default)]
-struct Turns {
-    first: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
-    tracked_deg: f64,
-    model_deg: f64,
-}
-
-impl Turns {
-    fn add(&mut self, tracked: &UnitQuaternion<f64>, model: &UnitQuaternion<f64>) {
-        let (t0, m0) = *self.first.get_or_insert((*tracked, *model));
-        self.tracked_deg = self.tracked_deg.max(t0.angle_to(tracked).to_degrees());
-        self.model_deg = self.model_deg.max(m0.angle_to(model).to_degrees());
-    }
-
-    /// Why the tracked orientation says nothing, or `None`.
-    fn uninformative(&self) -> Option<String> {
-        (self.model_deg > TURNS_DEG && self.tracked_deg < STILL_DEG).then(|| {
-            format!(
-                "its tracked orientation stays within {:.2}° while the model's turns by {:.1}° (a position-only \
-                 tracker logged as a pose?): the joints recovered from it (rotation and bends) are left out",
-                self.tracked_deg, self.model_deg
-            )
-        })
-    }
-}
-
 impl<'a> Tables<'a> {
     pub(crate) fn new(data: &'a LogData) -> Tables<'a> {
         let arm = &data.robot.arms[data.arm - 1];
@@ -394,7 +362,11 @@ impl<'a> Tables<'a> {
 
     /// What a reader of the rows must know: why joint rows are missing.
     pub(crate) fn notes(&self) -> Vec<String> {
-        self.turns.uninformative().into_iter().collect()
+        self.turns
+            .uninformative()
+            .map(|why| format!("{why}: the joints recovered from it (rotation and bends) are left out"))
+            .into_iter()
+            .collect()
     }
 
     /// Whether joint `j` can be recovered from this log's tracker: the
@@ -405,7 +377,7 @@ impl<'a> Tables<'a> {
             .joints
             .get(j)
             .is_some_and(|joint| joint.kind == JointKind::Insertion)
-            || self.turns.uninformative().is_none()
+            || !self.turns.says_nothing()
     }
 
     /// The rows: a segment without samples has none, a joint never

@@ -22,6 +22,7 @@ use cannula_model::calibration::CalibratedArm;
 use super::PreparedLog;
 use super::model::sensor_poses_at;
 
+use crate::analysis::Turns;
 pub use crate::analysis::{STILL_DEG, TURNS_DEG};
 pub const OFF_DEG: f64 = 3.0;
 pub const OFF_FRACTION: f64 = 0.5;
@@ -37,25 +38,21 @@ pub fn uninformative(log: &PreparedLog, nominal: &CalibratedArm) -> Option<Strin
     let tilt = |a: &nalgebra::UnitQuaternion<f64>, b: &nalgebra::UnitQuaternion<f64>| {
         (a * axis).angle(&(b * axis)).to_degrees()
     };
-    let mut tracked_max: f64 = 0.0;
-    let mut model_max: f64 = 0.0;
+    let mut turns = Turns::default();
     let (mut diff2, mut model2) = (0.0, 0.0);
     for (t, m) in log.tracked_rot.iter().zip(&model) {
-        tracked_max = tracked_max.max((t0.inverse() * t).angle().to_degrees());
-        model_max = model_max.max((m0.inverse() * m.rotation).angle().to_degrees());
+        turns.add(t, &m.rotation);
         let (a_t, a_m) = (tilt(&t0, t), tilt(&m0, &m.rotation));
         diff2 += (a_t - a_m).powi(2);
         model2 += a_m * a_m;
     }
     let n = log.tracked_rot.len().min(model.len()).max(1) as f64;
     let (diff, model_rms) = ((diff2 / n).sqrt(), (model2 / n).sqrt());
-    if model_max <= TURNS_DEG {
+    if turns.model_deg <= TURNS_DEG {
         return None;
     }
-    if tracked_max < STILL_DEG {
-        return Some(format!(
-            "its tracked orientation stays within {tracked_max:.2}° while the model's turns by {model_max:.1}° (a position-only tracker logged as a pose?)"
-        ));
+    if let Some(why) = turns.uninformative() {
+        return Some(why);
     }
     if diff > OFF_DEG + OFF_FRACTION * model_rms {
         return Some(format!(
