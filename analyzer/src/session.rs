@@ -46,7 +46,10 @@ impl LoadedCalibration {
     pub fn for_arm(&self, robot: &cannula_model::Robot, arm: usize) -> Result<CalibratedArm, AnalyzeError> {
         self.calibration
             .model_for(robot, arm, &self.path.display().to_string())
-            .map_err(|e| AnalyzeError::Usage(format!("--calibration {}: {e}", self.path.display())))
+            .map_err(|source| AnalyzeError::CalibrationFile {
+                path: self.path.clone(),
+                source,
+            })
     }
 
     /// The calibrated model for the log `data`'s robot and arm; an error
@@ -132,6 +135,12 @@ pub fn rows_beside_nominal(
 /// What a person should know about a log that was read: its warnings (each
 /// naming the log) and what was lost.
 pub fn read_notes(path: &Path, data: &LogData) -> Vec<String> {
+    notes_of(path, data, "analyzed")
+}
+
+/// The notes of [`read_notes`], with `done` (analyzed, replayed) saying what
+/// was made of the complete chunks of a cut-off log.
+fn notes_of(path: &Path, data: &LogData, done: &str) -> Vec<String> {
     let mut notes: Vec<String> = data
         .warnings
         .iter()
@@ -139,7 +148,7 @@ pub fn read_notes(path: &Path, data: &LogData) -> Vec<String> {
         .collect();
     if !data.report.complete {
         notes.push(format!(
-            "{}: {}; analyzed the {} complete chunks ({} messages){}",
+            "{}: {}; {done} the {} complete chunks ({} messages){}",
             path.display(),
             data.report
                 .lost(data.start_ns)
@@ -150,22 +159,6 @@ pub fn read_notes(path: &Path, data: &LogData) -> Vec<String> {
                 .last_log_time_ns
                 .map(|t| format!(", up to {:.3} s", (t - data.start_ns) as f64 * 1e-9))
                 .unwrap_or_default()
-        ));
-    }
-    notes
-}
-
-/// What a person should know about a replayed log: its warnings and what was lost.
-fn replay_notes(log: &Path, data: &LogData) -> Vec<String> {
-    let mut notes = data.warnings.clone();
-    if !data.report.complete {
-        notes.push(format!(
-            "{}: {}; replayed the {} complete chunks",
-            log.display(),
-            data.report
-                .lost(data.start_ns)
-                .unwrap_or_else(|| "the log has no summary (cut off)".into()),
-            data.report.chunks
         ));
     }
     notes
@@ -192,20 +185,16 @@ pub fn replay(
     align: Align,
     calibration: Option<&LoadedCalibration>,
 ) -> Result<Replayed, rrd::StreamedReplayError> {
-    if streamed(log, calibration)
-        && let Some((data, rows)) = rrd::write_replay_streamed(log, options, align, rrd_path)?
-    {
-        return Ok(Replayed {
-            rows,
-            notes: replay_notes(log, &data),
-            dropped: 0,
-        });
-    }
     // The replay draws every arm, so it keeps every arm's joints.
     let options = ReadOptions {
         keep_all_arms: true,
         ..options.clone()
     };
+    if streamed(log, calibration)
+        && let Some(replayed) = replay_streamed(log, rrd_path, &options, align)?
+    {
+        return Ok(replayed);
+    }
     let mut data = read_log(log, &options)?;
     let a = analyze(&data, align)?;
     data.warnings.extend(a.notes.iter().cloned());
@@ -216,26 +205,62 @@ pub fn replay(
         }
         None => None,
     };
+    let md = replay_table(&a.rows, calibrated.as_ref().map(|(c, _)| c.rows.as_slice()), rrd_path)?;
+    rrd::write_replay(&data, &a, calibrated.as_ref().map(|(a, m)| (a, m)), &md, rrd_path)?;
+    Ok(Replayed {
+        notes: notes_of(log, &data, "replayed"),
+        dropped: a.association.dropped,
+        rows: a.rows,
+    })
+}
+
+/// [`replay`] in two streamed passes, whatever the log's size: the
+/// registration, then the samples, each handed to the Rerun writer as it is
+/// measured. `None` when the log's stamps go backwards, which only the
+/// in-memory path sorts. `options` must keep every arm's joints.
+pub fn replay_streamed(
+    log: &Path,
+    rrd_path: &Path,
+    options: &ReadOptions,
+    align: Align,
+) -> Result<Option<Replayed>, rrd::StreamedReplayError> {
+    let Some(registered) = stream::register(log, options, align)? else {
+        return Ok(None);
+    };
+    let writer = std::cell::RefCell::new(rrd::StreamedReplay::open(rrd_path, &registered)?);
+    let (rows, notes) = stream::measure(
+        log,
+        options,
+        &registered,
+        &mut |s| writer.borrow_mut().joints(s),
+        &mut |a, tracked| writer.borrow_mut().tip(a, tracked),
+    )?;
+    writer.into_inner().finish(&replay_table(&rows, None, rrd_path)?)?;
+    let stream::Registered { mut data, .. } = registered;
+    data.warnings.extend(notes);
+    Ok(Some(Replayed {
+        notes: notes_of(log, &data, "replayed"),
+        dropped: 0,
+        rows,
+    }))
+}
+
+/// The error table a replay shows (`errors/table`), Markdown: the nominal
+/// model's rows, and the calibrated model's after them.
+fn replay_table(
+    nominal: &[ErrorRow],
+    calibrated: Option<&[ErrorRow]>,
+    rrd_path: &Path,
+) -> Result<String, AnalyzeError> {
     let output = |e: table::TableError| AnalyzeError::Output {
         path: rrd_path.to_owned(),
         reason: format!("formatting the error table: {e}"),
     };
     let mut md = Vec::new();
-    table::write(&a.rows, Format::Markdown, &mut md).map_err(output)?;
-    if let Some((c, _)) = &calibrated {
+    table::write(nominal, Format::Markdown, &mut md).map_err(output)?;
+    if let Some(rows) = calibrated {
         md.extend_from_slice(b"\n\n**Calibrated model**\n\n");
-        table::write(&c.rows, Format::Markdown, &mut md).map_err(output)?;
+        table::write(rows, Format::Markdown, &mut md).map_err(output)?;
     }
-    rrd::write_replay(
-        &data,
-        &a,
-        calibrated.as_ref().map(|(a, m)| (a, m)),
-        &String::from_utf8_lossy(&md),
-        rrd_path,
-    )?;
-    Ok(Replayed {
-        notes: replay_notes(log, &data),
-        dropped: a.association.dropped,
-        rows: a.rows,
-    })
+    Ok(String::from_utf8_lossy(&md).into_owned())
 }

@@ -57,9 +57,10 @@ fn streamed_replay_holds_the_rows_of_the_in_memory_replay() {
         let data = read_log(&log, &options).unwrap();
         let a = analyze(&data, align).unwrap();
         rrd::write_replay(&data, &a, None, "table", &whole_rrd).unwrap();
-        let (_, rows) = rrd::write_replay_streamed(&log, &ReadOptions::default(), align, &streamed_rrd)
+        let rows = cannula_analyzer::session::replay_streamed(&log, &streamed_rrd, &options, align)
             .unwrap()
-            .expect("sorted stamps");
+            .expect("sorted stamps")
+            .rows;
         assert_eq!(rows.len(), a.rows.len());
         // Rows per entity, read back with the Rerun SDK: every entity, the
         // same number of rows (the styles and table are one static row each).

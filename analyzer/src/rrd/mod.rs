@@ -31,7 +31,7 @@ mod streamed;
 pub use blueprint::Framing;
 use blueprint::send_blueprint;
 use send::{LIST_ROWS_PER_CHUNK, send_points, send_rows, send_scalars, send_strips};
-pub use streamed::{StreamedReplayError, write_replay_streamed};
+pub use streamed::{StreamedReplay, StreamedReplayError};
 
 /// Errors of Rerun export.
 #[derive(Debug, thiserror::Error)]

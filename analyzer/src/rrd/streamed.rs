@@ -1,19 +1,21 @@
-//! The replay of a log too long to hold in memory: the two streamed passes of
-//! [`crate::stream`] (the registration, then the samples as they are read), sent to Rerun in windows of [`WINDOW_JOINTS`] joint samples
-//! through the same [`log_replay`] as a whole replay. Memory stays at a
-//! window, the error accumulators and the tip paths (24 bytes per tracked
-//! sample), whatever the log's length.
+//! The replay of a log too long to hold in memory, written as the analysis
+//! hands it over: the session runs the two streamed passes of
+//! [`crate::stream`] (the registration, then the samples as they are read)
+//! and gives each sample to a [`StreamedReplay`], which sends them to Rerun in
+//! windows of [`WINDOW_JOINTS`] joint samples through the same [`log_replay`]
+//! as a whole replay. Memory stays at a window, the error accumulators and
+//! the tip paths (24 bytes per tracked sample), whatever the log's length.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Vector3};
 
 use super::{Framing, RrdError, Window, err, log_replay, mm, open, send_blueprint};
+use crate::AnalyzeError;
 use crate::analysis::{Align, Association};
-use crate::frames::{LogData, ReadOptions, Sample};
-use crate::metrics::{ErrorRow, LogAnalysis};
-use crate::stream::{Associated, Registered, measure, register, robot_for};
-use crate::{AnalyzeError, table};
+use crate::frames::{LogData, Sample};
+use crate::metrics::LogAnalysis;
+use crate::stream::{Associated, Registered};
 
 /// Joint samples per window sent to Rerun.
 const WINDOW_JOINTS: usize = 4096;
@@ -29,10 +31,12 @@ pub enum StreamedReplayError {
     Rrd(#[from] RrdError),
 }
 
-/// The window being filled, and what the whole replay keeps.
-struct Windows<'a> {
-    rec: &'a rerun::RecordingStream,
-    rrd_path: &'a Path,
+/// A streamed replay being written: the window being filled, and what the
+/// whole replay keeps. [`StreamedReplay::open`], then the samples as the
+/// second pass measures them, then [`StreamedReplay::finish`].
+pub struct StreamedReplay {
+    rec: rerun::RecordingStream,
+    rrd_path: PathBuf,
     /// Joint and tip samples of the window (no other fields change).
     data: LogData,
     association: Association,
@@ -52,8 +56,59 @@ struct Windows<'a> {
     failed: Option<RrdError>,
 }
 
-impl Windows<'_> {
-    fn joints(&mut self, s: &Sample) {
+impl std::fmt::Debug for StreamedReplay {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StreamedReplay")
+            .field("rrd_path", &self.rrd_path)
+            .field("windows_sent", &self.windows_sent)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StreamedReplay {
+    /// Opens `rrd_path` for the log `registered` (the first pass's result)
+    /// and sends the blueprint.
+    pub fn open(rrd_path: &Path, registered: &Registered) -> Result<StreamedReplay, RrdError> {
+        let rec = open(rrd_path, "cannula")?;
+        // The box of the tracked tips in the base frame: of the reference-frame
+        // box's corners, moved by the registration.
+        let tip_box = registered.reference_tip_box_m.and_then(|(lo, hi)| {
+            super::blueprint::bounding_box((0..8).map(|k| {
+                let corner = Vector3::new(
+                    if k & 1 == 0 { lo.x } else { hi.x },
+                    if k & 2 == 0 { lo.y } else { hi.y },
+                    if k & 4 == 0 { lo.z } else { hi.z },
+                );
+                (registered.base_from_reference * nalgebra::Point3::from(corner)).coords
+            }))
+        });
+        send_blueprint(
+            &rec,
+            &registered.data.robot,
+            &Framing::of_spans(registered.time_spans_ns, tip_box),
+            rrd_path,
+        )?;
+        Ok(StreamedReplay {
+            rec,
+            rrd_path: rrd_path.to_owned(),
+            // The first pass's log holds no samples: the window fills it.
+            data: registered.data.clone(),
+            association: Association::default(),
+            tracked: Vec::new(),
+            error_m: Vec::new(),
+            base_from_reference: registered.base_from_reference,
+            align: registered.align,
+            carried: None,
+            statics_sent: false,
+            windows_sent: 0,
+            tracked_path: Vec::new(),
+            model_path: Vec::new(),
+            failed: None,
+        })
+    }
+
+    /// A joint sample of the second pass.
+    pub fn joints(&mut self, s: &Sample) {
         if let Sample::Joints { t_ns, log_t_ns, q, all } = s {
             self.data.joint_t_ns.push(*t_ns);
             self.data.joint_log_t_ns.push(*log_t_ns);
@@ -65,7 +120,8 @@ impl Windows<'_> {
         }
     }
 
-    fn tip(&mut self, a: &Associated, tracked: &Isometry3<f64>) {
+    /// An associated tip of the second pass, `tracked` registered.
+    pub fn tip(&mut self, a: &Associated, tracked: &Isometry3<f64>) {
         let data = &mut self.data;
         self.association.tip_index.push(data.tip_t_ns.len());
         data.tip_t_ns.push(a.t_ns);
@@ -103,7 +159,7 @@ impl Windows<'_> {
             paths: false,
             registration: !self.statics_sent,
         };
-        if let Err(e) = log_replay(self.rec, &self.data, &analysis, None, &window, self.rrd_path) {
+        if let Err(e) = log_replay(&self.rec, &self.data, &analysis, None, &window, &self.rrd_path) {
             self.failed = Some(e);
         }
         // The recording's queue to its file grows while the passes outrun the
@@ -112,7 +168,7 @@ impl Windows<'_> {
         if self.windows_sent.is_multiple_of(FLUSH_EVERY_WINDOWS)
             && let Err(e) = self.rec.flush_blocking()
         {
-            self.failed = Some(err(self.rrd_path)(e.to_string()));
+            self.failed = Some(err(&self.rrd_path)(e.to_string()));
         }
         self.statics_sent = true;
         let d = &mut self.data;
@@ -129,101 +185,39 @@ impl Windows<'_> {
     }
 }
 
-/// Writes the replay of `log` to `rrd_path` from two streamed passes, with the
-/// entities, timelines and blueprint of [`super::write_replay`]. Returns the
-/// log (header, warnings, report) and its error rows; `None` when the log's
-/// stamps go backwards, which only the in-memory path sorts.
-pub fn write_replay_streamed(
-    log: &Path,
-    options: &ReadOptions,
-    align: Align,
-    rrd_path: &Path,
-) -> Result<Option<(LogData, Vec<ErrorRow>)>, StreamedReplayError> {
-    let options = ReadOptions {
-        keep_all_arms: true,
-        ..options.clone()
-    };
-    let (robot, _) = robot_for(log, &options)?;
-    let Some(registered) = register(log, &options, align)? else {
-        return Ok(None);
-    };
-    let rec = open(rrd_path, "cannula")?;
-    // The box of the tracked tips in the base frame: of the reference-frame
-    // box's corners, moved by the registration.
-    let tip_box = registered.reference_tip_box_m.and_then(|(lo, hi)| {
-        super::blueprint::bounding_box((0..8).map(|k| {
-            let corner = Vector3::new(
-                if k & 1 == 0 { lo.x } else { hi.x },
-                if k & 2 == 0 { lo.y } else { hi.y },
-                if k & 4 == 0 { lo.z } else { hi.z },
-            );
-            (registered.base_from_reference * nalgebra::Point3::from(corner)).coords
-        }))
-    });
-    send_blueprint(
-        &rec,
-        &robot,
-        &Framing::of_spans(registered.time_spans_ns, tip_box),
-        rrd_path,
-    )?;
-    let mut w = Windows {
-        rec: &rec,
-        rrd_path,
-        // The first pass's log holds no samples: the window fills it.
-        data: registered.data.clone(),
-        association: Association::default(),
-        tracked: Vec::new(),
-        error_m: Vec::new(),
-        base_from_reference: registered.base_from_reference,
-        align,
-        carried: None,
-        statics_sent: false,
-        windows_sent: 0,
-        tracked_path: Vec::new(),
-        model_path: Vec::new(),
-        failed: None,
-    };
-    let w = std::cell::RefCell::new(&mut w);
-    let (rows, notes) = measure(
-        log,
-        &options,
-        &registered,
-        &mut |s| w.borrow_mut().joints(s),
-        &mut |a, tracked| w.borrow_mut().tip(a, tracked),
-    )?;
-    let w = w.into_inner();
-    w.send();
-    if let Some(e) = w.failed.take() {
-        return Err(e.into());
-    }
-    let e = err(rrd_path);
-    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-    let red = rerun::Color::from_rgb(255, 80, 80);
-    let cyan = rerun::Color::from_rgb(80, 220, 255);
-    // The two paths are the whole log's: the largest things a streamed
-    // replay holds. Each is handed over (not copied), and written out before
-    // the next is built, so the peak holds one path and its chunk, not four.
-    for (entity, path, color) in [
-        ("world/tip/tracked_path", std::mem::take(&mut w.tracked_path), red),
-        ("world/tip/model_path", std::mem::take(&mut w.model_path), cyan),
-    ] {
+impl StreamedReplay {
+    /// Sends the last window, the whole tip paths and `table_markdown` (in
+    /// `errors/table`), and waits for the file to be written.
+    pub fn finish(mut self, table_markdown: &str) -> Result<(), RrdError> {
+        self.send();
+        if let Some(e) = self.failed.take() {
+            return Err(e);
+        }
+        let (rec, rrd_path) = (&self.rec, self.rrd_path.as_path());
+        let e = err(rrd_path);
+        let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
+        let red = rerun::Color::from_rgb(255, 80, 80);
+        let cyan = rerun::Color::from_rgb(80, 220, 255);
+        // The two paths are the whole log's: the largest things a streamed
+        // replay holds. Each is handed over (not copied), and written out before
+        // the next is built, so the peak holds one path and its chunk, not four.
+        for (entity, path, color) in [
+            ("world/tip/tracked_path", std::mem::take(&mut self.tracked_path), red),
+            ("world/tip/model_path", std::mem::take(&mut self.model_path), cyan),
+        ] {
+            re(rec.log_static(
+                entity,
+                &rerun::LineStrips3D::new([path])
+                    .with_radii([0.05f32])
+                    .with_colors([color]),
+            ))?;
+            rec.flush_blocking().map_err(|x| e(x.to_string()))?;
+        }
         re(rec.log_static(
-            entity,
-            &rerun::LineStrips3D::new([path])
-                .with_radii([0.05f32])
-                .with_colors([color]),
+            "errors/table",
+            &rerun::TextDocument::new(table_markdown.to_owned()).with_media_type(rerun::MediaType::markdown()),
         ))?;
         rec.flush_blocking().map_err(|x| e(x.to_string()))?;
+        Ok(())
     }
-    let mut md = Vec::new();
-    table::write(&rows, table::Format::Markdown, &mut md).map_err(|x| e(x.to_string()))?;
-    re(rec.log_static(
-        "errors/table",
-        &rerun::TextDocument::new(String::from_utf8_lossy(&md).into_owned())
-            .with_media_type(rerun::MediaType::markdown()),
-    ))?;
-    rec.flush_blocking().map_err(|x| e(x.to_string()))?;
-    let Registered { mut data, .. } = registered;
-    data.warnings.extend(notes);
-    Ok(Some((data, rows)))
 }
