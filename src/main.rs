@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 
 mod analysis_args;
 mod commands;
+mod hint;
 mod live;
 mod progress;
 
@@ -91,7 +92,7 @@ fn main() -> ExitCode {
                 eprintln!("warning: {skipped}");
                 return ExitCode::from(3);
             }
-            eprintln!("error: {}{}", chain_text(&err), flag_hint(&err));
+            eprintln!("error: {}{}", chain_text(&err), hint::flag_hint(&err));
             ExitCode::from(1)
         }
     }
@@ -113,21 +114,6 @@ fn chain_text(err: &anyhow::Error) -> String {
         text.push_str(&part);
     }
     text
-}
-
-/// What to type to get past an error the libraries report in their own terms:
-/// the flag belongs to the command line, not to the library.
-fn flag_hint(err: &anyhow::Error) -> &'static str {
-    let exists = err.chain().any(|c| {
-        matches!(
-            c.downcast_ref::<cannula_schema::WriteError>(),
-            Some(cannula_schema::WriteError::Exists { .. })
-        ) || matches!(
-            c.downcast_ref::<cannula_schema::RecoverError>(),
-            Some(cannula_schema::RecoverError::Exists { .. })
-        )
-    });
-    if exists { " (use --force to overwrite it)" } else { "" }
 }
 
 #[cfg(test)]

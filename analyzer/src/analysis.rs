@@ -3,9 +3,9 @@
 use cannula_model::{Arm, JointKind, SegmentKind};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use crate::AnalyzeError;
 use crate::frames::LogData;
 use crate::rows::Rows;
+use crate::{AnalyzeError, Unregistered};
 
 /// How the tracker's reference frame is registered to the robot base.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -195,35 +195,25 @@ impl Registering {
         tf: Option<Isometry3<f64>>,
         model_home: Option<Isometry3<f64>>,
     ) -> Result<Isometry3<f64>, AnalyzeError> {
-        let error = |reason: String| AnalyzeError::Registration {
+        let error = |reason: Unregistered| AnalyzeError::Registration {
             path: path.to_owned(),
             reason,
         };
         match align {
             Align::None => Ok(Isometry3::identity()),
-            Align::Tf => tf.ok_or_else(|| {
-                error(
-                    "the log has no /tf_static transform between `base` and `reference` (try --align home or rigid)"
-                        .into(),
-                )
-            }),
-            Align::Rigid => self.rigid.fit().ok_or_else(|| {
-                error(format!(
-                    "a rigid fit needs at least 3 associated samples, got {}",
-                    self.rigid.n
-                ))
-            }),
+            Align::Tf => tf.ok_or_else(|| error(Unregistered::NoStaticTransform)),
+            Align::Rigid => self
+                .rigid
+                .fit()
+                .ok_or_else(|| error(Unregistered::TooFewForRigid(self.rigid.n))),
             Align::Home => {
-                let model_home = model_home.ok_or_else(|| error("no joint samples".into()))?;
-                let tracked_home = self.home.mean().ok_or_else(|| error(NO_HOME.into()))?;
+                let model_home = model_home.ok_or_else(|| error(Unregistered::NoJointSamples))?;
+                let tracked_home = self.home.mean().ok_or_else(|| error(Unregistered::NoHome))?;
                 Ok(model_home * tracked_home.inverse())
             }
         }
     }
 }
-
-const NO_HOME: &str =
-    "no tracked samples before the joints first move, so there is no home to register on (try --align rigid)";
 
 /// Least-squares rotation and translation taking `from` onto `to` (Kabsch/Umeyama
 /// without scale), with the reflection case handled.
@@ -330,18 +320,18 @@ fn home_samples(data: &LogData) -> Vec<usize> {
 /// The mean tracked pose (reference_from_tip) at rest, before the joint
 /// stream first changes: what `--align home` registers onto the model's home.
 pub fn home_reference_from_tip(data: &LogData) -> Result<Isometry3<f64>, AnalyzeError> {
-    let error = |reason: &str| AnalyzeError::Registration {
+    let error = |reason: Unregistered| AnalyzeError::Registration {
         path: data.path.clone(),
-        reason: reason.into(),
+        reason,
     };
     if data.joint_q.is_empty() {
-        return Err(error("no joint samples"));
+        return Err(error(Unregistered::NoJointSamples));
     }
     let mut home = HomeSums::default();
     for i in home_samples(data) {
         home.add(&data.reference_from_tip[i]);
     }
-    home.mean().ok_or_else(|| error(NO_HOME))
+    home.mean().ok_or_else(|| error(Unregistered::NoHome))
 }
 
 /// A tracked orientation that turns less than this (deg) from its first

@@ -38,7 +38,7 @@ pub enum AnalyzeError {
     Empty { path: PathBuf },
     #[error("{path}: no message could be read: {reason}")]
     Unreadable { path: PathBuf, reason: String },
-    #[error("{path}: no {what} topic `{topic}` (the log has: {available}); name it with --{}-topic", if *what == "joint" { "joints" } else { "tip" })]
+    #[error("{path}: no {what} topic `{topic}` (the log has: {available})")]
     MissingTopic {
         path: PathBuf,
         topic: String,
@@ -52,9 +52,7 @@ pub enum AnalyzeError {
         found: String,
         expected: &'static str,
     },
-    #[error(
-        "{path}: joint names on {topic} do not match the robot: missing {missing}; the log has [{found}]; map them with --joint-name JOINT=NAME"
-    )]
+    #[error("{path}: joint names on {topic} do not match the robot: missing {missing}; the log has [{found}]")]
     JointNames {
         path: PathBuf,
         topic: String,
@@ -66,13 +64,43 @@ pub enum AnalyzeError {
     #[error("{path}: no tracked sample lies within the joint stream's time span")]
     NoOverlap { path: PathBuf },
     #[error("{path}: registration: {reason}")]
-    Registration { path: PathBuf, reason: String },
+    Registration { path: PathBuf, reason: Unregistered },
+    /// A joint-name mapping names a joint the arm does not have.
+    #[error("the joint name mapping {key}=…: arm {arm} has no joint `{key}` (it has: {has})")]
+    UnknownJoint { key: String, arm: usize, has: String },
+    /// A calibration file that does not fit the robot or arm it is used for.
+    #[error("calibration {path}: {source}")]
+    CalibrationFile {
+        path: PathBuf,
+        #[source]
+        source: cannula_model::calibration::CalibrationError,
+    },
     #[error("{path}: calibration: {reason}")]
     Calibration { path: PathBuf, reason: String },
     #[error("{0}")]
     Usage(String),
     #[error("{path}: cannot write: {reason}")]
     Output { path: PathBuf, reason: String },
+}
+
+/// Why a log could not be registered onto the model (`align`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Unregistered {
+    /// `Align::Tf` on a log without the static transform.
+    #[error("the log has no /tf_static transform between `base` and `reference`")]
+    NoStaticTransform,
+    /// `Align::Rigid` with fewer than three associated samples.
+    #[error("a rigid fit needs at least 3 associated samples, got {0}")]
+    TooFewForRigid(u64),
+    #[error("no joint samples")]
+    NoJointSamples,
+    /// `Align::Home` on a log whose joints move before the tracker reports.
+    #[error("no tracked samples before the joints first move, so there is no home to register on")]
+    NoHome,
+    /// Anything else, said in words.
+    #[error("{0}")]
+    Other(String),
 }
 
 /// Every `.mcap` file under `path` (sorted), or `path` itself if it is a file.

@@ -112,7 +112,7 @@ fn register_calibrated(
     base_from_reference(cal, &registration, &home, &tracked, &association.base_from_tip_model).ok_or_else(|| {
         AnalyzeError::Registration {
             path: data.path.clone(),
-            reason: format!("a rigid fit needs at least 3 associated samples, got {}", tracked.len()),
+            reason: crate::Unregistered::TooFewForRigid(tracked.len() as u64),
         }
     })
 }

@@ -74,7 +74,8 @@ pub struct IkSolution {
 pub enum IkError {
     #[error("arm {arm}: the target ({x}, {y}, {z}) m is not a finite point")]
     TargetNotFinite { arm: usize, x: f64, y: f64, z: f64 },
-    #[error("--from: {0}")]
+    /// The joints to start from break the arm's limits.
+    #[error("the start joints: {0}")]
     From(ModelError),
     #[error("arm {arm} has {joints} joints; the solver takes 1 to {MAX_JOINTS}")]
     JointCount { arm: usize, joints: usize },

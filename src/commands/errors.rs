@@ -72,7 +72,7 @@ pub fn rows_for(
         };
         let out = match tabled {
             Ok((data, rows, nominal)) => (rows, nominal, read_notes(path, &data)),
-            Err(e) => (Vec::new(), Vec::new(), vec![format!("{e}")]),
+            Err(e) => (Vec::new(), Vec::new(), vec![crate::hint::with_hint(&e)]),
         };
         if let Some(bar) = &bar {
             bar.set_position(done.fetch_add(1, Ordering::Relaxed) + 1);

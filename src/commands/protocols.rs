@@ -37,7 +37,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out.display()
         );
         let p = protocol::resolve(name, &robot, Some(args.arm))?;
-        let text = protocol::to_toml(&p, &robot)?;
+        let text = format!(
+            "# Written by `cannula protocols --write {name}`. Edit it and record it with:\n\
+             # cannula record --protocol THIS.toml --out LOG.mcap\n{}",
+            protocol::to_toml(&p, &robot)?
+        );
         std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
         eprintln!(
             "wrote {} ({:.0} s, arm {}); record it with: cannula record --protocol {}{} --out LOG.mcap",

@@ -470,7 +470,7 @@ fn fit_notes(
     let mut notes = Vec::new();
     if train.after.norm_mm > 10.0 {
         notes.push(format!(
-            "the calibrated model still misses the tracked tip by {:.1} mm RMS: the registration (--align {}) is probably wrong for these logs; try --align rigid or home",
+            "the calibrated model still misses the tracked tip by {:.1} mm RMS: the registration (align {}) is probably wrong for these logs; try the rigid or the home alignment",
             train.after.norm_mm,
             align.as_str()
         ));

@@ -92,10 +92,11 @@ pub(super) fn plan(reader: &LogReader, path: &Path, options: &ReadOptions) -> Re
         .collect();
     for key in options.joint_names.keys() {
         if arm.joint_index(key).is_none() {
-            return Err(AnalyzeError::Usage(format!(
-                "--joint-name {key}=…: arm {arm_index} has no joint `{key}` (it has: {})",
-                arm.joint_names().join(", ")
-            )));
+            return Err(AnalyzeError::UnknownJoint {
+                key: key.clone(),
+                arm: arm_index,
+                has: arm.joint_names().join(", "),
+            });
         }
     }
     let all_names = robot

@@ -170,7 +170,7 @@ pub fn parse_udp_url(rest: &str) -> Result<UdpSource, String> {
             .collect();
         if resolved.is_empty() || resolved.iter().any(|a| !a.ip().is_loopback()) {
             return Err(format!(
-                "udp:{addr}: without a key, commands are taken only on a loopback address (127.0.0.1), since anyone who can reach {host} could move the robot; to teleoperate over a network give a key: udp:{addr}?key=FILE (a file of at least 64 hex digits, chmod 600), and sign each datagram (cannula send --key FILE)"
+                "udp:{addr}: without a key, commands are taken only on a loopback address (127.0.0.1), since anyone who can reach {host} could move the robot; to teleoperate over a network give a key: udp:{addr}?key=FILE (a file of at least 64 hex digits, chmod 600), and sign each datagram with it (docs/real-bench.md, *Teleoperating over a network*)"
             ));
         }
     }

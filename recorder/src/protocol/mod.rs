@@ -96,7 +96,7 @@ pub enum ProtocolError {
         distance_mm: f64,
     },
     #[error(
-        "{at}: {joint}: moves at {asked:.3} {unit}/s between {t0_s} s and {t1_s} s, faster than arm {arm}'s {joint} may move, {max:.3} {unit}/s (the robot file's max_speed_{unit}_s); slow the waypoints down, or pass --allow-slew to have the recorder slew it"
+        "{at}: {joint}: moves at {asked:.3} {unit}/s between {t0_s} s and {t1_s} s, faster than arm {arm}'s {joint} may move, {max:.3} {unit}/s (the robot file's max_speed_{unit}_s); slow the waypoints down, or let the recorder slew it"
     )]
     TooFast {
         at: String,
@@ -110,7 +110,7 @@ pub enum ProtocolError {
         unit: &'static str,
     },
     #[error(
-        "{at}: {joint}: starts at {value:.3} {unit}, not at rest at home ({home:.3} {unit}): the first tick would step there; start the protocol at home, or pass --allow-slew to have the recorder slew it"
+        "{at}: {joint}: starts at {value:.3} {unit}, not at rest at home ({home:.3} {unit}): the first tick would step there; start the protocol at home, or let the recorder slew it"
     )]
     StartsAway {
         at: String,
@@ -388,7 +388,10 @@ mod speed_tests {
             e.starts_with("fast.toml:3:3: distal: moves at 150.000 deg/s between 1 s and 1.2 s"),
             "{e}"
         );
-        assert!(e.contains("90.000 deg/s") && e.contains("--allow-slew"), "{e}");
+        assert!(
+            e.contains("90.000 deg/s") && e.contains("let the recorder slew it"),
+            "{e}"
+        );
         // The same move over 0.4 s (75°/s) passes.
         let ok = from_toml_str(
             "[joints]\ndistal_deg = [[0, 0], [1, 0], [1.4, 30], [3, 0]]\n",
