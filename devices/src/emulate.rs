@@ -108,46 +108,15 @@ impl AuroraPeer {
                 self.state = AuroraState::Initialized;
                 okay()
             }
-            "COMM" => {
-                let baud = match args.chars().next() {
-                    Some('0') => 9600,
-                    Some('1') => 14_400,
-                    Some('2') => 19_200,
-                    Some('3') => 38_400,
-                    Some('4') => 57_600,
-                    Some('5') => 115_200,
-                    Some('6') => 921_600,
-                    Some('7') => 1_228_739,
-                    Some('A') => 230_400,
-                    _ => return err(0x06),
-                };
-                self.baud = baud;
-                okay()
-            }
-            _ if self.state == AuroraState::Reset => err(0x10),
-            "PHSR" => {
-                let option = u8::from_str_radix(args.get(..2).unwrap_or("00"), 16).unwrap_or(0xFF);
-                let list: Vec<HandleStatus> = self
-                    .ports
-                    .iter()
-                    .filter(|p| match option {
-                        0x00 => true,
-                        0x01 => false,
-                        0x02 => !p.initialized,
-                        0x03 => p.initialized && !p.enabled,
-                        0x04 => p.enabled,
-                        _ => false,
-                    })
-                    .map(|p| HandleStatus {
-                        handle: p.handle,
-                        status: Self::status(p),
-                    })
-                    .collect();
-                if option > 0x04 {
-                    return err(0x07);
+            "COMM" => match comm_baud(&args) {
+                Some(baud) => {
+                    self.baud = baud;
+                    okay()
                 }
-                protocol::text_reply(&protocol::format_phsr(&list))
-            }
+                None => err(0x06),
+            },
+            _ if self.state == AuroraState::Reset => err(0x10),
+            "PHSR" => self.phsr(&args).unwrap_or_else(|| err(0x07)),
             "PHF" => match port_index(&self.ports, &args) {
                 Some(_) => okay(),
                 None => err(0x08),
@@ -160,22 +129,7 @@ impl AuroraPeer {
                 None => err(0x08),
             },
             "PHINF" => match port_index(&self.ports, &args) {
-                Some(i) => {
-                    // `PHINF:hh` alone asks for option 0001, as on the device.
-                    let options = match args.get(2..).filter(|o| !o.is_empty()) {
-                        None => protocol::phinf_option::BASIC,
-                        Some(o) => match u16::from_str_radix(o, 16) {
-                            Ok(v) if o.len() == 4 => v,
-                            _ => return err(0x07),
-                        },
-                    };
-                    let mut info = self.ports[i].info.clone();
-                    info.port_status = u32::from(Self::status(&self.ports[i]));
-                    match protocol::format_phinf(&info, options) {
-                        Some(body) => protocol::text_reply(&body),
-                        None => err(0x07),
-                    }
-                }
+                Some(i) => self.phinf(i, &args).unwrap_or_else(|| err(0x07)),
                 None => err(0x08),
             },
             "PENA" => match port_index(&self.ports, &args) {
@@ -215,6 +169,62 @@ impl AuroraPeer {
             _ => err(0x01),
         }
     }
+}
+
+impl AuroraPeer {
+    /// `PHSR`'s reply: the handles of the asked status; `None` for an
+    /// option the device does not have.
+    fn phsr(&self, args: &str) -> Option<Vec<u8>> {
+        let option = u8::from_str_radix(args.get(..2).unwrap_or("00"), 16).unwrap_or(0xFF);
+        if option > 0x04 {
+            return None;
+        }
+        let list: Vec<HandleStatus> = self
+            .ports
+            .iter()
+            .filter(|p| match option {
+                0x00 => true,
+                0x02 => !p.initialized,
+                0x03 => p.initialized && !p.enabled,
+                0x04 => p.enabled,
+                _ => false,
+            })
+            .map(|p| HandleStatus {
+                handle: p.handle,
+                status: Self::status(p),
+            })
+            .collect();
+        Some(protocol::text_reply(&protocol::format_phsr(&list)))
+    }
+
+    /// `PHINF`'s reply for port `i`; `None` for a bad reply option.
+    fn phinf(&self, i: usize, args: &str) -> Option<Vec<u8>> {
+        // `PHINF:hh` alone asks for option 0001, as on the device.
+        let options = match args.get(2..).filter(|o| !o.is_empty()) {
+            None => protocol::phinf_option::BASIC,
+            Some(o) if o.len() == 4 => u16::from_str_radix(o, 16).ok()?,
+            Some(_) => return None,
+        };
+        let mut info = self.ports[i].info.clone();
+        info.port_status = u32::from(Self::status(&self.ports[i]));
+        protocol::format_phinf(&info, options).map(|body| protocol::text_reply(&body))
+    }
+}
+
+/// The baud rate of `COMM`'s first argument character, as NDI lists them.
+fn comm_baud(args: &str) -> Option<u32> {
+    Some(match args.chars().next()? {
+        '0' => 9600,
+        '1' => 14_400,
+        '2' => 19_200,
+        '3' => 38_400,
+        '4' => 57_600,
+        '5' => 115_200,
+        '6' => 921_600,
+        '7' => 1_228_739,
+        'A' => 230_400,
+        _ => return None,
+    })
 }
 
 /// The encoder board's line interpreter.

@@ -177,40 +177,9 @@ fn record_into(
     progress: &mut impl FnMut(f64, f64),
 ) -> Result<RecordSummary, RecordError> {
     let start = options.start_time_ns;
-    writer.write_metadata(&LogMetadata {
-        software_version: env!("CARGO_PKG_VERSION").to_owned(),
-        protocol: protocol.name.clone(),
-        segments: protocol.segments.clone(),
-        seed: Some(options.seed),
-        source: "sim".to_owned(),
-        robot: robot.name.clone(),
-        arm: Some(protocol.arm),
-        start_time_ns: start,
-        ..Default::default()
-    })?;
-    writer.attach_robot(&robot.source_toml, start)?;
-    let tf = TfMessage {
-        transforms: vec![TransformStamped {
-            header: Header {
-                stamp: time(start),
-                frame_id: "base".to_owned(),
-            },
-            child_frame_id: "reference".to_owned(),
-            transform: {
-                let p = pose_of(&options.twin.base_from_reference);
-                cannula_schema::Transform {
-                    translation: cannula_schema::Vector3 {
-                        x: p.position.x,
-                        y: p.position.y,
-                        z: p.position.z,
-                    },
-                    rotation: p.orientation,
-                }
-            },
-        }],
-    };
+    write_preamble(writer, robot, protocol, options)?;
     let mut out = output::Out::new(writer, start, &options.tap);
-    out.write(topics::TF_STATIC, start, start, &tf)?;
+    out.write(topics::TF_STATIC, start, start, &static_transform(options))?;
     let mut summary = RecordSummary {
         protocol_s: protocol.duration_s,
         ..Default::default()
@@ -256,43 +225,7 @@ fn record_into(
                 last_progress = t_s;
             }
             summary.recorded_s = t_s;
-            let stamp = start + t_ns;
-            let outcome = match event {
-                TwinEvent::Joints {
-                    commanded,
-                    desired,
-                    measured,
-                    counts,
-                    ..
-                } => out
-                    .commanded(stamp, &commanded)
-                    .and_then(|()| match &desired {
-                        Some(d) => out.desired(stamp, d),
-                        None => Ok(()),
-                    })
-                    .and_then(|()| out.measured(stamp, stamp, counts, measured)),
-                TwinEvent::Slewed { text, .. } => {
-                    summary.slewed += 1;
-                    out.event(stamp, "commands", cannula_schema::event_kind::SLEWED, &text)
-                }
-                TwinEvent::Tracker {
-                    latency_ns,
-                    frame_number,
-                    reference,
-                    tip,
-                    ..
-                } => out.tracker_frame(
-                    stamp + latency_ns,
-                    stamp,
-                    frame_number,
-                    [
-                        output::from_twin("reference", 0x0A, &reference),
-                        output::from_twin("tip", 0x0B, &tip),
-                    ],
-                    twin::reference_from_tip(&reference, &tip),
-                ),
-            };
-            match outcome {
+            match write_event(&mut out, start + t_ns, event, &mut summary) {
                 Ok(()) => true,
                 Err(e) => {
                     failure = Some(e);
@@ -309,4 +242,93 @@ fn record_into(
     }
     twin_result?;
     Ok(summary)
+}
+
+/// The log's metadata and the robot file it was recorded with.
+fn write_preamble(
+    writer: &mut LogWriter,
+    robot: &Robot,
+    protocol: &Protocol,
+    options: &RecordOptions,
+) -> Result<(), RecordError> {
+    let start = options.start_time_ns;
+    writer.write_metadata(&LogMetadata {
+        software_version: env!("CARGO_PKG_VERSION").to_owned(),
+        protocol: protocol.name.clone(),
+        segments: protocol.segments.clone(),
+        seed: Some(options.seed),
+        source: "sim".to_owned(),
+        robot: robot.name.clone(),
+        arm: Some(protocol.arm),
+        start_time_ns: start,
+        ..Default::default()
+    })?;
+    writer.attach_robot(&robot.source_toml, start)?;
+    Ok(())
+}
+
+/// The twin's `base` to `reference` transform, for `/tf_static`.
+fn static_transform(options: &RecordOptions) -> TfMessage {
+    let p = pose_of(&options.twin.base_from_reference);
+    TfMessage {
+        transforms: vec![TransformStamped {
+            header: Header {
+                stamp: time(options.start_time_ns),
+                frame_id: "base".to_owned(),
+            },
+            child_frame_id: "reference".to_owned(),
+            transform: cannula_schema::Transform {
+                translation: cannula_schema::Vector3 {
+                    x: p.position.x,
+                    y: p.position.y,
+                    z: p.position.z,
+                },
+                rotation: p.orientation,
+            },
+        }],
+    }
+}
+
+/// One event of the twin, written at log time `stamp`.
+fn write_event(
+    out: &mut output::Out<'_>,
+    stamp: i64,
+    event: TwinEvent,
+    summary: &mut RecordSummary,
+) -> Result<(), RecordError> {
+    match event {
+        TwinEvent::Joints {
+            commanded,
+            desired,
+            measured,
+            counts,
+            ..
+        } => {
+            out.commanded(stamp, &commanded)?;
+            if let Some(d) = &desired {
+                out.desired(stamp, d)?;
+            }
+            out.measured(stamp, stamp, counts, measured)
+        }
+        TwinEvent::Slewed { text, .. } => {
+            summary.slewed += 1;
+            out.event(stamp, "commands", cannula_schema::event_kind::SLEWED, &text)
+        }
+        TwinEvent::Tracker {
+            latency_ns,
+            frame_number,
+            reference,
+            tip,
+            ..
+        } => out.tracker_frame(
+            stamp + latency_ns,
+            stamp,
+            frame_number,
+            [
+                output::from_twin("reference", 0x0A, &reference),
+                output::from_twin("tip", 0x0B, &tip),
+            ],
+            twin::reference_from_tip(&reference, &tip),
+        ),
+    }
 }

@@ -158,37 +158,12 @@ pub fn recover(input: &Path, output: &Path, overwrite: bool) -> Result<RecoverRe
     if !data.starts_with(MAGIC) {
         return Err(RecoverError::NotMcap { path: input.to_owned() });
     }
-    let mut open = std::fs::OpenOptions::new();
-    open.write(true).read(true);
-    if overwrite {
-        open.create(true).truncate(true);
-    } else {
-        open.create_new(true);
-    }
-    let file = open.open(output).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::AlreadyExists {
-            RecoverError::Exists {
-                path: output.to_owned(),
-            }
-        } else {
-            RecoverError::Write {
-                path: output.to_owned(),
-                reason: e.to_string(),
-            }
-        }
-    })?;
+    let file = create_output(output, overwrite)?;
     let werr = |e: mcap::McapError| RecoverError::Write {
         path: output.to_owned(),
         reason: e.to_string(),
     };
     let summary = mcap::Summary::read(&data).ok().flatten();
-    let expected: Option<BTreeMap<u16, u64>> = summary
-        .as_ref()
-        .and_then(|s| s.stats.as_ref().map(|st| st.channel_message_counts.clone()));
-    let expected_topics: HashMap<u16, String> = summary
-        .as_ref()
-        .map(|s| s.channels.iter().map(|(id, c)| (*id, c.topic.clone())).collect())
-        .unwrap_or_default();
     let mut profile = "ros2".to_owned();
     if let Some(Ok(first)) = TopLevel::new(&data).next()
         && let Ok(Record::Header(h)) = mcap::read::parse_record(first.op, first.body)
@@ -207,89 +182,135 @@ pub fn recover(input: &Path, output: &Path, overwrite: bool) -> Result<RecoverRe
         channels: HashMap::new(),
         report: RecoverReport::default(),
     };
-    let mut walk = TopLevel::new(&data);
-    let mut ended = false;
-    while let Some(raw) = walk.next() {
-        let raw = match raw {
-            Ok(raw) => raw,
-            Err(reason) => {
-                r.report.problems.push(format!("the log is cut off: {reason}"));
-                // Salvage the complete messages of the chunk being written.
-                if let Some((start, end, compression, compressed)) = partial_chunk(walk.rest()) {
-                    // A writer fills in a chunk's times when it closes it: zeros mean unknown.
-                    if start > 0 && end >= start {
-                        r.report.lost_spans_ns.push((start as i64, end as i64));
-                    }
-                    let records = partial_records(&compression, compressed);
-                    for rec in mcap::read::LinearReader::sans_magic(&records) {
-                        match rec {
-                            Ok(rec) => r.handle(rec, true).map_err(werr)?,
-                            Err(_) => break,
-                        }
-                    }
-                }
-                break;
-            }
-        };
-        match raw.op {
-            OP_MESSAGE_INDEX => {}
-            OP_DATA_END | OP_FOOTER => {
-                ended = true;
-                break;
-            }
-            op => match mcap::read::parse_record(op, raw.body) {
-                Ok(Record::Chunk { header, data }) => {
-                    let span = (header.message_start_time as i64, header.message_end_time as i64);
-                    match chunk_records(&header, &data, Vec::new()) {
-                        Ok(records) => {
-                            for rec in mcap::read::LinearReader::sans_magic(&records) {
-                                match rec {
-                                    Ok(rec) => r.handle(rec, false).map_err(werr)?,
-                                    Err(e) => {
-                                        r.report
-                                            .problems
-                                            .push(format!("a record inside a chunk is damaged: {e}"));
-                                        r.report.lost_spans_ns.push(span);
-                                        break;
-                                    }
-                                }
-                            }
-                        }
-                        Err(reason) => {
-                            // The record's length was sound, so the walk goes on past it.
-                            r.report
-                                .problems
-                                .push(format!("a chunk is damaged and was dropped: {reason}"));
-                            r.report.lost_spans_ns.push(span);
-                        }
-                    }
-                }
-                Ok(other) => r.handle(other, false).map_err(werr)?,
-                Err(e) => r
-                    .report
-                    .problems
-                    .push(format!("a record is damaged and was skipped: {e}")),
-            },
-        }
-    }
+    let ended = r.copy_records(&data).map_err(werr)?;
     if !ended && r.report.problems.is_empty() {
         r.report
             .problems
             .push("the log is cut off: it ends without its data-end record".to_owned());
     }
     r.report.input_was_complete = ended && r.report.problems.is_empty() && data.ends_with(MAGIC);
-    if let Some(expected) = expected {
-        for (id, n) in expected {
-            let topic = expected_topics
-                .get(&id)
-                .cloned()
-                .unwrap_or_else(|| format!("channel {id}"));
-            let kept = r.report.kept.get(&topic).copied().unwrap_or(0);
-            if n > kept {
-                *r.report.lost.entry(topic).or_default() += n - kept;
-            }
-        }
+    if let Some(summary) = &summary {
+        r.count_lost(summary);
     }
     r.writer.finish().map_err(werr)?;
     Ok(r.report)
+}
+
+/// The recovered log's file: a new one, or `output` emptied with `overwrite`.
+fn create_output(output: &Path, overwrite: bool) -> Result<std::fs::File, RecoverError> {
+    let mut open = std::fs::OpenOptions::new();
+    open.write(true).read(true);
+    if overwrite {
+        open.create(true).truncate(true);
+    } else {
+        open.create_new(true);
+    }
+    open.open(output).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            RecoverError::Exists {
+                path: output.to_owned(),
+            }
+        } else {
+            RecoverError::Write {
+                path: output.to_owned(),
+                reason: e.to_string(),
+            }
+        }
+    })
+}
+
+impl<W: std::io::Write + std::io::Seek> Recovery<W> {
+    /// Copies every readable record of `data` (the whole log) to the
+    /// writer, noting what was damaged; whether the log reached its data end.
+    fn copy_records(&mut self, data: &[u8]) -> Result<bool, mcap::McapError> {
+        let mut walk = TopLevel::new(data);
+        while let Some(raw) = walk.next() {
+            let raw = match raw {
+                Ok(raw) => raw,
+                Err(reason) => {
+                    self.report.problems.push(format!("the log is cut off: {reason}"));
+                    self.salvage_partial_chunk(walk.rest())?;
+                    return Ok(false);
+                }
+            };
+            match raw.op {
+                OP_MESSAGE_INDEX => {}
+                OP_DATA_END | OP_FOOTER => return Ok(true),
+                op => match mcap::read::parse_record(op, raw.body) {
+                    Ok(Record::Chunk { header, data }) => self.copy_chunk(&header, &data)?,
+                    Ok(other) => self.handle(other, false)?,
+                    Err(e) => self
+                        .report
+                        .problems
+                        .push(format!("a record is damaged and was skipped: {e}")),
+                },
+            }
+        }
+        Ok(false)
+    }
+
+    /// The complete messages of the chunk being written when the log broke off.
+    fn salvage_partial_chunk(&mut self, rest: &[u8]) -> Result<(), mcap::McapError> {
+        let Some((start, end, compression, compressed)) = partial_chunk(rest) else {
+            return Ok(());
+        };
+        // A writer fills in a chunk's times when it closes it: zeros mean unknown.
+        if start > 0 && end >= start {
+            self.report.lost_spans_ns.push((start as i64, end as i64));
+        }
+        let records = partial_records(&compression, compressed);
+        for rec in mcap::read::LinearReader::sans_magic(&records) {
+            match rec {
+                Ok(rec) => self.handle(rec, true)?,
+                Err(_) => break,
+            }
+        }
+        Ok(())
+    }
+
+    /// One whole chunk's records, up to the first damaged one.
+    fn copy_chunk(&mut self, header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<(), mcap::McapError> {
+        let span = (header.message_start_time as i64, header.message_end_time as i64);
+        match chunk_records(header, data, Vec::new()) {
+            Ok(records) => {
+                for rec in mcap::read::LinearReader::sans_magic(&records) {
+                    match rec {
+                        Ok(rec) => self.handle(rec, false)?,
+                        Err(e) => {
+                            self.report
+                                .problems
+                                .push(format!("a record inside a chunk is damaged: {e}"));
+                            self.report.lost_spans_ns.push(span);
+                            break;
+                        }
+                    }
+                }
+            }
+            Err(reason) => {
+                // The record's length was sound, so the walk goes on past it.
+                self.report
+                    .problems
+                    .push(format!("a chunk is damaged and was dropped: {reason}"));
+                self.report.lost_spans_ns.push(span);
+            }
+        }
+        Ok(())
+    }
+
+    /// The messages the summary counted per channel that were not kept.
+    fn count_lost(&mut self, summary: &mcap::Summary) {
+        let Some(stats) = &summary.stats else {
+            return;
+        };
+        for (id, n) in &stats.channel_message_counts {
+            let topic = summary
+                .channels
+                .get(id)
+                .map_or_else(|| format!("channel {id}"), |c| c.topic.clone());
+            let kept = self.report.kept.get(&topic).copied().unwrap_or(0);
+            if *n > kept {
+                *self.report.lost.entry(topic).or_default() += n - kept;
+            }
+        }
+    }
 }

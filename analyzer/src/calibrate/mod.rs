@@ -293,26 +293,9 @@ pub fn calibrate(
     options: &CalibrateOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<CalibrationResult, AnalyzeError> {
-    let Some(first) = train.first() else {
-        return Err(AnalyzeError::Usage("calibrate needs at least one training log".into()));
-    };
+    let first = one_arm(train, validate)?;
     let robot = &first.robot;
     let arm = first.arm;
-    for d in train.iter().chain(validate) {
-        if d.robot.name != robot.name || d.robot.source_toml != robot.source_toml || d.arm != arm {
-            return Err(AnalyzeError::Calibration {
-                path: d.path.clone(),
-                reason: format!(
-                    "robot `{}` arm {}, but {} is robot `{}` arm {}: calibrate one arm of one robot at a time",
-                    d.robot.name,
-                    d.arm,
-                    first.path.display(),
-                    robot.name,
-                    arm
-                ),
-            });
-        }
-    }
     let mut train_logs = train
         .iter()
         .map(|d| prepare(d, options.align, options.orientation, true))
@@ -330,7 +313,7 @@ pub fn calibrate(
             .find_map(|l| orientation::uninformative(l, &nominal_arm).map(|w| (l.name.clone(), w)))
         {
             pre_notes.push(format!(
-                "{log}: {why}; fitting positions only (as --positions-only does)"
+                "{log}: {why}; fitting positions only, as for a tracker without orientation"
             ));
             for l in train_logs.iter_mut().chain(validate_logs.iter_mut()) {
                 l.orientation_mm_per_rad = 0.0;
@@ -373,29 +356,11 @@ pub fn calibrate(
                     w
                 });
         let mut result = weights::fit(&input, options, warm.as_deref(), progress)?;
-        let after_train = result.calibration.errors.train.after;
-        let score = if by_validation {
-            let nominal_model = CalibratedArm::new(robot, arm, model, &specs, &nominal(&specs));
-            let before = residuals(&nominal_model, &validate_logs);
-            let after = residuals(&result.model, &validate_logs);
-            let (Some(before), Some(after)) = (before, after) else {
-                return Err(AnalyzeError::Calibration {
-                    path: validate_logs[0].path.clone(),
-                    reason: "the validation logs cannot be registered".into(),
-                });
-            };
-            let v = BeforeAfter {
-                before: tip_rmse(&before),
-                after: tip_rmse(&after),
-            };
-            result.calibration.errors.validate = Some(v);
-            v.after.norm_mm
-        } else {
-            // Bayesian information criterion on the training residuals.
-            let m = 3.0 * after_train.samples as f64;
-            let k = result.parameters.iter().filter(|p| p.std.is_some()).count() as f64;
-            m * (after_train.norm_mm.powi(2) / 3.0).max(1e-300).ln() + k * m.ln()
-        };
+        let score = model_score(
+            &mut result,
+            &CalibratedArm::new(robot, arm, model, &specs, &nominal(&specs)),
+            &validate_logs,
+        )?;
         tried.push((model, score));
         if best.as_ref().is_none_or(|(s, _)| score < *s) {
             best = Some((score, result));
@@ -417,6 +382,61 @@ pub fn calibrate(
         })
         .collect();
     Ok(result)
+}
+
+/// The first training log, once every log is of its robot and arm.
+fn one_arm<'a>(train: &'a [LogData], validate: &[LogData]) -> Result<&'a LogData, AnalyzeError> {
+    let Some(first) = train.first() else {
+        return Err(AnalyzeError::Usage("calibrate needs at least one training log".into()));
+    };
+    let (robot, arm) = (&first.robot, first.arm);
+    for d in train.iter().chain(validate) {
+        if d.robot.name != robot.name || d.robot.source_toml != robot.source_toml || d.arm != arm {
+            return Err(AnalyzeError::Calibration {
+                path: d.path.clone(),
+                reason: format!(
+                    "robot `{}` arm {}, but {} is robot `{}` arm {}: calibrate one arm of one robot at a time",
+                    d.robot.name,
+                    d.arm,
+                    first.path.display(),
+                    robot.name,
+                    arm
+                ),
+            });
+        }
+    }
+    Ok(first)
+}
+
+/// How well a hysteresis model's fit does, lower better: the held-out
+/// norm RMSE (mm) when there are validation logs (set in `result` beside
+/// the nominal's), else the Bayesian information criterion on the training
+/// residuals.
+fn model_score(
+    result: &mut CalibrationResult,
+    nominal_model: &CalibratedArm,
+    validate_logs: &[PreparedLog],
+) -> Result<f64, AnalyzeError> {
+    if validate_logs.is_empty() {
+        let after_train = result.calibration.errors.train.after;
+        let m = 3.0 * after_train.samples as f64;
+        let k = result.parameters.iter().filter(|p| p.std.is_some()).count() as f64;
+        return Ok(m * (after_train.norm_mm.powi(2) / 3.0).max(1e-300).ln() + k * m.ln());
+    }
+    let before = residuals(nominal_model, validate_logs);
+    let after = residuals(&result.model, validate_logs);
+    let (Some(before), Some(after)) = (before, after) else {
+        return Err(AnalyzeError::Calibration {
+            path: validate_logs[0].path.clone(),
+            reason: "the validation logs cannot be registered".into(),
+        });
+    };
+    let v = BeforeAfter {
+        before: tip_rmse(&before),
+        after: tip_rmse(&after),
+    };
+    result.calibration.errors.validate = Some(v);
+    Ok(v.after.norm_mm)
 }
 
 /// Every `k`-th tracked sample of each log, `k` chosen so that at most

@@ -22,10 +22,8 @@ pub(super) struct Gate {
     pub names: Vec<String>,
     /// What each joint was last wished to go to (SI), within its limits.
     targets: Vec<f64>,
+    /// The setpoints: what each joint was last commanded ([`Gate::commanded`]).
     limiter: Limiter,
-    /// What each joint was last commanded (SI): the limiter's setpoints as
-    /// of the last [`Gate::send`], kept to see which ones the tick moved.
-    pub commanded: Vec<f64>,
     /// The setpoint counts last sent for each motor.
     pub setpoints: Vec<i64>,
     pub refused: u64,
@@ -43,7 +41,6 @@ impl Gate {
         Gate {
             names,
             targets: limiter.setpoints().to_vec(),
-            commanded: limiter.setpoints().to_vec(),
             limiter,
             setpoints: vec![0; n],
             refused: 0,
@@ -51,6 +48,12 @@ impl Gate {
             shown: 0,
             last_ns: None,
         }
+    }
+
+    /// What each joint was last commanded (SI, robot order): the speed
+    /// limiter's setpoints as of the last [`Gate::send`].
+    pub fn commanded(&self) -> &[f64] {
+        self.limiter.setpoints()
     }
 
     /// Logs a command refused before it reached the gate (bad JSON, say).
@@ -96,14 +99,16 @@ impl Gate {
     ) -> Result<(), RecordError> {
         let dt = self.last_ns.map_or(tick_s, |t| (now_ns - t) as f64 * 1e-9);
         self.last_ns = Some(now_ns);
+        let before = self.limiter.setpoints().to_vec();
         for text in self.limiter.tick(now_ns, dt, &self.targets) {
             self.slewed += 1;
             out.event(now_ns, "commands", event_kind::SLEWED, &text)?;
         }
-        for (i, &q) in self.limiter.setpoints().iter().enumerate() {
-            if q != self.commanded[i] || first {
+        // Only the joints the tick moved go through the codec, which keeps
+        // state (its direction of travel) between calls.
+        for (i, (&q, &was)) in self.limiter.setpoints().iter().zip(&before).enumerate() {
+            if q != was || first {
                 self.setpoints[i] = codec.counts_from_joint(i, q)?;
-                self.commanded[i] = q;
             }
         }
         Ok(())

@@ -220,7 +220,7 @@ impl Bench<'_> {
             }
             self.ticks += 1;
             self.commands(out, now_ns, t_s)?;
-            out.commanded(now_ns, &self.gate.commanded)?;
+            out.commanded(now_ns, self.gate.commanded())?;
             if let Some(c) = &self.compensator {
                 out.desired(now_ns, &c.desired)?;
             }
@@ -246,7 +246,7 @@ impl Bench<'_> {
                 // Pre-compensated: the commands whose effective joints are the
                 // desired ones a lag later (see twin::run_compensated).
                 planned = self.compensator.as_mut().map(|c| {
-                    c.desired = self.gate.commanded.clone();
+                    c.desired = self.gate.commanded().to_vec();
                     c.commands.commands(p, t_s)
                 });
                 for (i, (arm, name)) in self.codec.joints.iter().enumerate() {
@@ -312,7 +312,7 @@ impl Bench<'_> {
                         .joints
                         .iter()
                         .position(|(a, n)| *a == p.arm && c.commands.index(n) == Some(k))
-                        .map_or(planned[k], |i| self.gate.commanded[i])
+                        .map_or(planned[k], |i| self.gate.commanded()[i])
                 })
                 .collect();
             c.commands.sent(&sent, &planned);

@@ -78,57 +78,14 @@ pub(super) fn aurora_loop(
             let missing = clock
                 .active(faults, FaultDevice::Aurora, FaultKind::MissingTool)
                 .is_some();
-            let mut frame_source = |handles: &[u8]| -> TrackingReply {
-                let mut s = lock(sim);
-                s.advance();
-                s.plant.tip_missing = missing;
-                let Some(f) = s.latest else {
-                    return TrackingReply {
-                        tools: Vec::new(),
-                        system_status: 0,
-                    };
-                };
-                let tools = handles
-                    .iter()
-                    .map(|&h| {
-                        if Some(h) == ref_handle {
-                            reading(h, &f.reference, f.frame_number)
-                        } else if Some(h) == tip_handle {
-                            reading(h, &f.tip, f.frame_number)
-                        } else {
-                            ToolReading {
-                                handle: h,
-                                state: ToolState::Missing,
-                                port_status: 0x31,
-                                frame_number: f.frame_number,
-                            }
-                        }
-                    })
-                    .collect();
-                TrackingReply {
-                    tools,
-                    system_status: 0,
-                }
-            };
+            let mut frame_source = |handles: &[u8]| tracking_reply(sim, handles, missing, (ref_handle, tip_handle));
             let mut reply = peer.reply(&line, &mut frame_source);
             line.clear();
             if peer.tracking() && clock.started.is_none() {
                 clock.started = Some(Instant::now());
             }
             if clock.active(faults, FaultDevice::Aurora, FaultKind::Crc).is_some() {
-                // Flip a bit of the CRC: the last byte of a binary reply, the last hex digit of a text one.
-                let at = if reply.last() == Some(&b'\r') {
-                    reply.len() - 2
-                } else {
-                    reply.len() - 1
-                };
-                reply[at] = if reply[at] == b'0' {
-                    b'1'
-                } else if reply[at].is_ascii_hexdigit() {
-                    b'0'
-                } else {
-                    reply[at] ^ 1
-                };
+                break_crc(&mut reply);
             }
             if clock.active(faults, FaultDevice::Aurora, FaultKind::Garbage).is_some() {
                 let junk: Vec<u8> = (0..16).map(|_| rng.random::<u8>()).collect();
@@ -137,4 +94,66 @@ pub(super) fn aurora_loop(
             let _ = pty.master.write_all(&reply);
         }
     }
+}
+
+/// The twin's latest frame as the Aurora reports it for `handles`: the
+/// reference and the tip tool (`(reference, tip)` handles), any other
+/// handle missing.
+fn tracking_reply(
+    sim: &Mutex<Sim>,
+    handles: &[u8],
+    tip_missing: bool,
+    tools: (Option<u8>, Option<u8>),
+) -> TrackingReply {
+    let (ref_handle, tip_handle) = tools;
+    let mut s = lock(sim);
+    s.advance();
+    s.plant.tip_missing = tip_missing;
+    let Some(f) = s.latest else {
+        return TrackingReply {
+            tools: Vec::new(),
+            system_status: 0,
+        };
+    };
+    let tools = handles
+        .iter()
+        .map(|&h| {
+            if Some(h) == ref_handle {
+                reading(h, &f.reference, f.frame_number)
+            } else if Some(h) == tip_handle {
+                reading(h, &f.tip, f.frame_number)
+            } else {
+                ToolReading {
+                    handle: h,
+                    state: ToolState::Missing,
+                    port_status: 0x31,
+                    frame_number: f.frame_number,
+                }
+            }
+        })
+        .collect();
+    TrackingReply {
+        tools,
+        system_status: 0,
+    }
+}
+
+/// Flips a bit of a reply's CRC: the last byte of a binary reply, the last
+/// hex digit of a text one.
+fn break_crc(reply: &mut [u8]) {
+    let Some(last) = reply.len().checked_sub(1) else {
+        return;
+    };
+    let at = if reply[last] == b'\r' {
+        last.saturating_sub(1)
+    } else {
+        last
+    };
+    reply[at] = if reply[at] == b'0' {
+        b'1'
+    } else if reply[at].is_ascii_hexdigit() {
+        b'0'
+    } else {
+        reply[at] ^ 1
+    };
 }

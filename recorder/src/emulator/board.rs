@@ -35,26 +35,7 @@ pub(super) fn board_loop(
     let mut listener: Option<TcpListener> = None;
     let mut pty: Option<Pty> = None;
     let mut tcp_addr = String::new();
-    let open =
-        |listener: &mut Option<TcpListener>, pty: &mut Option<Pty>, addr: &str| -> Result<String, EmulatorError> {
-            match listen {
-                BoardListen::Tcp(a) => {
-                    let l = TcpListener::bind(if addr.is_empty() { a.as_str() } else { addr })
-                        .map_err(|e| setup(&format!("listening on {a}"), e))?;
-                    l.set_nonblocking(true).map_err(|e| setup("listener", e))?;
-                    let local = l.local_addr().map_err(|e| setup("listener", e))?.to_string();
-                    *listener = Some(l);
-                    Ok(local)
-                }
-                BoardListen::Pty(link) => {
-                    let p = open_pty(link.as_deref())?;
-                    let path = p.path.clone();
-                    *pty = Some(p);
-                    Ok(path)
-                }
-            }
-        };
-    match open(&mut listener, &mut pty, "") {
+    match open_board(listen, &mut listener, &mut pty, "") {
         Ok(where_) => {
             let shown = if matches!(listen, BoardListen::Tcp(_)) {
                 tcp_addr = where_.clone();
@@ -82,7 +63,7 @@ pub(super) fn board_loop(
             unplug_board(&mut conn, &mut listener, &mut pty, listen, until, stop);
             peer = BoardPeer::new(motors);
             line.clear();
-            if open(&mut listener, &mut pty, &tcp_addr).is_err() {
+            if open_board(listen, &mut listener, &mut pty, &tcp_addr).is_err() {
                 return;
             }
             continue;
@@ -107,20 +88,7 @@ pub(super) fn board_loop(
             continue;
         };
         let stalled = clock.active(faults, FaultDevice::Board, FaultKind::Stall).is_some();
-        let mut closed = false;
-        let n = match link.read(&mut buf) {
-            Ok(0) if is_tcp => {
-                closed = true;
-                0
-            }
-            Ok(n) => n,
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => 0,
-            Err(_) => {
-                closed = is_tcp;
-                std::thread::sleep(Duration::from_millis(2));
-                0
-            }
-        };
+        let (n, mut closed) = read_some(link, &mut buf, is_tcp);
         let mut out = Vec::new();
         board_replies(
             &buf[..n],
@@ -132,23 +100,13 @@ pub(super) fn board_loop(
             stalled,
             &mut out,
         );
-        let now = Instant::now();
-        if peer.streaming && now >= next_sample {
-            let period = Duration::from_secs_f64(1.0 / peer.rate_hz.max(1) as f64);
-            // On schedule, not from now: late loops do not lower the rate.
-            next_sample = if now > next_sample + period * 5 {
-                now + period
-            } else {
-                next_sample + period
-            };
-            if !stalled {
-                let mut s = lock(sim);
-                s.advance();
-                let counts = s.plant.counts();
-                drop(s);
-                let t_us = t0.elapsed().as_micros() as u64;
-                out.extend_from_slice(&BoardMessage::Enc { t_us, counts }.to_line());
-            }
+        if peer.streaming && take_due(&mut next_sample, peer.rate_hz) && !stalled {
+            let mut s = lock(sim);
+            s.advance();
+            let counts = s.plant.counts();
+            drop(s);
+            let t_us = t0.elapsed().as_micros() as u64;
+            out.extend_from_slice(&BoardMessage::Enc { t_us, counts }.to_line());
         }
         if !out.is_empty() && !board_send(link, &mut out, &clock, faults, &mut rng) {
             closed = is_tcp;
@@ -158,6 +116,63 @@ pub(super) fn board_loop(
             peer = BoardPeer::new(motors);
         }
     }
+}
+
+/// Listens where `listen` says (on `addr` once the first bind chose it):
+/// the TCP listener or a new pty; returns where, for a client.
+fn open_board(
+    listen: &BoardListen,
+    listener: &mut Option<TcpListener>,
+    pty: &mut Option<Pty>,
+    addr: &str,
+) -> Result<String, EmulatorError> {
+    match listen {
+        BoardListen::Tcp(a) => {
+            let l = TcpListener::bind(if addr.is_empty() { a.as_str() } else { addr })
+                .map_err(|e| setup(&format!("listening on {a}"), e))?;
+            l.set_nonblocking(true).map_err(|e| setup("listener", e))?;
+            let local = l.local_addr().map_err(|e| setup("listener", e))?.to_string();
+            *listener = Some(l);
+            Ok(local)
+        }
+        BoardListen::Pty(link) => {
+            let p = open_pty(link.as_deref())?;
+            let path = p.path.clone();
+            *pty = Some(p);
+            Ok(path)
+        }
+    }
+}
+
+/// What the host sent since the last read (none within the link's
+/// timeout), and whether a TCP client has gone.
+fn read_some(link: &mut dyn BoardLink, buf: &mut [u8], is_tcp: bool) -> (usize, bool) {
+    match link.read(buf) {
+        Ok(0) if is_tcp => (0, true),
+        Ok(n) => (n, false),
+        Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => (0, false),
+        Err(_) => {
+            std::thread::sleep(Duration::from_millis(2));
+            (0, is_tcp)
+        }
+    }
+}
+
+/// Whether an encoder sample is due at `rate_hz`, moving `next` on by a
+/// period: on schedule, not from now, so that late loops do not lower the
+/// rate (after more than five periods late, from now).
+fn take_due(next: &mut Instant, rate_hz: u32) -> bool {
+    let now = Instant::now();
+    if now < *next {
+        return false;
+    }
+    let period = Duration::from_secs_f64(1.0 / rate_hz.max(1) as f64);
+    *next = if now > *next + period * 5 {
+        now + period
+    } else {
+        *next + period
+    };
+    true
 }
 
 /// The board's link gone until `until`: the connection dropped, nothing

@@ -48,25 +48,11 @@ struct RawSegment {
 /// end_s = 50
 /// ```
 pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, ProtocolError> {
-    let locate = |span: &Range<usize>| -> (usize, usize) {
-        let offset = span.start.min(text.len());
-        let before = &text.as_bytes()[..offset];
-        let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
-        (
-            line,
-            offset - before.iter().rposition(|&b| b == b'\n').map_or(0, |p| p + 1) + 1,
-        )
+    let src = Source {
+        text,
+        name: source_name,
     };
-    let err = |span: Range<usize>, key: &str, message: String| {
-        let (line, column) = locate(&span);
-        ProtocolError::File {
-            source_name: source_name.to_owned(),
-            line,
-            column,
-            key: key.to_owned(),
-            message,
-        }
-    };
+    let err = |span: Range<usize>, key: &str, message: String| src.err(span, key, message);
     let raw: RawProtocol = toml::from_str(text).map_err(|e| {
         let span = e.span().unwrap_or(0..0);
         let key = cannula_model::toml_error_key(text, span.start, e.message());
@@ -92,11 +78,7 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
                     "sets every joint of the arm by IK: give either tip_mm or [joints], not both".to_owned(),
                 ));
             }
-            let at = |span: &Range<usize>| {
-                let (line, column) = locate(span);
-                format!("{source_name}:{line}:{column}")
-            };
-            tip_waypoints_of(points, &err, &at)?
+            tip_waypoints_of(points, &err, &|span| src.at(span))?
         }
     };
     if let Some(last) = tip_waypoints.last() {
@@ -109,93 +91,22 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
         ));
     }
     for (key, points) in joints.get_ref() {
-        let k = key.get_ref();
-        let key_name = format!("joints.{k}");
-        let (joint, scale): (&str, fn(f64) -> f64) = if let Some(j) = k.strip_suffix("_mm") {
-            (j, |v| JointKind::Insertion.from_display(v))
-        } else if let Some(j) = k.strip_suffix("_deg") {
-            (j, f64::to_radians)
-        } else if let Some(j) = k.strip_suffix("_rad") {
-            (j, |v| v)
-        } else if let Some(j) = k.strip_suffix("_m") {
-            (j, |v| v)
-        } else {
+        let (joint, list, at) = src.joint_waypoints(key, points)?;
+        duration = duration.max(list.last().map_or(0.0, |p| p.0));
+        origins.entry(joint.to_owned()).or_default().extend(at);
+        if waypoints.insert(joint.to_owned(), list).is_some() {
             return Err(err(
                 key.span(),
-                &key_name,
-                "must end in its unit: _mm, _deg, _m or _rad".to_owned(),
+                &format!("joints.{}", key.get_ref()),
+                format!("joint `{joint}` is given twice"),
             ));
-        };
-        let mut list: Vec<(f64, f64)> = Vec::with_capacity(points.get_ref().len());
-        if points.get_ref().is_empty() {
-            return Err(err(points.span(), &key_name, "has no waypoints".to_owned()));
-        }
-        for p in points.get_ref() {
-            let &[t, v] = p.get_ref().as_slice() else {
-                return Err(err(
-                    p.span(),
-                    &key_name,
-                    format!("each waypoint is [t_s, value], got {} numbers", p.get_ref().len()),
-                ));
-            };
-            if !(t.is_finite() && v.is_finite()) || t < 0.0 {
-                return Err(err(
-                    p.span(),
-                    &key_name,
-                    format!("waypoint [{t}, {v}]: time must be ≥ 0 and both finite"),
-                ));
-            }
-            if let Some(&(prev, _)) = list.last()
-                && t <= prev
-            {
-                return Err(err(
-                    p.span(),
-                    &key_name,
-                    format!("waypoint times must increase: {t} s comes after {prev} s"),
-                ));
-            }
-            list.push((t, scale(v)));
-            let (line, column) = locate(&p.span());
-            origins
-                .entry(joint.to_owned())
-                .or_default()
-                .push(format!("{source_name}:{line}:{column}"));
-        }
-        duration = duration.max(list.last().map_or(0.0, |p| p.0));
-        if waypoints.insert(joint.to_owned(), list).is_some() {
-            return Err(err(key.span(), &key_name, format!("joint `{joint}` is given twice")));
         }
     }
-    let mut segments = Vec::new();
-    for s in &raw.segment {
-        let s = s.get_ref();
-        let (a, b) = (*s.start_s.get_ref(), *s.end_s.get_ref());
-        if !(a.is_finite() && b.is_finite()) || a < 0.0 || b <= a {
-            return Err(err(
-                s.start_s.span(),
-                "segment.start_s",
-                format!(
-                    "segment `{}` must have 0 ≤ start_s < end_s, got {a} .. {b}",
-                    s.name.get_ref()
-                ),
-            ));
-        }
-        if b > duration + 1e-9 {
-            return Err(err(
-                s.end_s.span(),
-                "segment.end_s",
-                format!(
-                    "segment `{}` ends at {b} s, after the last waypoint at {duration} s",
-                    s.name.get_ref()
-                ),
-            ));
-        }
-        segments.push(Segment {
-            name: s.name.get_ref().clone(),
-            start_s: a,
-            end_s: b,
-        });
-    }
+    let segments = raw
+        .segment
+        .iter()
+        .map(|s| src.segment(s.get_ref(), duration))
+        .collect::<Result<Vec<_>, _>>()?;
     if duration <= 0.0 {
         return Err(err(
             joints.span(),
@@ -220,6 +131,132 @@ pub fn from_toml_str(text: &str, source_name: &str) -> Result<Protocol, Protocol
     })
 }
 
+/// The protocol file's text and name, to say where in it a problem is.
+struct Source<'a> {
+    text: &'a str,
+    name: &'a str,
+}
+
+impl Source<'_> {
+    /// Line and column (1-based) of the start of `span`.
+    fn locate(&self, span: &Range<usize>) -> (usize, usize) {
+        let offset = span.start.min(self.text.len());
+        let before = &self.text.as_bytes()[..offset];
+        let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
+        (
+            line,
+            offset - before.iter().rposition(|&b| b == b'\n').map_or(0, |p| p + 1) + 1,
+        )
+    }
+
+    /// `NAME:LINE:COLUMN` of `span`.
+    fn at(&self, span: &Range<usize>) -> String {
+        let (line, column) = self.locate(span);
+        format!("{}:{line}:{column}", self.name)
+    }
+
+    fn err(&self, span: Range<usize>, key: &str, message: String) -> ProtocolError {
+        let (line, column) = self.locate(&span);
+        ProtocolError::File {
+            source_name: self.name.to_owned(),
+            line,
+            column,
+            key: key.to_owned(),
+            message,
+        }
+    }
+
+    /// One `[joints]` entry: the joint it names (its key less the unit),
+    /// its waypoints in SI and where each waypoint is in the file.
+    #[allow(clippy::type_complexity)]
+    fn joint_waypoints<'k>(
+        &self,
+        key: &'k Spanned<String>,
+        points: &Spanned<RawWaypoints>,
+    ) -> Result<(&'k str, Vec<(f64, f64)>, Vec<String>), ProtocolError> {
+        let k = key.get_ref();
+        let key_name = format!("joints.{k}");
+        let (joint, scale): (&str, fn(f64) -> f64) = if let Some(j) = k.strip_suffix("_mm") {
+            (j, |v| JointKind::Insertion.from_display(v))
+        } else if let Some(j) = k.strip_suffix("_deg") {
+            (j, f64::to_radians)
+        } else if let Some(j) = k.strip_suffix("_rad") {
+            (j, |v| v)
+        } else if let Some(j) = k.strip_suffix("_m") {
+            (j, |v| v)
+        } else {
+            return Err(self.err(
+                key.span(),
+                &key_name,
+                "must end in its unit: _mm, _deg, _m or _rad".to_owned(),
+            ));
+        };
+        if points.get_ref().is_empty() {
+            return Err(self.err(points.span(), &key_name, "has no waypoints".to_owned()));
+        }
+        let mut list: Vec<(f64, f64)> = Vec::with_capacity(points.get_ref().len());
+        let mut origins = Vec::with_capacity(points.get_ref().len());
+        for p in points.get_ref() {
+            let &[t, v] = p.get_ref().as_slice() else {
+                return Err(self.err(
+                    p.span(),
+                    &key_name,
+                    format!("each waypoint is [t_s, value], got {} numbers", p.get_ref().len()),
+                ));
+            };
+            if !(t.is_finite() && v.is_finite()) || t < 0.0 {
+                return Err(self.err(
+                    p.span(),
+                    &key_name,
+                    format!("waypoint [{t}, {v}]: time must be ≥ 0 and both finite"),
+                ));
+            }
+            if let Some(&(prev, _)) = list.last()
+                && t <= prev
+            {
+                return Err(self.err(
+                    p.span(),
+                    &key_name,
+                    format!("waypoint times must increase: {t} s comes after {prev} s"),
+                ));
+            }
+            list.push((t, scale(v)));
+            origins.push(self.at(&p.span()));
+        }
+        Ok((joint, list, origins))
+    }
+
+    /// One `[[segment]]`, checked against the protocol's `duration`.
+    fn segment(&self, s: &RawSegment, duration: f64) -> Result<Segment, ProtocolError> {
+        let (a, b) = (*s.start_s.get_ref(), *s.end_s.get_ref());
+        if !(a.is_finite() && b.is_finite()) || a < 0.0 || b <= a {
+            return Err(self.err(
+                s.start_s.span(),
+                "segment.start_s",
+                format!(
+                    "segment `{}` must have 0 ≤ start_s < end_s, got {a} .. {b}",
+                    s.name.get_ref()
+                ),
+            ));
+        }
+        if b > duration + 1e-9 {
+            return Err(self.err(
+                s.end_s.span(),
+                "segment.end_s",
+                format!(
+                    "segment `{}` ends at {b} s, after the last waypoint at {duration} s",
+                    s.name.get_ref()
+                ),
+            ));
+        }
+        Ok(Segment {
+            name: s.name.get_ref().clone(),
+            start_s: a,
+            end_s: b,
+        })
+    }
+}
+
 /// `protocol` as a protocol file that [`from_toml_str`] reads back: its
 /// joints' waypoints in mm and degrees (`<joint>_mm`, `<joint>_deg`), and its
 /// segments. Tip waypoints are written as the joints they resolved to.
@@ -231,9 +268,8 @@ pub fn to_toml(protocol: &Protocol, robot: &cannula_model::Robot) -> Result<Stri
     let quote = |s: &str| toml::Value::String(s.to_owned()).to_string();
     let mut out = String::new();
     out.push_str(&format!(
-        "# Protocol `{}`, written by `cannula protocols --write`. Keys are <joint>_<unit>\n\
-         # (mm or deg); each waypoint is [t_s, value], linear between them. Edit and\n\
-         # record it with: cannula record --protocol THIS.toml --out LOG.mcap\n\n",
+        "# Protocol `{}`. Keys are <joint>_<unit> (mm or deg); each waypoint is\n\
+         # [t_s, value], linear between them.\n\n",
         protocol.name
     ));
     out.push_str(&format!("name = {}\n", quote(&protocol.name)));
