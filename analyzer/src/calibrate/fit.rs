@@ -7,8 +7,9 @@
 //! The Jacobian is by forward differences, one column per thread.
 
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra_lm::storage::Owned;
-use nalgebra_lm::{DMatrix as LmMatrix, DVector as LmVector, Dyn};
+use nalgebra::storage::Owned;
+// levenberg-marquardt takes nalgebra's dynamic matrices (of the same nalgebra 0.34 as the workspace).
+use nalgebra::{DMatrix as LmMatrix, DVector as LmVector, Dyn};
 use rayon::prelude::*;
 
 use super::identifiability::{self, Identifiability};
