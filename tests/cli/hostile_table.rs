@@ -222,6 +222,28 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             );
             return dir.join("train.mcap");
         }
+        "held-out log of the twin without mechanical errors, for a fit on the default twin's" => {
+            // The nominal model is this twin's truth: what the default
+            // twin's calibration corrects, it gets wrong here.
+            let p = path("ideal.mcap");
+            let twin = repo().join("fixtures/twin/ideal-mechanics.toml");
+            let o = cannula(
+                dir,
+                &[
+                    "record",
+                    "--protocol",
+                    "fk-distal",
+                    "--seed",
+                    "3",
+                    "--twin-config",
+                    twin.to_str().unwrap(),
+                    "--out",
+                    p.to_str().unwrap(),
+                ],
+            );
+            assert_code(&o, 0);
+            return p;
+        }
         "good log, its delay fitted alone" | "protocol `identify` for an arm the robot does not have" => {
             return PathBuf::new();
         }
