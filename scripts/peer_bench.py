@@ -1,10 +1,10 @@
 """cannula against the pipeline a lab would write (scripts/peer_pipeline.py), in
-one run: makes a 120 s ROS 2 log with mcap-ros2-support (arm 2, JointState at
+one run: makes a ROS 2 log (120 s, or --duration SECONDS) with mcap-ros2-support (arm 2, JointState at
 100 Hz, PoseStamped at 40 Hz; tests/interop/foreign_log.py), then times whole
 processes, alternating ours and theirs, and prints the medians and their ratio
 as a Markdown table for BENCHMARKS.md. It also checks both give the same table.
 
-usage: python scripts/peer_bench.py [WORKDIR] [--runs N]
+usage: python scripts/peer_bench.py [WORKDIR] [--runs N] [--duration SECONDS]
 Runs with the interoperability venv's Python ($CANNULA_VENV, made by the tests)
 and the release binary in $CARGO_TARGET_DIR (default ~/.cache/cannula-target).
 """
@@ -23,8 +23,15 @@ target = os.environ.get("CARGO_TARGET_DIR", os.path.join(home, ".cache/cannula-t
 venv = os.environ.get("CANNULA_VENV", os.path.join(home, ".cache/cannula-venv"))
 binary = os.path.join(target, "release/cannula")
 python = os.path.join(venv, "bin/python")
-runs = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 7
-positional = [a for i, a in enumerate(sys.argv[1:], 1) if not a.startswith("--") and sys.argv[i - 1] != "--runs"]
+def option(name, default):
+    return type(default)(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else default
+
+
+runs = option("--runs", 7)
+duration_s = option("--duration", 120)
+positional = [
+    a for i, a in enumerate(sys.argv[1:], 1) if not a.startswith("--") and sys.argv[i - 1] not in ("--runs", "--duration")
+]
 work = positional[0] if positional else tempfile.mkdtemp(prefix="peer-bench-")
 os.makedirs(work, exist_ok=True)
 for path, what in [(binary, "cargo build --release"), (python, "the tests (they make the venv)")]:
@@ -34,7 +41,7 @@ for path, what in [(binary, "cargo build --release"), (python, "the tests (they 
 log = os.path.join(work, "peer.mcap")
 subprocess.run(
     [python, os.path.join(repo, "tests/interop/foreign_log.py"), log, os.path.join(work, "expected.json"),
-     "--seconds", "120", "--joint-hz", "100"],
+     "--seconds", str(duration_s), "--joint-hz", "100"],
     check=True,
 )
 foreign = ["--joints-topic", "/robot/joint_states", "--tip-topic", "/em/tip", "--arm", "2", "--align", "rigid"]
@@ -70,7 +77,8 @@ for _ in range(runs):
         times[name][0].append(timed(ours)[0])
         times[name][1].append(timed(theirs)[0])
 
-print(f"log: {log} (120 s, 12,001 JointState + 4,760 PoseStamped); {runs} alternating runs each; "
+print(f"log: {log} ({duration_s} s, {ours_norm['samples']:,} associated PoseStamped, {os.path.getsize(log) / 2**20:.1f} MiB); "
+      f"{runs} alternating runs each; "
       f"norm RMSE ours {ours_norm['rmse']:.4f} mm, theirs {peer_norm['rmse']:.4f} mm")
 print()
 print("| command | cannula (median) | peer pipeline (median) | ratio |")

@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cannula_model::ModelError;
+use cannula_model::{Arm, ModelError, Robot};
+use nalgebra::Isometry3;
 use serde_json::json;
 
 use super::{fixed, load_robot};
@@ -43,6 +44,23 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let robot = load_robot(args.robot.as_deref())?;
     let arm = robot.arm(args.arm)?;
+    let mut q = joints_of(&args, arm)?;
+    if args.clamp {
+        clamp_and_say(arm, &mut q);
+    }
+    arm.check_limits(&q)?;
+    let pose = arm.kinematics().tip_pose(&q);
+    if args.json {
+        print_json(&robot, arm, &q, &pose)
+    } else {
+        print_table(&robot, arm, &q, &pose);
+        Ok(())
+    }
+}
+
+/// The joints the flags name (display units), SI, in the arm's order; the
+/// rest at zero.
+fn joints_of(args: &Args, arm: &Arm) -> anyhow::Result<Vec<f64>> {
     let mut named: Vec<(String, f64)> = [
         ("insertion", args.insertion_mm),
         ("rotation", args.rotation_deg),
@@ -74,55 +92,61 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         };
         q[i] = arm.joints[i].kind.from_display(*shown);
     }
-    if args.clamp {
-        let asked = q.clone();
-        arm.clamp(&mut q);
-        // Say what was changed: a clamped pose is not the one asked for.
-        for ((joint, a), c) in arm.joints.iter().zip(&asked).zip(&q) {
-            if a != c {
-                let (unit, shown) = (joint.kind.display_unit(), |v: f64| joint.kind.to_display(v));
-                eprintln!(
-                    "note: arm {} {} = {} {unit} clamped to its limit, {} {unit}",
-                    arm.index,
-                    joint.name,
-                    super::fixed(shown(*a), 3),
-                    super::fixed(shown(*c), 3)
-                );
-            }
+    Ok(q)
+}
+
+/// `q` within the arm's limits, with a note of each joint changed: a
+/// clamped pose is not the one asked for.
+fn clamp_and_say(arm: &Arm, q: &mut [f64]) {
+    let asked = q.to_vec();
+    arm.clamp(q);
+    for ((joint, a), c) in arm.joints.iter().zip(&asked).zip(q.iter()) {
+        if a != c {
+            let (unit, shown) = (joint.kind.display_unit(), |v: f64| joint.kind.to_display(v));
+            eprintln!(
+                "note: arm {} {} = {} {unit} clamped to its limit, {} {unit}",
+                arm.index,
+                joint.name,
+                super::fixed(shown(*a), 3),
+                super::fixed(shown(*c), 3)
+            );
         }
     }
-    arm.check_limits(&q)?;
-    let pose = arm.kinematics().tip_pose(&q);
+}
+
+fn print_json(robot: &Robot, arm: &Arm, q: &[f64], pose: &Isometry3<f64>) -> anyhow::Result<()> {
     let p_mm = pose.translation.vector * 1e3;
-    let r = pose.rotation.to_rotation_matrix();
-    let m = r.matrix();
+    let m = pose.rotation.to_rotation_matrix().into_inner();
     let rotation: Vec<[f64; 3]> = (0..3).map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]).collect();
-    if args.json {
-        let joints: serde_json::Map<String, serde_json::Value> = arm
-            .joints
-            .iter()
-            .zip(&q)
-            .map(|(j, v)| {
-                (
-                    format!("{}_{}", j.name, j.kind.display_unit()),
-                    json!(j.kind.to_display(*v)),
-                )
-            })
-            .collect();
-        let out = json!({
-            "arm": arm.index,
-            "robot": robot.name,
-            "position_mm": [p_mm.x, p_mm.y, p_mm.z],
-            "rotation": rotation,
-            "joints": joints,
-        });
-        println!("{}", serde_json::to_string_pretty(&out)?);
-        return Ok(());
-    }
+    let joints: serde_json::Map<String, serde_json::Value> = arm
+        .joints
+        .iter()
+        .zip(q)
+        .map(|(j, v)| {
+            (
+                format!("{}_{}", j.name, j.kind.display_unit()),
+                json!(j.kind.to_display(*v)),
+            )
+        })
+        .collect();
+    let out = json!({
+        "arm": arm.index,
+        "robot": robot.name,
+        "position_mm": [p_mm.x, p_mm.y, p_mm.z],
+        "rotation": rotation,
+        "joints": joints,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
+fn print_table(robot: &Robot, arm: &Arm, q: &[f64], pose: &Isometry3<f64>) {
+    let p_mm = pose.translation.vector * 1e3;
+    let m = pose.rotation.to_rotation_matrix().into_inner();
     println!("{} arm {}: tip frame in the robot base frame", robot.name, arm.index);
     println!();
     println!("  {:<12} {:>12}   limits", "joint", "value");
-    for (j, v) in arm.joints.iter().zip(&q) {
+    for (j, v) in arm.joints.iter().zip(q) {
         let unit = j.kind.display_unit();
         let shown = |x: f64| fixed(j.kind.to_display(x), 3);
         let value = format!("{} {unit}", shown(*v));
@@ -159,5 +183,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         fixed(m[(2, 1)], 5),
         fixed(m[(2, 2)], 5)
     );
-    Ok(())
 }
