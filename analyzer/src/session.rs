@@ -217,13 +217,18 @@ pub fn replay(
 /// [`replay`] in two streamed passes, whatever the log's size: the
 /// registration, then the samples, each handed to the Rerun writer as it is
 /// measured. `None` when the log's stamps go backwards, which only the
-/// in-memory path sorts. `options` must keep every arm's joints.
+/// in-memory path sorts.
 pub fn replay_streamed(
     log: &Path,
     rrd_path: &Path,
     options: &ReadOptions,
     align: Align,
 ) -> Result<Option<Replayed>, rrd::StreamedReplayError> {
+    // The replay draws every arm, so it keeps every arm's joints.
+    let options = &ReadOptions {
+        keep_all_arms: true,
+        ..options.clone()
+    };
     let Some(registered) = stream::register(log, options, align)? else {
         return Ok(None);
     };

@@ -212,6 +212,8 @@ impl AuroraPeer {
 }
 
 /// The baud rate of `COMM`'s first argument character, as NDI lists them.
+/// Written apart from the driver's [`crate::aurora::comm_code`] on purpose:
+/// an emulator that shared the driver's table would share its mistakes.
 fn comm_baud(args: &str) -> Option<u32> {
     Some(match args.chars().next()? {
         '0' => 9600,

@@ -358,7 +358,7 @@ pub fn calibrate(
         let mut result = weights::fit(&input, options, warm.as_deref(), progress)?;
         let score = model_score(
             &mut result,
-            &CalibratedArm::new(robot, arm, model, &specs, &nominal(&specs)),
+            || CalibratedArm::new(robot, arm, model, &specs, &nominal(&specs)),
             &validate_logs,
         )?;
         tried.push((model, score));
@@ -410,11 +410,11 @@ fn one_arm<'a>(train: &'a [LogData], validate: &[LogData]) -> Result<&'a LogData
 
 /// How well a hysteresis model's fit does, lower better: the held-out
 /// norm RMSE (mm) when there are validation logs (set in `result` beside
-/// the nominal's), else the Bayesian information criterion on the training
-/// residuals.
+/// the nominal's, `nominal_model` made only then), else the Bayesian
+/// information criterion on the training residuals.
 fn model_score(
     result: &mut CalibrationResult,
-    nominal_model: &CalibratedArm,
+    nominal_model: impl FnOnce() -> CalibratedArm,
     validate_logs: &[PreparedLog],
 ) -> Result<f64, AnalyzeError> {
     if validate_logs.is_empty() {
@@ -423,7 +423,7 @@ fn model_score(
         let k = result.parameters.iter().filter(|p| p.std.is_some()).count() as f64;
         return Ok(m * (after_train.norm_mm.powi(2) / 3.0).max(1e-300).ln() + k * m.ln());
     }
-    let before = residuals(nominal_model, validate_logs);
+    let before = residuals(&nominal_model(), validate_logs);
     let after = residuals(&result.model, validate_logs);
     let (Some(before), Some(after)) = (before, after) else {
         return Err(AnalyzeError::Calibration {
