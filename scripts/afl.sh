@@ -46,6 +46,7 @@ for t in "${targets[@]}"; do
       cp "$f" "fuzz/crashes/$t/afl-$kind-$(sha256sum "$f" | cut -c1-16)"
     done
   done
-  last=$(( $(get last_update) - $(get last_find) ))
-  echo "| $t | $secs | $(get execs_done) | $(get execs_per_sec) | $(get edges_found) | $(ls "fuzz/corpus/$t" | wc -l) | $(get saved_crashes) | $(get saved_hangs) | ${last} s |"
+  # last_find is 0 when the run found nothing beyond its seeds.
+  if [ "$(get last_find)" = "0" ]; then last="none"; else last="$(( $(get last_update) - $(get last_find) )) s"; fi
+  echo "| $t | $secs | $(get execs_done) | $(get execs_per_sec) | $(get edges_found) | $(ls "fuzz/corpus/$t" | wc -l) | $(get saved_crashes) | $(get saved_hangs) | ${last} |"
 done

@@ -6,13 +6,13 @@ use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 use crate::AnalyzeError;
-use cannula_model::calibration::CalibratedArm;
+use cannula_model::calibration::{Aim, CalibratedArm};
 use cannula_model::{Arm, JointKind};
 
 use crate::analysis::{
     Align, Association, JointRecovery, Turns, associate, joints_at, register, tips_within_joint_span,
 };
-use crate::frames::LogData;
+use crate::frames::{JointSource, LogData};
 
 /// One row of an error table: one (log, segment, quantity).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -94,48 +94,112 @@ fn associate_calibrated(data: &LogData, cal: &CalibratedArm) -> Association {
     }
 }
 
+/// What the tracked tip of a log is compared with.
+#[derive(Clone, Copy)]
+enum Against<'a> {
+    /// The nominal model of the log's joints.
+    Nominal,
+    /// The calibrated model of the log's joints (commanded or measured):
+    /// the modelled tip sensor against the tracked one.
+    Calibrated(&'a CalibratedArm),
+    /// A compensated run's desired joints (`record --calibration`) with the
+    /// calibration it was compensated for: the tracked tip, placed by the
+    /// calibration (its registration and the sensor's mount in the tip),
+    /// against where the compensation aims it ([`Aim`]). The calibrated model
+    /// of the desired joints would mean nothing: they are not commands.
+    Compensated(&'a CalibratedArm, Aim),
+}
+
+impl<'a> Against<'a> {
+    fn of(data: &LogData, calibration: Option<&'a CalibratedArm>) -> Against<'a> {
+        match calibration {
+            None => Against::Nominal,
+            Some(cal) if data.joint_source == JointSource::Desired => {
+                Against::Compensated(cal, Aim::new(&data.robot.arms[data.arm - 1], cal))
+            }
+            Some(cal) => Against::Calibrated(cal),
+        }
+    }
+
+    /// The arm whose joints the log's joints are.
+    fn arm(self, data: &'a LogData) -> &'a Arm {
+        match self {
+            Against::Calibrated(cal) => &cal.arm,
+            Against::Nominal | Against::Compensated(..) => &data.robot.arms[data.arm - 1],
+        }
+    }
+
+    /// The tip frame of a tracked sensor frame (the calibration's mount), if
+    /// the model's frames are tips rather than sensors.
+    fn sensor_from_tip(self) -> Option<Isometry3<f64>> {
+        match self {
+            Against::Compensated(cal, _) => Some(cal.tip_from_sensor.inverse()),
+            Against::Nominal | Against::Calibrated(_) => None,
+        }
+    }
+}
+
 fn register_calibrated(
     data: &LogData,
     association: &Association,
     align: Align,
     cal: &CalibratedArm,
+    sensors: &[Isometry3<f64>],
+    home: &Isometry3<f64>,
 ) -> Result<Isometry3<f64>, AnalyzeError> {
     use crate::calibrated::{Registration, base_from_reference};
     let registration = Registration::of(data, align)?;
-    let first = data.joint_q.first().map(|q| cal.effective_joints_of([q]));
-    let home = cal.base_from_sensor(first.as_deref().unwrap_or(&[]));
     let tracked: Vec<Vector3<f64>> = association
         .tip_index
         .iter()
         .map(|&i| data.reference_from_tip[i].translation.vector)
         .collect();
-    base_from_reference(cal, &registration, &home, &tracked, &association.base_from_tip_model).ok_or_else(|| {
-        AnalyzeError::Registration {
-            path: data.path.clone(),
-            reason: crate::Unregistered::TooFewForRigid(tracked.len() as u64),
-        }
+    base_from_reference(cal, &registration, home, &tracked, sensors).ok_or_else(|| AnalyzeError::Registration {
+        path: data.path.clone(),
+        reason: crate::Unregistered::TooFewForRigid(tracked.len() as u64),
     })
 }
 
-/// The association and registration of one log, with the calibrated model
-/// when `calibration` is given.
+/// The association and registration of one log against `against`.
 fn associate_and_register(
     data: &LogData,
     align: Align,
-    calibration: Option<&CalibratedArm>,
+    against: Against<'_>,
 ) -> Result<(Association, Isometry3<f64>), AnalyzeError> {
-    let association = match calibration {
-        Some(cal) => associate_calibrated(data, cal),
-        None => associate(data),
+    let mut association = match against {
+        Against::Calibrated(cal) => associate_calibrated(data, cal),
+        Against::Nominal | Against::Compensated(..) => associate(data),
     };
     if association.t_ns.is_empty() {
         return Err(AnalyzeError::NoOverlap {
             path: data.path.clone(),
         });
     }
-    let base_from_reference = match calibration {
-        Some(cal) => register_calibrated(data, &association, align, cal)?,
-        None => register(data, &association, align)?,
+    let base_from_reference = match against {
+        Against::Nominal => register(data, &association, align)?,
+        Against::Calibrated(cal) => {
+            let first = data.joint_q.first().map(|q| cal.effective_joints_of([q]));
+            let home = cal.base_from_sensor(first.as_deref().unwrap_or(&[]));
+            register_calibrated(data, &association, align, cal, &association.base_from_tip_model, &home)?
+        }
+        Against::Compensated(cal, aim) => {
+            // The model's frames become the aimed tips; the registration
+            // puts the tracked sensor where the aim would put the
+            // calibration's sensor (at home, the compensation aims the
+            // calibrated tip at home itself).
+            for pose in &mut association.base_from_tip_model {
+                *pose = aim.pose(pose);
+            }
+            let sensors: Vec<Isometry3<f64>> = association
+                .base_from_tip_model
+                .iter()
+                .map(|p| p * cal.tip_from_sensor)
+                .collect();
+            let kin = data.robot.arms[data.arm - 1].kinematics();
+            let home = data.joint_q.first().map_or_else(|| kin.home(), |q| kin.tip_pose(q));
+            let home = aim.pose(&home) * cal.tip_from_sensor;
+            register_calibrated(data, &association, align, cal, &sensors, &home)?
+        }
     };
     Ok((association, base_from_reference))
 }
@@ -153,17 +217,22 @@ fn measure(
     calibration: Option<&CalibratedArm>,
     each: &mut EachSample<'_>,
 ) -> Result<Measured, AnalyzeError> {
-    let (association, base_from_reference) = associate_and_register(data, align, calibration)?;
-    let arm = calibration.map_or(&data.robot.arms[data.arm - 1], |c| &c.arm);
+    let against = Against::of(data, calibration);
+    let (association, base_from_reference) = associate_and_register(data, align, against)?;
+    let arm = against.arm(data);
     let recovery = JointRecovery::new(arm);
     // With a calibration the joints are recovered like the nominal ones: over
     // the samples the commanded joints make observable, and in the tip's
     // frame (the tracked sensor through the calibration's own sensor pose).
-    let commanded = calibration.and_then(|_| joints_at(data, &association.t_ns));
-    let sensor_from_tip = calibration.map(|c| c.tip_from_sensor.inverse());
+    let (commanded, sensor_from_tip) = match against {
+        Against::Calibrated(cal) => (joints_at(data, &association.t_ns), Some(cal.tip_from_sensor.inverse())),
+        Against::Nominal | Against::Compensated(..) => (None, None),
+    };
+    let tracked_tip = against.sensor_from_tip();
     let mut tables = Tables::new(data);
     for (k, &i) in association.tip_index.iter().enumerate() {
-        let t = base_from_reference * data.reference_from_tip[i];
+        let sensor = base_from_reference * data.reference_from_tip[i];
+        let t = tracked_tip.map_or(sensor, |s| sensor * s);
         let model = &association.base_from_tip_model[k];
         let error = t.translation.vector - model.translation.vector;
         let q = association.q.row(k);

@@ -243,10 +243,15 @@ fn write_text_beside(
             writeln!(out, "{}", parts.join("  ").trim_end())
         }
     };
-    let model = if nominal.is_some() {
-        "; the calibrated model, with the nominal one's RMSE and the change"
-    } else {
-        ""
+    let model = match nominal {
+        // A compensated run's desired joints: the calibration places the
+        // tracked tip, the compensation's aim is the model (metrics' `Against`).
+        Some(_) if rows.iter().all(|r| r.joints == "desired") => {
+            "; the tracked tip as the calibration places it (its registration and the sensor's mount) \
+             against the compensation's aim, with the nominal comparison's RMSE and the change"
+        }
+        Some(_) => "; the calibrated model, with the nominal one's RMSE and the change",
+        None => "",
     };
     if markdown {
         writeln!(

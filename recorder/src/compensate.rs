@@ -3,10 +3,10 @@
 //! joints; the commands sent are those whose effective joints under the
 //! calibrated model are the desired ones a lag later — led by the fitted
 //! delay, the calibrated geometry's tip aimed at the nominal model's
-//! displacement from home (position IK), and the static correction, the plays
-//! and the coupling inverted ([`CalibratedArm::command_for`]).
+//! displacement from home (position IK, [`Aim`]), and the static correction,
+//! the plays and the coupling inverted ([`CalibratedArm::command_for`]).
 
-use cannula_model::calibration::{CalibratedArm, EffectiveState};
+use cannula_model::calibration::{Aim, CalibratedArm, EffectiveState};
 use cannula_model::ik::{IkOptions, IkSolver};
 use cannula_model::{Arm, Robot};
 use nalgebra::Vector3;
@@ -23,9 +23,9 @@ pub(crate) struct Compensator<'a> {
     before: EffectiveState,
     /// Position IK on the calibrated geometry.
     solver: Option<IkSolver<'a>>,
-    /// Calibrated tip minus nominal tip at home, base frame, m: both models
-    /// are registered at home (as `--align home` does).
-    home_offset_m: Vector3<f64>,
+    /// Where the calibrated tip is aimed, as the analysis of the run looks
+    /// for it (`errors --joints desired --calibration`).
+    aim: Aim,
     /// The calibrated arm's joint names, in its order, and their limits.
     names: Vec<String>,
     lo: Vec<f64>,
@@ -41,17 +41,19 @@ impl<'a> Compensator<'a> {
     pub(crate) fn new(robot: &'a Robot, arm: usize, cal: &'a CalibratedArm) -> Compensator<'a> {
         let nominal = robot.arm(arm).ok();
         let solver = IkSolver::new(&cal.arm, IkOptions::default()).ok();
-        let home_offset_m = match (nominal, &solver) {
-            (Some(n), Some(s)) => tip(&cal.arm, &s.home()) - tip(n, &s.home()),
-            _ => Vector3::zeros(),
-        };
+        let aim = nominal.map_or(
+            Aim {
+                home_offset_m: Vector3::zeros(),
+            },
+            |n| Aim::new(n, cal),
+        );
         Compensator {
             nominal,
             cal,
             state: cal.rest_state(),
             before: cal.rest_state(),
             solver,
-            home_offset_m,
+            aim,
             names: cal.arm.joints.iter().map(|j| j.name.clone()).collect(),
             lo: cal.arm.joints.iter().map(|j| j.min).collect(),
             hi: cal.arm.joints.iter().map(|j| j.max).collect(),
@@ -94,7 +96,7 @@ impl<'a> Compensator<'a> {
         let (Some(nominal), Some(solver)) = (self.nominal, &self.solver) else {
             return desired.to_vec();
         };
-        let target = tip(nominal, desired) + self.home_offset_m;
+        let target = self.aim.tip_m(&tip(nominal, desired));
         if (tip(&self.cal.arm, desired) - target).norm() < 1e-12 {
             return desired.to_vec();
         }

@@ -8,6 +8,7 @@ use std::sync::atomic::AtomicBool;
 use anyhow::Context;
 use cannula_analyzer::{Align, ErrorRow, JointSource, ReadOptions};
 use cannula_model::Robot;
+use cannula_model::calibration::CalibratedArm;
 use cannula_recorder::{RecordOptions, TwinConfig, protocol};
 
 use cannula_analyzer::report::build::build;
@@ -151,10 +152,19 @@ fn find<'a>(rows: &'a [ErrorRow], kind: &str, axis: &str) -> Option<&'a ErrorRow
         .find(|r| r.segment == "all" && r.kind == kind && r.axis == axis)
 }
 
-/// The held-out combined run against the desired trajectory: each tip axis's
-/// row with plain commands and with commands pre-compensated for the
-/// calibration (`record --calibration`).
-type Compensation = Vec<(ErrorRow, ErrorRow)>;
+/// The held-out combined run against the desired trajectory, one tip axis
+/// each: plain commands, commands pre-compensated for the calibration
+/// (`record --calibration`) as the coil sees them, the true tip of the same
+/// compensated motion (the twin with an ideal tracker), and what the
+/// calibration predicts (its residual on the plain run).
+struct CompensatedAxis {
+    plain: ErrorRow,
+    compensated: ErrorRow,
+    true_tip: ErrorRow,
+    predicted: ErrorRow,
+}
+
+type Compensation = Vec<CompensatedAxis>;
 
 /// Records `identify` with the demo's seed and calibrates on it alone
 /// (commanded joints), records the tip rows' runs again with the next seed,
@@ -201,7 +211,18 @@ fn calibrated_held_out(
         twin,
         Some(result.model.clone()),
     )?;
-    let tip_rows = |log: &Path, joints: JointSource| -> anyhow::Result<Vec<ErrorRow>> {
+    // The same compensated motion on the twin with an ideal tracker: its
+    // tracked pose is the true tip (the coil of the default twin sits 1 mm
+    // beside it, tilted).
+    let true_tip = record_as(
+        &robot,
+        "combined",
+        &held_dir.join("combined-compensated-ideal-tracker.mcap"),
+        args.seed + 1,
+        &twin.with_ideal_tracker(),
+        Some(result.model.clone()),
+    )?;
+    let tip_rows = |log: &Path, joints: JointSource, model: Option<&CalibratedArm>| -> anyhow::Result<Vec<ErrorRow>> {
         let data = cannula_analyzer::read_log(
             log,
             &ReadOptions {
@@ -209,15 +230,24 @@ fn calibrated_held_out(
                 ..Default::default()
             },
         )?;
-        Ok(cannula_analyzer::analyze(&data, Align::Home)?
+        Ok(cannula_analyzer::analyze_with(&data, Align::Home, model)?
             .rows
             .into_iter()
             .filter(|r| r.segment == "all" && r.kind == "tip")
             .collect())
     };
-    let compensation: Compensation = tip_rows(&held_dir.join("combined.mcap"), JointSource::Commanded)?
+    let plain = held_dir.join("combined.mcap");
+    let compensation: Compensation = tip_rows(&plain, JointSource::Commanded, None)?
         .into_iter()
-        .zip(tip_rows(&compensated, JointSource::Desired)?)
+        .zip(tip_rows(&compensated, JointSource::Desired, None)?)
+        .zip(tip_rows(&true_tip, JointSource::Desired, None)?)
+        .zip(tip_rows(&plain, JointSource::Commanded, Some(&result.model))?)
+        .map(|(((plain, compensated), true_tip), predicted)| CompensatedAxis {
+            plain,
+            compensated,
+            true_tip,
+            predicted,
+        })
         .collect();
     let mut out: Vec<Option<ErrorRow>> = vec![None; PAPER_ROWS.len()];
     for (log, name) in held.iter().zip(&tip_protocols) {
@@ -309,13 +339,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         let compensated: Vec<serde_json::Value> = compensation
             .iter()
-            .map(|(plain, with)| {
+            .map(|c| {
                 serde_json::json!({
-                    "axis": plain.axis,
-                    "plain_rmse_mm": plain.rmse,
-                    "compensated_rmse_mm": with.rmse,
-                    "plain_mae_mm": plain.mae,
-                    "compensated_mae_mm": with.mae,
+                    "axis": c.plain.axis,
+                    "plain_rmse_mm": c.plain.rmse,
+                    "compensated_rmse_mm": c.compensated.rmse,
+                    "plain_mae_mm": c.plain.mae,
+                    "compensated_mae_mm": c.compensated.mae,
+                    "true_tip_rmse_mm": c.true_tip.rmse,
+                    "predicted_rmse_mm": c.predicted.rmse,
                 })
             })
             .collect();
@@ -339,7 +371,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// The held-out combined run with plain and compensated commands, against
-/// the desired trajectory, and the change.
+/// the desired trajectory, and the change; the compensated motion's true tip
+/// and the calibration's prediction beside them.
 fn print_compensation(rows: &Compensation, seed: u64) {
     if rows.is_empty() {
         return;
@@ -348,27 +381,36 @@ fn print_compensation(rows: &Compensation, seed: u64) {
     println!(
         "Compensated commands (record --calibration): Combined, seed {seed}, tip error against the desired joints, mm"
     );
-    println!("{:<8} {:>13}   {:>13}   {:>7}", "", "plain", "compensated", "change");
     println!(
-        "{:<8} {:>6} {:>6}   {:>6} {:>6}   {:>7}",
-        "axis", "RMSE", "MAE", "RMSE", "MAE", "RMSE"
+        "{:<8} {:>13}   {:>13}   {:>7}   {:>8}   {:>9}",
+        "", "plain", "compensated", "change", "true tip", "predicted"
     );
-    for (plain, with) in rows {
-        let change = if plain.rmse > 0.0 {
-            100.0 * (with.rmse / plain.rmse - 1.0)
+    println!(
+        "{:<8} {:>6} {:>6}   {:>6} {:>6}   {:>7}   {:>8}   {:>9}",
+        "axis", "RMSE", "MAE", "RMSE", "MAE", "RMSE", "RMSE", "RMSE"
+    );
+    for c in rows {
+        let change = if c.plain.rmse > 0.0 {
+            100.0 * (c.compensated.rmse / c.plain.rmse - 1.0)
         } else {
             0.0
         };
         println!(
-            "{:<8} {:>6} {:>6}   {:>6} {:>6}   {:>6}%",
-            plain.axis,
-            fixed(plain.rmse, 2),
-            fixed(plain.mae, 2),
-            fixed(with.rmse, 2),
-            fixed(with.mae, 2),
-            fixed(change, 0)
+            "{:<8} {:>6} {:>6}   {:>6} {:>6}   {:>6}%   {:>8}   {:>9}",
+            c.plain.axis,
+            fixed(c.plain.rmse, 2),
+            fixed(c.plain.mae, 2),
+            fixed(c.compensated.rmse, 2),
+            fixed(c.compensated.mae, 2),
+            fixed(change, 0),
+            fixed(c.true_tip.rmse, 2),
+            fixed(c.predicted.rmse, 2),
         );
     }
+    println!(
+        "(compensated: the tracked coil, which sits 1 mm beside the tip and tilted; true tip: the same motion \
+         on the twin with an ideal tracker; predicted: the calibrated model's error on the plain run)"
+    );
 }
 
 fn print_tables(rows: &[Option<ErrorRow>], calibrated: &[Option<ErrorRow>], held_out_seed: u64) {

@@ -170,7 +170,8 @@ const TWIN_DELAY_S: f64 = 0.044;
 /// tool's arm has (those a home registration takes whole are said so), the
 /// held-out run comes under 0.6 mm per axis and 0.9 mm in norm (nominal
 /// 3.8 mm), `errors --calibration` says the same, every correlation printed
-/// lies in [−1, 1], and the delay is the twin's within 10 ms.
+/// lies in [−1, 1], and the delay is the twin's within 10 ms. Commands
+/// compensated for it put the tip where it predicts.
 #[test]
 fn calibrating_the_twin_on_identify_predicts_a_held_out_combined_run() {
     let d = tempdir();
@@ -242,6 +243,57 @@ fn calibrating_the_twin_on_identify_predicts_a_held_out_combined_run() {
         format!("{:+.0}%", (rmse("norm") / nominal_norm - 1.0) * 100.0),
         "{line}"
     );
+    compensation_puts_the_tip_where_the_calibration_predicts(d.path(), &cal, rmse("norm"));
+}
+
+/// Records `combined` of seed 2 with commands compensated for `cal` on the
+/// default twin and on the twin with an ideal tracker (the same mechanics and
+/// commands; its tracked pose is the true tip), against `predicted_mm`, the
+/// calibration's residual on the plain run:
+/// - the compensated run's nominal comparison (the coil against the nominal
+///   tip, as Table I measures) stays under the 1.1 mm;
+/// - the true tip comes within 25 % of the prediction (the coil sits 1 mm
+///   beside the tip and tilted, and the nominal comparison counts that);
+/// - the tracked tip as the calibration places it (`errors --joints desired
+///   --calibration`) is a tip error, not the calibrated model of joints that
+///   were never commanded.
+fn compensation_puts_the_tip_where_the_calibration_predicts(dir: &Path, cal: &Path, predicted_mm: f64) {
+    let record_compensated = |name: &str, twin: &[&str]| {
+        let out = dir.join(name);
+        let mut args = vec!["record", "--protocol", "combined", "--seed", "2"];
+        args.extend_from_slice(twin);
+        args.extend(["--calibration", cal.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert_code(&cannula(dir, &args), 0);
+        out
+    };
+    let ideal = repo().join("fixtures/twin/ideal-tracker.toml");
+    let tracked = record_compensated("compensated.mcap", &[]);
+    let truth = record_compensated(
+        "compensated-ideal-tracker.mcap",
+        &["--twin-config", ideal.to_str().unwrap()],
+    );
+    // The same motion: the same commands, the same encoder counts.
+    for topic in ["/cannula/joints/commanded", "/cannula/joints/measured"] {
+        let digest = |log: &Path| run_py("joint_digest.py", &[log.to_str().unwrap(), topic]);
+        assert_eq!(digest(&tracked), digest(&truth), "{topic}");
+    }
+    let nominal = tip_rmse_mm(dir, &tracked, &["--joints", "desired"])["norm"];
+    assert!(nominal <= 1.1, "compensated {nominal} mm against the desired joints");
+    let true_tip = tip_rmse_mm(dir, &truth, &["--joints", "desired"])["norm"];
+    assert!(
+        true_tip <= 1.25 * predicted_mm,
+        "the true tip: {true_tip} mm, the calibration predicts {predicted_mm} mm (the coil {nominal} mm)"
+    );
+    // The tracked tip as the calibration places it is only as good as the
+    // fitted mount (docs/calibration.md); what it must never be again is the
+    // calibrated model of the desired joints (3.74 mm here), as if they were
+    // the commands.
+    let placed = tip_rmse_mm(
+        dir,
+        &tracked,
+        &["--joints", "desired", "--calibration", cal.to_str().unwrap()],
+    )["norm"];
+    assert!(placed <= 1.1, "the tip as the calibration places it: {placed} mm");
 }
 
 /// The two-DoF notched tool on its own `identify`: the held-out run of the

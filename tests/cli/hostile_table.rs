@@ -208,6 +208,21 @@ fn make(input: &str, dir: &Path) -> PathBuf {
             }
             return cal;
         }
+        "compensated log (`record --calibration`), its calibration beside it as `{f}.toml`" => {
+            let cal = make("calibration file made for arm 1", dir);
+            let log = path("compensated.mcap");
+            std::fs::copy(&cal, path("compensated.mcap.toml")).unwrap();
+            let args = [
+                "record",
+                "--protocol",
+                "fk-distal",
+                "--calibration",
+                cal.to_str().unwrap(),
+            ];
+            let o = cannula(dir, &[&args[..], &["--out", log.to_str().unwrap()]].concat());
+            assert_code(&o, 0);
+            return log;
+        }
         "calibration file of version 1 (an older cannula's calibrated model)" => {
             let cal = make("calibration file made for arm 1", dir);
             let text = std::fs::read_to_string(&cal).unwrap();

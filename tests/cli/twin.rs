@@ -86,6 +86,16 @@ fn demo_rows(seed: u64) -> Vec<(String, f64, f64, f64, f64)> {
         norm["compensated_rmse_mm"].as_f64().unwrap(),
     );
     assert!(with < plain, "seed {seed}: compensated {with} mm, plain {plain} mm");
+    // The compensated motion's true tip (the twin with an ideal tracker)
+    // comes within 25 % of what the calibration predicts (issue 24's item 6).
+    let (true_tip, predicted) = (
+        norm["true_tip_rmse_mm"].as_f64().unwrap(),
+        norm["predicted_rmse_mm"].as_f64().unwrap(),
+    );
+    assert!(
+        true_tip <= 1.25 * predicted,
+        "seed {seed}: true tip {true_tip} mm, predicted {predicted} mm"
+    );
     v["rows"]
         .as_array()
         .expect("rows")

@@ -532,7 +532,49 @@ fn log_calibrated(
             .with_colors([green]),
     ))?;
     send_points(rec, "world/tip/calibrated", &tl, td, &model, path, i64::MIN)?;
-    // The calibrated arm's shape at the joint samples (delayed, effective joints).
+    // The calibrated arm's shape at the joint samples (delayed, effective
+    // joints), unless the joints are a compensated run's desired ones (they
+    // are no commands; the points are the compensation's aim).
+    if data.joint_source != crate::frames::JointSource::Desired {
+        log_calibrated_backbone(rec, data, cal, path)?;
+    }
+    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+        let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
+        let error_i: Vec<f64> = analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect();
+        send_scalars(
+            rec,
+            &format!("plots/tip/{axis}/calibrated"),
+            &tl,
+            td,
+            &model_i,
+            path,
+            i64::MIN,
+        )?;
+        send_scalars(
+            rec,
+            &format!("plots/error/calibrated_{axis}"),
+            &tl,
+            td,
+            &error_i,
+            path,
+            i64::MIN,
+        )?;
+    }
+    let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
+    send_scalars(rec, "plots/error/calibrated_norm", &tl, td, &norms, path, i64::MIN)?;
+    Ok(())
+}
+
+/// `world/arm{j}/calibrated_backbone`: the calibrated arm's shape at the
+/// joint samples (delayed, effective joints).
+fn log_calibrated_backbone(
+    rec: &RecordingStream,
+    data: &LogData,
+    cal: &CalibratedArm,
+    path: &Path,
+) -> Result<(), RrdError> {
+    let e = err(path);
+    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
     let effective = cal.effective_joints_of(&data.joint_q);
     let q = crate::calibrated::delayed_joints(cal, &data.joint_t_ns, &effective, &data.joint_t_ns);
     let kin = cal.arm.kinematics();
@@ -558,30 +600,6 @@ fn log_calibrated(
             .with_colors([rerun::Color::from_unmultiplied_rgba(120, 255, 120, 160)]),
     ))?;
     send_strips(rec, &entity, &drawn_l, &drawn_d, &strips, path, i64::MIN)?;
-    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-        let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
-        let error_i: Vec<f64> = analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect();
-        send_scalars(
-            rec,
-            &format!("plots/tip/{axis}/calibrated"),
-            &tl,
-            td,
-            &model_i,
-            path,
-            i64::MIN,
-        )?;
-        send_scalars(
-            rec,
-            &format!("plots/error/calibrated_{axis}"),
-            &tl,
-            td,
-            &error_i,
-            path,
-            i64::MIN,
-        )?;
-    }
-    let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
-    send_scalars(rec, "plots/error/calibrated_norm", &tl, td, &norms, path, i64::MIN)?;
     Ok(())
 }
 

@@ -464,6 +464,12 @@ impl CalibratedArm {
         state.last_command = Some(sent.to_vec());
     }
 
+    /// Home: every joint at zero, clamped into the calibrated arm's limits
+    /// (as the IK's home).
+    pub fn home(&self) -> Vec<f64> {
+        self.arm.joints.iter().map(|j| 0f64.clamp(j.min, j.max)).collect()
+    }
+
     /// Number of joints per sample of [`CalibratedArm::effective_joints`].
     pub fn joint_count(&self) -> usize {
         self.joints.len()

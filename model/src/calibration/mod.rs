@@ -7,12 +7,14 @@
 //! its file live here, so that every crate that evaluates the robot (the
 //! analyzer, the recorder) can use them.
 
+mod aim;
 mod eval;
 mod params;
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+pub use aim::Aim;
 pub use eval::{CalibratedArm, CentredPlay, EffectiveState};
 pub use params::{Group, HysteresisModel, ParamSpec, parameters};
 

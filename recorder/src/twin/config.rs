@@ -125,6 +125,24 @@ pub struct TwinConfigError {
 }
 
 impl TwinConfig {
+    /// This twin's mechanics with an ideal tracker: the coil at the tip
+    /// frame, untilted, read without noise, distortion or missing frames, so
+    /// its tracked pose is the true tip (`fixtures/twin/ideal-tracker.toml`).
+    /// The mechanics draw nothing from the tracker's noise: the same seed and
+    /// commands move it as they move `self`.
+    pub fn with_ideal_tracker(&self) -> TwinConfig {
+        TwinConfig {
+            tip_sensor_offset_m: Vector3::zeros(),
+            tip_sensor_rotation_rad: Vector3::zeros(),
+            jitter_m: 0.0,
+            orientation_jitter_rad: 0.0,
+            distortion_m: 0.0,
+            orientation_distortion_rad: 0.0,
+            missing_fraction: 0.0,
+            ..self.clone()
+        }
+    }
+
     /// The twin with nothing to hide: every plant deviation and all tracker
     /// noise off, the rotation slack as the nominal model says (0.9 mm). Its
     /// tracked tip is the model's up to controller lag and encoder quantization.
@@ -349,6 +367,15 @@ mod tests {
             assert_eq!(v, neutral, "{name} is a deviation that ideal() leaves on");
         }
         assert_eq!(TwinConfig::ideal().rotation_slack_m, 0.9e-3);
+    }
+
+    /// The fixture the CLI tests give `--twin-config` is this twin.
+    #[test]
+    fn the_ideal_tracker_fixture_is_the_default_twin_with_an_ideal_tracker() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/twin/ideal-tracker.toml");
+        let file = TwinConfig::from_file(std::path::Path::new(path)).unwrap();
+        assert_eq!(file, TwinConfig::default().with_ideal_tracker());
+        assert_ne!(file, TwinConfig::default());
     }
 
     /// A config file is read back as written, and bad ones are refused with
