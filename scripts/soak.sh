@@ -42,5 +42,10 @@ size=$(( $(stat -c %s "$log") / 1048576 ))
 echo "| record | $secs s | $size MiB | $wall | $peak MiB |"
 read -r wall peak < <(measure "$bin" errors "$log" --format csv)
 echo "| errors | $secs s | $size MiB | $wall | $peak MiB |"
+cal=fixtures/calibrations/three-arm-tool-identify.toml
+read -r wall peak < <(measure "$bin" errors "$log" --format csv --calibration "$cal")
+echo "| errors --calibration | $secs s | $size MiB | $wall | $peak MiB |"
 read -r wall peak < <(measure "$bin" replay "$log" --rrd "$work/soak-$secs.rrd")
 echo "| replay | $secs s | $size MiB | $wall | $peak MiB |"
+read -r wall peak < <(measure "$bin" replay "$log" --rrd "$work/soak-$secs-calibrated.rrd" --calibration "$cal")
+echo "| replay --calibration | $secs s | $size MiB | $wall | $peak MiB |"

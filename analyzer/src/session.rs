@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use cannula_model::calibration::{CalibratedArm, Calibration};
 
 use crate::metrics::{ErrorRow, analyze, analyze_with, error_rows_with};
-use crate::{Align, AnalyzeError, Format, LogData, ReadOptions, read_log, rrd, stream, table};
+use crate::{Align, AnalyzeError, Format, JointSource, LogData, ReadOptions, read_log, rrd, stream, table};
 
 /// Logs larger than this (bytes) are analyzed in two streamed passes; their
 /// samples would take about 1.3× the file size in memory.
@@ -55,9 +55,27 @@ impl LoadedCalibration {
     /// The calibrated model for the log `data`'s robot and arm; an error
     /// naming both when the calibration was made for another.
     pub fn model_for(&self, data: &LogData) -> Result<CalibratedArm, AnalyzeError> {
+        self.model_for_log(&data.path, &data.robot, data.arm)
+    }
+
+    /// [`LoadedCalibration::model_for`] the log at `log`, of robot `robot`
+    /// and arm `arm`, before it is read (the streamed passes need it from
+    /// the first sample).
+    fn model_for_log(
+        &self,
+        log: &Path,
+        robot: &cannula_model::Robot,
+        arm: usize,
+    ) -> Result<CalibratedArm, AnalyzeError> {
         self.calibration
-            .model_for(&data.robot, data.arm, &self.path.display().to_string())
-            .map_err(|e| AnalyzeError::Usage(format!("{}: {e}", data.path.display())))
+            .model_for(robot, arm, &self.path.display().to_string())
+            .map_err(|e| AnalyzeError::Usage(format!("{}: {e}", log.display())))
+    }
+
+    /// The calibrated model for the log at `path`, read as `options` say.
+    fn model_for_path(&self, path: &Path, options: &ReadOptions) -> Result<CalibratedArm, AnalyzeError> {
+        let (robot, arm) = stream::robot_for(path, options)?;
+        self.model_for_log(path, &robot, arm)
     }
 }
 
@@ -70,10 +88,13 @@ pub fn model_for(
 }
 
 /// Whether the log at `path` is analyzed in two streamed passes rather than
-/// read whole: a log over [`STREAM_ABOVE_BYTES`], with the nominal model
-/// (the streamed passes know no calibration).
-pub fn streamed(path: &Path, calibration: Option<&LoadedCalibration>) -> bool {
-    calibration.is_none() && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES)
+/// read whole: a log over [`STREAM_ABOVE_BYTES`], with the nominal model or
+/// a calibrated one. A compensated run's desired joints against its
+/// calibration (the tracked tip placed by it, against the compensation's
+/// aim) are compared in memory.
+pub fn streamed(path: &Path, options: &ReadOptions, calibration: Option<&LoadedCalibration>) -> bool {
+    let compensated = calibration.is_some() && options.joints == JointSource::Desired;
+    !compensated && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES)
 }
 
 /// One log's error rows, with what was read of it (its warnings carry the
@@ -93,8 +114,9 @@ pub fn rows_of(
         data.warnings.extend(notes);
         Ok((data, rows))
     };
-    if streamed(path, calibration) {
-        match stream::error_rows(path, options, align)? {
+    if streamed(path, options, calibration) {
+        let model = calibration.map(|c| c.model_for_path(path, options)).transpose()?;
+        match stream::error_rows(path, options, align, model.as_ref())? {
             Some(done) => Ok(done),
             None => in_memory(),
         }
@@ -116,14 +138,22 @@ pub struct Beside {
 }
 
 /// [`rows_of`] of a calibrated model, and the nominal model's rows of the
-/// same log: the log is read once for both. A calibration is never
-/// streamed, so this is the in-memory path of [`rows_of`].
+/// same log: read once for both, or (over [`STREAM_ABOVE_BYTES`]) streamed
+/// twice for each, in flat memory.
 pub fn rows_beside_nominal(
     path: &Path,
     options: &ReadOptions,
     align: Align,
     calibration: &LoadedCalibration,
 ) -> Result<Beside, AnalyzeError> {
+    if streamed(path, options, Some(calibration)) {
+        let model = calibration.model_for_path(path, options)?;
+        if let Some((data, rows)) = stream::error_rows(path, options, align, Some(&model))? {
+            let nominal = stream::error_rows(path, options, align, None)
+                .map(|done| done.map(|(_, rows)| rows).unwrap_or_default());
+            return Ok(Beside { data, rows, nominal });
+        }
+    }
     let mut data = read_log(path, options)?;
     let model = calibration.model_for(&data)?;
     let (rows, notes) = error_rows_with(&data, align, Some(&model))?;
@@ -176,8 +206,8 @@ pub struct Replayed {
 
 /// Replays one log into the Rerun file `rrd_path`: the nominal model, and
 /// the calibrated one beside it when a calibration is given. A log over
-/// [`STREAM_ABOVE_BYTES`] (nominal model only) is replayed in two streamed
-/// passes in flat memory, as [`rows_of`] analyzes it.
+/// [`STREAM_ABOVE_BYTES`] is replayed in streamed passes in flat memory
+/// ([`streamed`]), as [`rows_of`] analyzes it.
 pub fn replay(
     log: &Path,
     rrd_path: &Path,
@@ -190,10 +220,11 @@ pub fn replay(
         keep_all_arms: true,
         ..options.clone()
     };
-    if streamed(log, calibration)
-        && let Some(replayed) = replay_streamed(log, rrd_path, &options, align)?
-    {
-        return Ok(replayed);
+    if streamed(log, &options, calibration) {
+        let model = calibration.map(|c| c.model_for_path(log, &options)).transpose()?;
+        if let Some(replayed) = replay_streamed(log, rrd_path, &options, align, model.as_ref())? {
+            return Ok(replayed);
+        }
     }
     let mut data = read_log(log, &options)?;
     let a = analyze(&data, align)?;
@@ -214,33 +245,52 @@ pub fn replay(
     })
 }
 
-/// [`replay`] in two streamed passes, whatever the log's size: the
-/// registration, then the samples, each handed to the Rerun writer as it is
-/// measured. `None` when the log's stamps go backwards, which only the
-/// in-memory path sorts.
+/// [`replay`] in streamed passes, whatever the log's size: the
+/// registration (the nominal model's, and the calibrated one's when
+/// `calibrated` is given), then the samples, each handed to the Rerun writer
+/// as it is measured. `None` when the log's stamps go backwards, which only
+/// the in-memory path sorts.
 pub fn replay_streamed(
     log: &Path,
     rrd_path: &Path,
     options: &ReadOptions,
     align: Align,
+    calibrated: Option<&CalibratedArm>,
 ) -> Result<Option<Replayed>, rrd::StreamedReplayError> {
     // The replay draws every arm, so it keeps every arm's joints.
     let options = &ReadOptions {
         keep_all_arms: true,
         ..options.clone()
     };
-    let Some(registered) = stream::register(log, options, align)? else {
+    let Some(registered) = stream::register(log, options, align, None)? else {
         return Ok(None);
     };
-    let writer = std::cell::RefCell::new(rrd::StreamedReplay::open(rrd_path, &registered)?);
-    let (rows, notes) = stream::measure(
+    let registered_calibrated = match calibrated {
+        Some(cal) => match stream::register(log, options, align, Some(cal))? {
+            Some(r) => Some(r),
+            None => return Ok(None),
+        },
+        None => None,
+    };
+    let writer = std::cell::RefCell::new(rrd::StreamedReplay::open(rrd_path, &registered, calibrated)?);
+    let mut models = vec![&registered];
+    models.extend(registered_calibrated.as_ref());
+    let mut measured = stream::measure_all(
         log,
         options,
-        &registered,
+        &models,
         &mut |s| writer.borrow_mut().joints(s),
-        &mut |a, tracked| writer.borrow_mut().tip(a, tracked),
-    )?;
-    writer.into_inner().finish(&replay_table(&rows, None, rrd_path)?)?;
+        &mut |k, a, tracked| match k {
+            0 => writer.borrow_mut().tip(a, tracked),
+            _ => writer.borrow_mut().calibrated_tip(a, tracked),
+        },
+    )?
+    .into_iter();
+    let (rows, notes) = measured.next().unwrap_or_default();
+    let calibrated_rows = measured.next().map(|(rows, _)| rows);
+    writer
+        .into_inner()
+        .finish(&replay_table(&rows, calibrated_rows.as_deref(), rrd_path)?)?;
     let stream::Registered { mut data, .. } = registered;
     data.warnings.extend(notes);
     Ok(Some(Replayed {

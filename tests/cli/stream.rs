@@ -1,13 +1,31 @@
 //! The flat-memory error tables (two streamed passes, running sums) against
 //! the in-memory analysis of the same log: the same rows, every number.
 
-use cannula_analyzer::{Align, JointSource, ReadOptions, analyze, read_log, rrd, stream};
+use cannula_analyzer::{Align, ErrorRow, JointSource, ReadOptions, analyze, analyze_with, read_log, rrd, stream};
+use cannula_model::calibration::Calibration;
 
-use crate::util::{run_py, shared_log};
+use crate::util::{repo, run_py, shared_log};
 
 /// Relative agreement (both paths sum in the same order, so this is tight).
 fn close(a: f64, b: f64, tol: f64) -> bool {
     (a - b).abs() <= tol * a.abs().max(b.abs()).max(1e-6)
+}
+
+fn assert_rows_equal(streamed: &[ErrorRow], whole: &[ErrorRow], what: &str) {
+    assert_eq!(streamed.len(), whole.len(), "{what}");
+    for (s, w) in streamed.iter().zip(whole) {
+        let what = format!("{what} {} {} {}", w.segment, w.kind, w.axis);
+        assert_eq!(
+            (&s.segment, &s.kind, &s.axis, s.samples),
+            (&w.segment, &w.kind, &w.axis, w.samples),
+            "{what}"
+        );
+        let tol = 1e-9;
+        assert!(
+            close(s.rmse, w.rmse, tol) && close(s.mae, w.mae, tol) && close(s.max, w.max, tol),
+            "{what}: {s:?} vs {w:?}"
+        );
+    }
 }
 
 #[test]
@@ -21,23 +39,43 @@ fn streamed_rows_equal_the_in_memory_rows() {
                     ..Default::default()
                 };
                 let whole = analyze(&read_log(&log, &options).unwrap(), align).unwrap();
-                let (_, rows) = stream::error_rows(&log, &options, align)
+                let (_, rows) = stream::error_rows(&log, &options, align, None)
                     .unwrap()
                     .expect("sorted stamps");
-                assert_eq!(rows.len(), whole.rows.len(), "{protocol} {align:?}");
-                for (s, w) in rows.iter().zip(&whole.rows) {
-                    let what = format!("{protocol} {joints:?} {align:?} {} {} {}", w.segment, w.kind, w.axis);
-                    assert_eq!(
-                        (&s.segment, &s.kind, &s.axis, s.samples),
-                        (&w.segment, &w.kind, &w.axis, w.samples),
-                        "{what}"
-                    );
-                    let tol = 1e-9;
-                    assert!(
-                        close(s.rmse, w.rmse, tol) && close(s.mae, w.mae, tol) && close(s.max, w.max, tol),
-                        "{what}: {s:?} vs {w:?}"
-                    );
-                }
+                assert_rows_equal(&rows, &whole.rows, &format!("{protocol} {joints:?} {align:?}"));
+            }
+        }
+    }
+}
+
+/// With a calibrated model (plays, coupling, the first-order lag, a 40 ms
+/// delay, the sensor's mount and a registration correction, all acting),
+/// the streamed passes compute its effective joints forward and give the
+/// in-memory rows.
+#[test]
+fn streamed_calibrated_rows_equal_the_in_memory_rows() {
+    let path = repo().join("fixtures/calibrations/three-arm-tool-identify.toml");
+    let calibration = Calibration::from_toml_str(&std::fs::read_to_string(&path).unwrap(), "cal").unwrap();
+    for protocol in ["combined", "fk-distal", "rotation-sweep"] {
+        let log = shared_log(protocol);
+        for joints in [JointSource::Commanded, JointSource::Measured] {
+            for align in [Align::Home, Align::Rigid, Align::Tf, Align::None] {
+                let options = ReadOptions {
+                    joints,
+                    ..Default::default()
+                };
+                let data = read_log(&log, &options).unwrap();
+                let model = calibration.model_for(&data.robot, data.arm, "cal").unwrap();
+                assert!(model.lag_s > 0.03 && model.motor_tau_s > 0.0);
+                let whole = analyze_with(&data, align, Some(&model)).unwrap();
+                let (_, rows) = stream::error_rows(&log, &options, align, Some(&model))
+                    .unwrap()
+                    .expect("sorted stamps");
+                assert_rows_equal(
+                    &rows,
+                    &whole.rows,
+                    &format!("calibrated {protocol} {joints:?} {align:?}"),
+                );
             }
         }
     }
@@ -57,7 +95,7 @@ fn streamed_replay_holds_the_rows_of_the_in_memory_replay() {
         let data = read_log(&log, &options).unwrap();
         let a = analyze(&data, align).unwrap();
         rrd::write_replay(&data, &a, None, "table", &whole_rrd).unwrap();
-        let rows = cannula_analyzer::session::replay_streamed(&log, &streamed_rrd, &options, align)
+        let rows = cannula_analyzer::session::replay_streamed(&log, &streamed_rrd, &options, align, None)
             .unwrap()
             .expect("sorted stamps")
             .rows;
@@ -77,5 +115,50 @@ fn streamed_replay_holds_the_rows_of_the_in_memory_replay() {
             .collect();
         assert!(differ.is_empty(), "{align:?}: {differ:?}");
         assert!(w["/world/arm1/backbone"].as_u64().unwrap() > 4000, "{w:?}");
+    }
+}
+
+/// With a calibration, the streamed replay draws the calibrated model beside
+/// the nominal one as the whole replay does: every entity with the same rows,
+/// and every plotted series with the same values (their sums, read back with
+/// the Rerun SDK, to 1e-9), the calibrated backbone from effective joints
+/// computed forward over the windows.
+#[test]
+fn streamed_calibrated_replay_holds_the_rows_of_the_in_memory_replay() {
+    let path = repo().join("fixtures/calibrations/three-arm-tool-identify.toml");
+    let calibration = Calibration::from_toml_str(&std::fs::read_to_string(&path).unwrap(), "cal").unwrap();
+    let log = shared_log("fk-distal");
+    let dir = crate::util::tempdir();
+    let (whole_rrd, streamed_rrd) = (dir.path().join("whole.rrd"), dir.path().join("streamed.rrd"));
+    let options = ReadOptions {
+        keep_all_arms: true,
+        ..Default::default()
+    };
+    let data = read_log(&log, &options).unwrap();
+    let model = calibration.model_for(&data.robot, data.arm, "cal").unwrap();
+    let a = analyze(&data, Align::Home).unwrap();
+    let c = analyze_with(&data, Align::Home, Some(&model)).unwrap();
+    rrd::write_replay(&data, &a, Some((&c, &model)), "table", &whole_rrd).unwrap();
+    cannula_analyzer::session::replay_streamed(&log, &streamed_rrd, &options, Align::Home, Some(&model))
+        .unwrap()
+        .expect("sorted stamps");
+    let read = |p: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&run_py("rrd_rows.py", &[p.to_str().unwrap(), "--sums"])).unwrap()
+    };
+    let (w, s) = (read(&whole_rrd), read(&streamed_rrd));
+    let (wr, sr) = (w["rows"].as_object().unwrap(), s["rows"].as_object().unwrap());
+    let differ: Vec<String> = wr
+        .keys()
+        .chain(sr.keys())
+        .filter(|k| wr.get(*k) != sr.get(*k))
+        .map(|k| format!("{k}: {:?} whole, {:?} streamed", wr.get(k), sr.get(k)))
+        .collect();
+    assert!(differ.is_empty(), "{differ:?}");
+    assert!(wr["/world/arm1/calibrated_backbone"].as_u64().unwrap() > 400, "{wr:?}");
+    let (ws, ss) = (w["sums"].as_object().unwrap(), s["sums"].as_object().unwrap());
+    assert!(ws.contains_key("/plots/error/calibrated_norm"), "{ws:?}");
+    for (k, v) in ws {
+        let (a, b) = (v.as_f64().unwrap(), ss[k].as_f64().unwrap());
+        assert!(close(a, b, 1e-9), "{k}: {a} whole, {b} streamed");
     }
 }

@@ -26,6 +26,7 @@ use crate::frames::LogData;
 use crate::metrics::LogAnalysis;
 
 mod blueprint;
+mod calibrated;
 mod send;
 mod streamed;
 pub use blueprint::Framing;
@@ -131,7 +132,7 @@ pub fn write_replay(
     send_blueprint(&rec, &data.robot, &Framing::of(data, analysis), path)?;
     log_replay(&rec, data, analysis, Some(table_markdown), &Window::ALL, path)?;
     if let Some((a, cal)) = calibrated {
-        log_calibrated(&rec, data, a, cal, path)?;
+        calibrated::log_calibrated(&rec, data, a, cal, path)?;
     }
     rec.flush_blocking().map_err(|x| err(path)(x.to_string()))?;
     Ok(())
@@ -495,111 +496,6 @@ fn log_tip_plots(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdError> {
     }
     let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
     send_scalars(rec, "plots/error/norm", tl, td, &norms, path, tips_from)?;
-    Ok(())
-}
-
-/// The calibrated model of a replay: `world/tip/calibrated` (and `_path`),
-/// `world/arm{j}/calibrated_backbone`, `plots/tip/{x,y,z}/calibrated` and
-/// `plots/error/calibrated_{x,y,z,norm}`.
-fn log_calibrated(
-    rec: &RecordingStream,
-    data: &LogData,
-    analysis: &LogAnalysis,
-    cal: &CalibratedArm,
-    path: &Path,
-) -> Result<(), RrdError> {
-    let e = err(path);
-    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-    let green = rerun::Color::from_rgb(120, 255, 120);
-    let assoc = &analysis.association;
-    let tl: Vec<i64> = assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i]).collect();
-    let td = &assoc.t_ns;
-    let model: Vec<[f32; 3]> = assoc
-        .base_from_tip_model
-        .iter()
-        .map(|g| mm(&g.translation.vector))
-        .collect();
-    re(rec.log_static(
-        "world/tip/calibrated_path",
-        &rerun::LineStrips3D::new([model.clone()])
-            .with_radii([0.05f32])
-            .with_colors([green]),
-    ))?;
-    re(rec.log_static(
-        "world/tip/calibrated",
-        &rerun::Points3D::update_fields()
-            .with_radii([0.25f32])
-            .with_colors([green]),
-    ))?;
-    send_points(rec, "world/tip/calibrated", &tl, td, &model, path, i64::MIN)?;
-    // The calibrated arm's shape at the joint samples (delayed, effective
-    // joints), unless the joints are a compensated run's desired ones (they
-    // are no commands; the points are the compensation's aim).
-    if data.joint_source != crate::frames::JointSource::Desired {
-        log_calibrated_backbone(rec, data, cal, path)?;
-    }
-    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-        let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
-        let error_i: Vec<f64> = analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect();
-        send_scalars(
-            rec,
-            &format!("plots/tip/{axis}/calibrated"),
-            &tl,
-            td,
-            &model_i,
-            path,
-            i64::MIN,
-        )?;
-        send_scalars(
-            rec,
-            &format!("plots/error/calibrated_{axis}"),
-            &tl,
-            td,
-            &error_i,
-            path,
-            i64::MIN,
-        )?;
-    }
-    let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
-    send_scalars(rec, "plots/error/calibrated_norm", &tl, td, &norms, path, i64::MIN)?;
-    Ok(())
-}
-
-/// `world/arm{j}/calibrated_backbone`: the calibrated arm's shape at the
-/// joint samples (delayed, effective joints).
-fn log_calibrated_backbone(
-    rec: &RecordingStream,
-    data: &LogData,
-    cal: &CalibratedArm,
-    path: &Path,
-) -> Result<(), RrdError> {
-    let e = err(path);
-    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-    let effective = cal.effective_joints_of(&data.joint_q);
-    let q = crate::calibrated::delayed_joints(cal, &data.joint_t_ns, &effective, &data.joint_t_ns);
-    let kin = cal.arm.kinematics();
-    let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
-    let per = cal.joint_count().max(1);
-    let drawn: Vec<usize> = backbone_samples(&jl[..jl.len().min(q.len() / per)]);
-    let strips: Vec<Vec<[f32; 3]>> = drawn
-        .iter()
-        .map(|&i| {
-            distal_part(
-                &kin.backbone(&q[i * per..(i + 1) * per], SAMPLES_PER_BEND),
-                shown_from_z_m(&data.robot),
-            )
-        })
-        .collect();
-    let drawn_l: Vec<i64> = drawn.iter().map(|&i| jl[i]).collect();
-    let drawn_d: Vec<i64> = drawn.iter().map(|&i| jd[i]).collect();
-    let entity = format!("world/arm{}/calibrated_backbone", data.arm);
-    re(rec.log_static(
-        entity.as_str(),
-        &rerun::LineStrips3D::update_fields()
-            .with_radii([0.5f32])
-            .with_colors([rerun::Color::from_unmultiplied_rgba(120, 255, 120, 160)]),
-    ))?;
-    send_strips(rec, &entity, &drawn_l, &drawn_d, &strips, path, i64::MIN)?;
     Ok(())
 }
 

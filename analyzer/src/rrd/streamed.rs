@@ -10,11 +10,15 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Vector3};
 
+use cannula_model::calibration::CalibratedArm;
+
+use super::calibrated::{self, BackboneClock, CalibratedRows};
 use super::{Framing, RrdError, Window, err, log_replay, mm, open, send_blueprint};
 use crate::AnalyzeError;
 use crate::analysis::{Align, Association};
 use crate::frames::{LogData, Sample};
 use crate::metrics::LogAnalysis;
+use crate::stream::merge::Effective;
 use crate::stream::{Associated, Registered};
 
 /// Joint samples per window sent to Rerun.
@@ -31,10 +35,21 @@ pub enum StreamedReplayError {
     Rrd(#[from] RrdError),
 }
 
+/// The calibrated model of a streamed replay: its effective joints computed
+/// forward over the joint stream (for the backbones), the window's rows and
+/// the whole tip path, mm.
+struct Calibrated<'a> {
+    cal: &'a CalibratedArm,
+    effective: Effective<'a>,
+    clock: BackboneClock,
+    rows: CalibratedRows,
+    path_mm: Vec<[f32; 3]>,
+}
+
 /// A streamed replay being written: the window being filled, and what the
 /// whole replay keeps. [`StreamedReplay::open`], then the samples as the
 /// second pass measures them, then [`StreamedReplay::finish`].
-pub struct StreamedReplay {
+pub struct StreamedReplay<'a> {
     rec: rerun::RecordingStream,
     rrd_path: PathBuf,
     /// Joint and tip samples of the window (no other fields change).
@@ -53,10 +68,11 @@ pub struct StreamedReplay {
     /// The whole tracked and modelled tip paths, mm.
     tracked_path: Vec<[f32; 3]>,
     model_path: Vec<[f32; 3]>,
+    calibrated: Option<Calibrated<'a>>,
     failed: Option<RrdError>,
 }
 
-impl std::fmt::Debug for StreamedReplay {
+impl std::fmt::Debug for StreamedReplay<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("StreamedReplay")
             .field("rrd_path", &self.rrd_path)
@@ -65,10 +81,15 @@ impl std::fmt::Debug for StreamedReplay {
     }
 }
 
-impl StreamedReplay {
+impl<'a> StreamedReplay<'a> {
     /// Opens `rrd_path` for the log `registered` (the first pass's result)
-    /// and sends the blueprint.
-    pub fn open(rrd_path: &Path, registered: &Registered) -> Result<StreamedReplay, RrdError> {
+    /// and sends the blueprint; with `calibrated`, its model is drawn beside
+    /// the nominal one ([`StreamedReplay::calibrated_tip`]).
+    pub fn open(
+        rrd_path: &Path,
+        registered: &Registered,
+        calibrated: Option<&'a CalibratedArm>,
+    ) -> Result<StreamedReplay<'a>, RrdError> {
         let rec = open(rrd_path, "cannula")?;
         // The box of the tracked tips in the base frame: of the reference-frame
         // box's corners, moved by the registration.
@@ -88,6 +109,9 @@ impl StreamedReplay {
             &Framing::of_spans(registered.time_spans_ns, tip_box),
             rrd_path,
         )?;
+        if calibrated.is_some() {
+            calibrated::send_statics(&rec, registered.data.arm, rrd_path)?;
+        }
         Ok(StreamedReplay {
             rec,
             rrd_path: rrd_path.to_owned(),
@@ -103,6 +127,13 @@ impl StreamedReplay {
             windows_sent: 0,
             tracked_path: Vec::new(),
             model_path: Vec::new(),
+            calibrated: calibrated.map(|cal| Calibrated {
+                cal,
+                effective: Effective::new(cal),
+                clock: BackboneClock::default(),
+                rows: CalibratedRows::default(),
+                path_mm: Vec::new(),
+            }),
             failed: None,
         })
     }
@@ -114,6 +145,17 @@ impl StreamedReplay {
             self.data.joint_log_t_ns.push(*log_t_ns);
             self.data.joint_q.push(q);
             self.data.all_arms_q.push(all);
+            if let Some(c) = &mut self.calibrated {
+                // The calibrated backbone at this sample: its effective
+                // joints a delay earlier (the delay is ≥ 0, so they are in).
+                c.effective.push(*t_ns, q);
+                if c.clock.draws(*log_t_ns) {
+                    c.rows.backbone_log_t.push(*log_t_ns);
+                    c.rows.backbone_t.push(*t_ns);
+                    c.rows.backbone_q.extend(c.effective.at(*t_ns));
+                }
+                c.effective.prune(*t_ns);
+            }
             if self.data.joint_t_ns.len() >= WINDOW_JOINTS {
                 self.send();
             }
@@ -135,6 +177,21 @@ impl StreamedReplay {
             .push(tracked.translation.vector - a.model.translation.vector);
         self.tracked_path.push(mm(&tracked.translation.vector));
         self.model_path.push(mm(&a.model.translation.vector));
+    }
+
+    /// An associated tip of the calibrated model (its sensor), `tracked`
+    /// registered by the calibration.
+    pub fn calibrated_tip(&mut self, a: &Associated, tracked: &Isometry3<f64>) {
+        if let Some(c) = &mut self.calibrated {
+            let model = mm(&a.model.translation.vector);
+            c.rows.tip_log_t.push(a.log_t_ns);
+            c.rows.tip_t.push(a.t_ns);
+            c.rows.model_mm.push(model);
+            c.rows
+                .error_m
+                .push(tracked.translation.vector - a.model.translation.vector);
+            c.path_mm.push(model);
+        }
     }
 
     /// Sends the window and starts the next one from its last joint sample.
@@ -162,6 +219,11 @@ impl StreamedReplay {
         if let Err(e) = log_replay(&self.rec, &self.data, &analysis, None, &window, &self.rrd_path) {
             self.failed = Some(e);
         }
+        if let Some(c) = &mut self.calibrated
+            && let Err(e) = c.rows.send(&self.rec, &self.data, c.cal, &self.rrd_path)
+        {
+            self.failed = Some(e);
+        }
         // The recording's queue to its file grows while the passes outrun the
         // encoder: waiting for it every few windows keeps memory flat.
         self.windows_sent += 1;
@@ -185,7 +247,7 @@ impl StreamedReplay {
     }
 }
 
-impl StreamedReplay {
+impl StreamedReplay<'_> {
     /// Sends the last window, the whole tip paths and `table_markdown` (in
     /// `errors/table`), and waits for the file to be written.
     pub fn finish(mut self, table_markdown: &str) -> Result<(), RrdError> {
@@ -211,6 +273,10 @@ impl StreamedReplay {
                     .with_radii([0.05f32])
                     .with_colors([color]),
             ))?;
+            rec.flush_blocking().map_err(|x| e(x.to_string()))?;
+        }
+        if let Some(c) = self.calibrated.as_mut() {
+            calibrated::send_path(rec, std::mem::take(&mut c.path_mm), rrd_path)?;
             rec.flush_blocking().map_err(|x| e(x.to_string()))?;
         }
         re(rec.log_static(
