@@ -173,10 +173,13 @@ pub fn measure(
     registered: &Registered,
     on_joints: &mut dyn FnMut(&Sample),
     on_tip: &mut dyn FnMut(&Associated, &Isometry3<f64>),
-) -> Result<(Vec<ErrorRow>, Vec<String>), AnalyzeError> {
+) -> Result<Measured, AnalyzeError> {
     let mut out = measure_all(path, options, &[registered], on_joints, &mut |_, a, t| on_tip(a, t))?;
     Ok(out.swap_remove(0))
 }
+
+/// One model's rows of pass 2, and their notes.
+pub type Measured = (Vec<ErrorRow>, Vec<String>);
 
 /// One model being measured in pass 2.
 struct Measuring<'a> {
@@ -230,7 +233,7 @@ pub fn measure_all(
     registered: &[&Registered],
     on_joints: &mut dyn FnMut(&Sample),
     on_tip: &mut dyn FnMut(usize, &Associated, &Isometry3<f64>),
-) -> Result<Vec<(Vec<ErrorRow>, Vec<String>)>, AnalyzeError> {
+) -> Result<Vec<Measured>, AnalyzeError> {
     let mut models: Vec<Measuring<'_>> = registered.iter().map(|r| Measuring::new(r)).collect();
     let mut feed = |models: &mut [Measuring<'_>], mut s: Option<Sample>| {
         let last = models.len().saturating_sub(1);
