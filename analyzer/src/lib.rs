@@ -13,6 +13,7 @@ pub mod frames;
 pub mod metrics;
 pub mod report;
 pub mod rows;
+#[cfg(feature = "rrd")]
 pub mod rrd;
 pub mod session;
 pub mod stream;
