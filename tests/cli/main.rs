@@ -13,6 +13,7 @@ mod interop;
 mod live;
 mod model;
 mod ndi;
+mod python;
 mod record;
 mod recover;
 mod report;

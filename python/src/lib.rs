@@ -1,0 +1,357 @@
+//! `import cannula`: the analysis, the model and (later) calibration of the
+//! Rust crates as a Python module, returning polars frames and numpy arrays.
+//! Nothing here re-implements what the crates do: each function parses its
+//! arguments as the CLI's flags are parsed, calls the library, and converts
+//! the result. Errors are Python exceptions carrying the library's message;
+//! logs read with losses warn (`UserWarning`) where the CLI exits 3. The GIL
+//! is released while logs are read and poses computed.
+
+use std::collections::BTreeMap;
+use std::ffi::CString;
+use std::path::PathBuf;
+
+use cannula_analyzer::session::{LoadedCalibration, read_notes, rows_of};
+use cannula_analyzer::{Align, ErrorRow, JointSource, ReadOptions, collect_logs, table};
+use cannula_model::Robot;
+use cannula_model::ik::{IkOptions, IkSolver};
+use nalgebra::Vector3;
+use numpy::ndarray::Array3;
+use numpy::{IntoPyArray, PyArray3, PyReadonlyArray2};
+use pyo3::exceptions::{PyFileNotFoundError, PyUserWarning, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use pyo3_polars::PyDataFrame;
+use rayon::prelude::*;
+
+/// The Python exception for an error: `FileNotFoundError` when a file is
+/// missing anywhere in its causes, else `ValueError`; the message is the
+/// error's own, with its causes.
+fn py_err(e: &(dyn std::error::Error + 'static)) -> PyErr {
+    let mut message = e.to_string();
+    let mut missing = false;
+    let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(c) = cause {
+        if let Some(io) = c.downcast_ref::<std::io::Error>() {
+            missing |= io.kind() == std::io::ErrorKind::NotFound;
+        }
+        if !std::ptr::eq(c, e) {
+            let text = c.to_string();
+            if !message.contains(&text) {
+                message = format!("{message}: {text}");
+            }
+        }
+        cause = c.source();
+    }
+    if missing {
+        PyFileNotFoundError::new_err(message)
+    } else {
+        PyValueError::new_err(message)
+    }
+}
+
+/// One `UserWarning` per message.
+fn warn_each(py: Python<'_>, messages: &[String]) -> PyResult<()> {
+    let category = py.get_type::<PyUserWarning>();
+    for m in messages {
+        let text = CString::new(m.replace('\0', " ")).unwrap_or_default();
+        PyErr::warn(py, category.as_any(), &text, 1)?;
+    }
+    Ok(())
+}
+
+/// `paths`: one path (str or os.PathLike) or a sequence of them.
+fn paths_of(paths: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
+    if let Ok(one) = paths.extract::<PathBuf>() {
+        return Ok(vec![one]);
+    }
+    paths
+        .extract::<Vec<PathBuf>>()
+        .map_err(|_| PyValueError::new_err("paths: a path or a list of paths"))
+}
+
+fn align_of(align: &str) -> PyResult<Align> {
+    Ok(match align {
+        "home" => Align::Home,
+        "rigid" => Align::Rigid,
+        "tf" => Align::Tf,
+        "none" => Align::None,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "align: `{other}` is none of home, rigid, tf, none"
+            )));
+        }
+    })
+}
+
+fn joints_of(joints: &str) -> PyResult<JointSource> {
+    Ok(match joints {
+        "commanded" => JointSource::Commanded,
+        "measured" => JointSource::Measured,
+        "desired" => JointSource::Desired,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "joints: `{other}` is none of commanded, measured, desired"
+            )));
+        }
+    })
+}
+
+/// Every `.mcap` under `inputs` (files as given, directories searched).
+fn logs_under(inputs: &[PathBuf]) -> PyResult<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if !p.exists() {
+            return Err(PyFileNotFoundError::new_err(format!(
+                "{}: no such file or directory",
+                p.display()
+            )));
+        }
+        let found = collect_logs(p).map_err(|e| {
+            let message = format!("listing {}: {e}", p.display());
+            if e.kind() == std::io::ErrorKind::NotFound {
+                PyFileNotFoundError::new_err(message)
+            } else {
+                PyValueError::new_err(message)
+            }
+        })?;
+        if found.is_empty() {
+            return Err(PyValueError::new_err(format!("{} holds no .mcap logs", p.display())));
+        }
+        out.extend(found);
+    }
+    Ok(out)
+}
+
+/// Error tables of one log or many (a path, a list of paths, or directories:
+/// every `.mcap` under them), as a `polars.DataFrame` with the columns of
+/// `cannula errors --format parquet`: log, protocol, segment, arm, joints,
+/// align, kind, axis, unit, rmse, mae, max, samples. Tip errors are in mm,
+/// joint errors in mm (insertion) or deg, as in the CLI's tables.
+///
+/// - `by`: "segment" (a row set per protocol segment and `all`) or "log".
+/// - `align`: "home", "rigid", "tf" or "none".
+/// - `joints`: "commanded", "measured" or "desired".
+/// - `calibration`: a calibration file (`cannula calibrate --out`): the rows
+///   are the calibrated model's.
+/// - `arm`, `joints_topic`, `tip_topic`, `joint_names` (a dict of joint to
+///   name in the log): as the CLI's flags, for logs written by other tools.
+///
+/// A log that cannot be read is skipped with a `UserWarning` saying why (the
+/// CLI's exit code 3); a log read with losses warns what was lost. Raises
+/// `ValueError` when no log could be analyzed, `FileNotFoundError` when a
+/// path does not exist.
+#[pyfunction]
+#[pyo3(signature = (paths, *, by="segment", align="home", joints="commanded", calibration=None, arm=None, joints_topic=None, tip_topic=None, joint_names=None))]
+#[allow(clippy::too_many_arguments)]
+fn errors(
+    py: Python<'_>,
+    paths: &Bound<'_, PyAny>,
+    by: &str,
+    align: &str,
+    joints: &str,
+    calibration: Option<PathBuf>,
+    arm: Option<usize>,
+    joints_topic: Option<String>,
+    tip_topic: Option<String>,
+    joint_names: Option<BTreeMap<String, String>>,
+) -> PyResult<PyDataFrame> {
+    let whole_logs = match by {
+        "segment" => false,
+        "log" => true,
+        other => return Err(PyValueError::new_err(format!("by: `{other}` is none of segment, log"))),
+    };
+    let align = align_of(align)?;
+    let options = ReadOptions {
+        joints: joints_of(joints)?,
+        joints_topic,
+        tip_topic,
+        arm,
+        joint_names: joint_names.unwrap_or_default(),
+        robot: None,
+        keep_all_arms: false,
+    };
+    let inputs = paths_of(paths)?;
+    let (rows, problems, tried) = py.detach(|| -> PyResult<(Vec<ErrorRow>, Vec<String>, usize)> {
+        let logs = logs_under(&inputs)?;
+        let calibration = LoadedCalibration::load_if(calibration.as_deref()).map_err(|e| py_err(&e))?;
+        let one = |path: &PathBuf| match rows_of(path, &options, align, calibration.as_ref()) {
+            Ok((data, rows)) => (rows, read_notes(path, &data)),
+            Err(e) => (Vec::new(), vec![e.to_string()]),
+        };
+        let results: Vec<(Vec<ErrorRow>, Vec<String>)> = if logs.len() == 1 {
+            logs.iter().map(one).collect()
+        } else {
+            logs.par_iter().map(one).collect()
+        };
+        let (mut rows, mut problems) = (Vec::new(), Vec::new());
+        for (r, p) in results {
+            rows.extend(r);
+            problems.extend(p);
+        }
+        if whole_logs {
+            rows.retain(|r| r.segment == "all");
+        }
+        Ok((rows, problems, logs.len()))
+    })?;
+    if rows.is_empty() {
+        let why = problems.first().map(|p| format!(": {p}")).unwrap_or_default();
+        return Err(PyValueError::new_err(format!(
+            "no log could be analyzed ({tried} tried){why}"
+        )));
+    }
+    warn_each(py, &problems)?;
+    let frame = table::to_dataframe(&rows).map_err(|e| py_err(&e))?;
+    Ok(PyDataFrame(frame))
+}
+
+/// A robot description: the built-in three-arm tool, or a robot file.
+#[pyclass(name = "Robot", frozen, module = "cannula")]
+struct PyRobot {
+    robot: Robot,
+}
+
+impl PyRobot {
+    fn arm(&self, arm: usize) -> PyResult<&cannula_model::Arm> {
+        self.robot.arm(arm).map_err(|e| py_err(&e))
+    }
+}
+
+#[pymethods]
+impl PyRobot {
+    /// The robot of the robot file at `path`, or the built-in three-arm tool
+    /// of the paper when `path` is None.
+    #[staticmethod]
+    #[pyo3(signature = (path=None))]
+    fn load(path: Option<PathBuf>) -> PyResult<PyRobot> {
+        let robot = match path {
+            Some(p) => Robot::from_file(&p).map_err(|e| {
+                let err = py_err(&e);
+                if p.exists() {
+                    PyValueError::new_err(format!("loading robot file {}: {e}", p.display()))
+                } else {
+                    err
+                }
+            })?,
+            None => Robot::three_arm_tool(),
+        };
+        Ok(PyRobot { robot })
+    }
+
+    /// The robot's name.
+    #[getter]
+    fn name(&self) -> String {
+        self.robot.name.clone()
+    }
+
+    /// How many arms the robot has (numbered from 1).
+    #[getter]
+    fn arm_count(&self) -> usize {
+        self.robot.arms.len()
+    }
+
+    /// The joint names of arm `arm` (1-based), in the order `fk` takes them.
+    fn joint_names(&self, arm: usize) -> PyResult<Vec<String>> {
+        Ok(self.arm(arm)?.joints.iter().map(|j| j.name.clone()).collect())
+    }
+
+    /// The joint limits of arm `arm` as (min, max) pairs, SI (m, rad).
+    fn joint_limits(&self, arm: usize) -> PyResult<Vec<(f64, f64)>> {
+        Ok(self.arm(arm)?.joints.iter().map(|j| (j.min, j.max)).collect())
+    }
+
+    /// Forward kinematics of arm `arm` (1-based): `q` has shape (N, joints),
+    /// SI (m for insertion, rad otherwise, in `joint_names` order); returns
+    /// the tip poses base_from_tip, shape (N, 4, 4), m. A row outside the
+    /// joint limits raises `ValueError` naming the row and the joint.
+    fn fk<'py>(
+        &self,
+        py: Python<'py>,
+        arm: usize,
+        q: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        let arm = self.arm(arm)?;
+        let q = q.as_array();
+        let n = arm.joints.len();
+        if q.ncols() != n {
+            return Err(PyValueError::new_err(format!(
+                "q has {} columns; arm {} has {n} joints ({})",
+                q.ncols(),
+                arm.index,
+                arm.joints
+                    .iter()
+                    .map(|j| j.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+        let q = q.as_standard_layout();
+        let flat: &[f64] = q.as_slice().unwrap_or_default();
+        let count = q.nrows();
+        let poses = py.detach(|| -> Result<Vec<f64>, String> {
+            // The limits first, in order, so that the first bad row is named.
+            for (i, row) in flat.chunks_exact(n.max(1)).enumerate() {
+                arm.check_limits(row).map_err(|e| format!("q[{i}]: {e}"))?;
+            }
+            let kin = arm.kinematics();
+            let mut out = vec![0.0; count * 16];
+            const ROWS: usize = 4096;
+            out.par_chunks_mut(16 * ROWS)
+                .zip(flat.par_chunks(n.max(1) * ROWS))
+                .for_each(|(poses, rows)| {
+                    for (pose, row) in poses.chunks_exact_mut(16).zip(rows.chunks_exact(n.max(1))) {
+                        let m = kin.tip_pose(row).to_homogeneous();
+                        for r in 0..4 {
+                            for c in 0..4 {
+                                pose[r * 4 + c] = m[(r, c)];
+                            }
+                        }
+                    }
+                });
+            Ok(out)
+        });
+        let poses = poses.map_err(PyValueError::new_err)?;
+        let array = Array3::from_shape_vec((count, 4, 4), poses).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(array.into_pyarray(py))
+    }
+
+    /// Inverse kinematics of arm `arm`: joints within the limits that put the
+    /// tip at `xyz_m` (base frame, m), nearest `from_q` (default: home).
+    /// Returns a dict: `q` (SI, `joint_names` order), `position_m`,
+    /// `residual_m` and `reached` (the residual is within the tolerance).
+    #[pyo3(signature = (arm, xyz_m, from_q=None))]
+    fn ik<'py>(
+        &self,
+        py: Python<'py>,
+        arm: usize,
+        xyz_m: [f64; 3],
+        from_q: Option<Vec<f64>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let arm = self.arm(arm)?;
+        let solution = py.detach(|| -> Result<_, String> {
+            let solver = IkSolver::new(arm, IkOptions::default()).map_err(|e| e.to_string())?;
+            solver
+                .solve(Vector3::from(xyz_m), from_q.as_deref())
+                .map_err(|e| e.to_string())
+        });
+        let s = solution.map_err(PyValueError::new_err)?;
+        let out = PyDict::new(py);
+        out.set_item("q", s.q)?;
+        out.set_item("position_m", [s.position_m.x, s.position_m.y, s.position_m.z])?;
+        out.set_item("residual_m", s.residual_m)?;
+        out.set_item("reached", s.reached)?;
+        Ok(out)
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Robot({:?}, {} arms)", self.robot.name, self.robot.arms.len())
+    }
+}
+
+/// The module: `cannula.errors`, `cannula.Robot`.
+#[pymodule]
+fn cannula(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(errors, m)?)?;
+    m.add_class::<PyRobot>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

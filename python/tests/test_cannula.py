@@ -1,0 +1,189 @@
+"""`import cannula` against the CLI and against clients that are not ours.
+
+Run by tests/cli/python.rs (the README's test command) after it builds the
+wheel with maturin and installs it into the interoperability venv; the CLI
+binary is $CANNULA_BIN. Each check compares the module with something
+independent of it: the CLI's Parquet read by polars, the CLI's `fk --json`,
+the arc model of tests/interop/arcs.py (homogeneous transforms, not our POE),
+the CLI's error messages.
+"""
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+import cannula
+
+REPO = Path(__file__).resolve().parents[2]
+INTEROP = REPO / "tests" / "interop"
+sys.path.insert(0, str(INTEROP))
+from arcs import arm_angle, tip as arc_tip  # noqa: E402
+
+BIN = os.environ.get("CANNULA_BIN", str(REPO / "target" / "release" / "cannula"))
+
+FOREIGN = [
+    "--joints-topic", "/robot/joint_states", "--tip-topic", "/em/tip", "--arm", "2", "--align", "rigid",
+] + [a for j in ("insertion", "rotation", "proximal", "distal") for a in ("--joint-name", f"{j}=arm2_{j}_joint")]
+FOREIGN_KW = dict(
+    joints_topic="/robot/joint_states",
+    tip_topic="/em/tip",
+    arm=2,
+    align="rigid",
+    joint_names={j: f"arm2_{j}_joint" for j in ("insertion", "rotation", "proximal", "distal")},
+)
+
+
+def cli(*args, check=True):
+    o = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True)
+    if check and o.returncode != 0:
+        raise AssertionError(f"cannula {' '.join(map(str, args))}: exit {o.returncode}\n{o.stderr}")
+    return o
+
+
+@pytest.fixture(scope="session")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("logs")
+    combined = d / "combined.mcap"
+    cli("record", "--protocol", "combined", "--seed", "2", "--start-time", "1767225600", "--out", combined)
+    archive = d / "archive"
+    archive.mkdir()
+    for seed, proto in [(1, "fk-distal"), (2, "fk-insertion"), (3, "fk-distal")]:
+        cli("record", "--protocol", proto, "--seed", seed, "--start-time", "1767225600",
+            "--out", archive / f"{proto}-{seed}.mcap")
+    foreign = d / "foreign.mcap"
+    subprocess.run([sys.executable, INTEROP / "foreign_log.py", foreign, d / "expected.json"], check=True)
+    return {"combined": combined, "archive": archive, "foreign": foreign, "dir": d}
+
+
+def parquet_of(tmp, *args):
+    out = tmp / f"t{len(list(tmp.iterdir()))}.parquet"
+    cli("errors", *args, "--format", "parquet", "--out", out)
+    return pl.read_parquet(out)
+
+
+@pytest.mark.parametrize("which", ["combined", "archive", "foreign"])
+def test_errors_equals_the_clis_parquet(logs, tmp_path, which):
+    path = logs[which]
+    flags, kw = (FOREIGN, FOREIGN_KW) if which == "foreign" else ([], {})
+    ours = cannula.errors(path, **kw)
+    theirs = parquet_of(tmp_path, path, *flags)
+    assert ours.columns == theirs.columns
+    assert ours.shape == theirs.shape and ours.shape[0] > 0
+    assert ours.equals(theirs), f"{ours}\n{theirs}"
+
+
+def test_errors_by_log_and_a_list_of_paths(logs, tmp_path):
+    paths = sorted(logs["archive"].glob("*.mcap"))
+    ours = cannula.errors([str(p) for p in paths], by="log", joints="measured")
+    theirs = parquet_of(tmp_path, *paths, "--by", "log", "--joints", "measured")
+    assert set(ours["segment"]) == {"all"}
+    assert ours.equals(theirs)
+
+
+def test_fk_equals_the_clis_fk_on_1000_random_poses():
+    """334 random poses within the limits on each arm, each against `cannula fk
+    --json` (the joints given in mm and degrees, as a person gives them)."""
+    robot = cannula.Robot.load()
+    rng = np.random.default_rng(7)
+    for arm in (1, 2, 3):
+        lo, hi = np.array(robot.joint_limits(arm)).T
+        q = rng.uniform(lo, hi, size=(1000 // 3 + 1, len(lo)))
+        poses = robot.fk(arm, q)
+        assert poses.shape == (len(q), 4, 4)
+        names = robot.joint_names(arm)
+        for row, pose in zip(q, poses):
+            flags = []
+            for name, v in zip(names, row):
+                value = float(v) * 1e3 if name == "insertion" else math.degrees(float(v))
+                flags += ["--joint", f"{name}={value!r}"]
+            j = json.loads(cli("fk", "--arm", arm, "--json", *flags).stdout)
+            p_m = np.array(j["position_mm"]) * 1e-3
+            assert np.abs(pose[:3, 3] - p_m).max() <= 1e-12, (arm, row, pose[:3, 3], p_m)
+            assert np.abs(pose[:3, :3] - np.array(j["rotation"])).max() <= 1e-12
+
+
+def test_fk_agrees_with_the_arc_model():
+    """The arc model (homogeneous transforms, tests/interop/arcs.py) is a
+    second implementation of the paper's kinematics."""
+    robot = cannula.Robot.load()
+    rng = np.random.default_rng(11)
+    for arm in (1, 2):
+        lo, hi = np.array(robot.joint_limits(arm)).T
+        q = rng.uniform(lo, hi, size=(200, 4))
+        poses = robot.fk(arm, q)
+        for row, pose in zip(q, poses):
+            expected = arc_tip(arm_angle(arm), *row)
+            assert np.abs(pose - expected).max() < 1e-9, (arm, row, pose, expected)
+
+
+def test_ik_reaches_the_arc_models_points():
+    robot = cannula.Robot.load()
+    rng = np.random.default_rng(3)
+    for arm in (1, 2):
+        lo, hi = np.array(robot.joint_limits(arm)).T
+        for row in rng.uniform(lo, hi, size=(25, 4)):
+            target = arc_tip(arm_angle(arm), *row)[:3, 3]
+            s = robot.ik(arm, target.tolist())
+            assert s["reached"], (arm, row, s)
+            q = np.array(s["q"])
+            assert np.all(q >= lo - 1e-12) and np.all(q <= hi + 1e-12)
+            reached = arc_tip(arm_angle(arm), *q)[:3, 3]
+            assert np.linalg.norm(reached - target) < 1e-6, (arm, row, s)
+
+
+def cli_message(*args):
+    o = cli(*args, check=False)
+    assert o.returncode != 0
+    return o.stderr
+
+
+def test_bad_inputs_raise_with_the_clis_message(tmp_path, logs):
+    with pytest.raises(FileNotFoundError):
+        cannula.errors(tmp_path / "missing.mcap")
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a log\n")
+    with pytest.raises(ValueError, match="is not an MCAP file"):
+        cannula.errors(text)
+    assert "is not an MCAP file" in cli_message("errors", text)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(ValueError, match="is empty"):
+        cannula.errors(empty)
+    nothing = tmp_path / "nothing"
+    nothing.mkdir()
+    with pytest.raises(ValueError, match="holds no .mcap logs"):
+        cannula.errors(nothing)
+    assert "holds no .mcap logs" in cli_message("errors", nothing)
+    with pytest.raises(ValueError, match="align"):
+        cannula.errors(logs["combined"], align="sideways")
+    robot = tmp_path / "bad.toml"
+    robot.write_text("name = 3\n")
+    with pytest.raises(ValueError) as e:
+        cannula.Robot.load(robot)
+    cli_says = cli_message("fk", "--arm", "1", "--robot", robot)
+    assert str(e.value).split(": ", 1)[1].splitlines()[0] in cli_says, (str(e.value), cli_says)
+    with pytest.raises(ValueError, match="outside its limits"):
+        cannula.Robot.load().fk(1, np.full((2, 4), 10.0))
+    with pytest.raises(ValueError, match="columns"):
+        cannula.Robot.load().fk(1, np.zeros((2, 3)))
+
+
+def test_a_cut_log_warns_what_was_lost_and_gives_what_was_read(tmp_path, logs):
+    data = logs["combined"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        df = cannula.errors(cut)
+    assert df.shape[0] > 0
+    said = " ".join(str(w.message) for w in caught)
+    assert "cut off or damaged" in said, said
+    assert "cut off or damaged" in cli("errors", cut, check=False).stderr
