@@ -11,12 +11,15 @@ use std::ffi::CString;
 use std::path::PathBuf;
 
 use cannula_analyzer::session::{LoadedCalibration, read_notes, rows_of};
-use cannula_analyzer::{Align, ErrorRow, JointSource, ReadOptions, collect_logs, table};
-use cannula_model::Robot;
+use cannula_analyzer::{
+    Align, ErrorRow, JointSource, LogAnalysis, LogData, ReadOptions, analyze, collect_logs, read_log, table,
+};
 use cannula_model::ik::{IkOptions, IkSolver};
+use cannula_model::{JointKind, Robot};
 use nalgebra::Vector3;
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray3, PyReadonlyArray2};
+use polars::prelude::{Column, DataFrame};
 use pyo3::exceptions::{PyFileNotFoundError, PyUserWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -204,6 +207,150 @@ fn errors(
     Ok(PyDataFrame(frame))
 }
 
+/// A frame of `f64` columns (the first named `t_s`), built in Rust.
+fn frame(columns: Vec<(String, Vec<f64>)>) -> PyResult<PyDataFrame> {
+    let height = columns.first().map_or(0, |(_, v)| v.len());
+    let columns: Vec<Column> = columns.into_iter().map(|(n, v)| Column::new(n.into(), v)).collect();
+    DataFrame::new(height, columns)
+        .map(PyDataFrame)
+        .map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+/// The unit suffix of a joint's SI column.
+fn si_suffix(kind: JointKind) -> &'static str {
+    match kind {
+        JointKind::Insertion => "m",
+        JointKind::Rotation | JointKind::Bend => "rad",
+    }
+}
+
+/// One log's samples as polars frames, SI, time `t_s` from the log's start:
+/// a dict with
+/// - `commanded`, `measured`, `desired` (where the log has them): the arm's
+///   joints, one column per joint named with its unit (`insertion_m`,
+///   `rotation_rad`, ...);
+/// - `tip`: the tracked tip relative to the reference sensor (`x_m`, `y_m`,
+///   `z_m`, and the orientation `qx`, `qy`, `qz`, `qw`);
+/// - `model`: each tracked sample associated with the model (the `joints`
+///   stream interpolated at its stamp) after registration (`align`), in the
+///   base frame: `tracked_{x,y,z}_m`, `model_{x,y,z}_m`, `error_{x,y,z}_m`.
+///
+/// The keyword arguments are those of `errors`.
+#[pyfunction]
+#[pyo3(signature = (path, *, align="home", joints="commanded", arm=None, joints_topic=None, tip_topic=None, joint_names=None))]
+#[allow(clippy::too_many_arguments)]
+fn read<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    align: &str,
+    joints: &str,
+    arm: Option<usize>,
+    joints_topic: Option<String>,
+    tip_topic: Option<String>,
+    joint_names: Option<BTreeMap<String, String>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    if !path.exists() {
+        return Err(PyFileNotFoundError::new_err(format!(
+            "{}: no such file or directory",
+            path.display()
+        )));
+    }
+    let align = align_of(align)?;
+    let options = ReadOptions {
+        joints: joints_of(joints)?,
+        joints_topic,
+        tip_topic,
+        arm,
+        joint_names: joint_names.unwrap_or_default(),
+        robot: None,
+        keep_all_arms: false,
+    };
+    type Read = (LogData, LogAnalysis, Vec<(&'static str, LogData)>);
+    let (data, analysis, streams) = py
+        .detach(|| -> Result<Read, String> {
+            let data = read_log(&path, &options).map_err(|e| e.to_string())?;
+            let analysis = analyze(&data, align).map_err(|e| e.to_string())?;
+            let mut streams = Vec::new();
+            // A log of another writer has one joint stream, the one `joints_topic` names.
+            let sources = if options.joints_topic.is_some() { 0 } else { 3 };
+            for (name, source) in [
+                ("commanded", JointSource::Commanded),
+                ("measured", JointSource::Measured),
+                ("desired", JointSource::Desired),
+            ]
+            .into_iter()
+            .take(sources)
+            {
+                let o = ReadOptions {
+                    joints: source,
+                    ..options.clone()
+                };
+                // A stream the log does not have is left out.
+                if let Ok(d) = read_log(&path, &o)
+                    && !d.joint_q.is_empty()
+                {
+                    streams.push((name, d));
+                }
+            }
+            if sources == 0 {
+                streams.push((options.joints.as_str(), data.clone()));
+            }
+            Ok((data, analysis, streams))
+        })
+        .map_err(PyValueError::new_err)?;
+    warn_each(py, &read_notes(&path, &data))?;
+    let t_s = |t: &[i64]| {
+        t.iter()
+            .map(|&t| (t - data.start_ns) as f64 * 1e-9)
+            .collect::<Vec<f64>>()
+    };
+    let out = PyDict::new(py);
+    let arm = &data.robot.arms[data.arm - 1];
+    for (name, d) in &streams {
+        let mut columns = vec![("t_s".to_owned(), t_s(&d.joint_t_ns))];
+        for (j, joint) in arm.joints.iter().enumerate() {
+            let values = (0..d.joint_q.len()).map(|k| d.joint_q.row(k)[j]).collect();
+            columns.push((format!("{}_{}", joint.name, si_suffix(joint.kind)), values));
+        }
+        out.set_item(*name, frame(columns)?)?;
+    }
+    let poses = &data.reference_from_tip;
+    let mut tip = vec![("t_s".to_owned(), t_s(&data.tip_t_ns))];
+    for (i, axis) in ["x_m", "y_m", "z_m"].into_iter().enumerate() {
+        tip.push((axis.to_owned(), poses.iter().map(|p| p.translation.vector[i]).collect()));
+    }
+    for (i, axis) in ["qx", "qy", "qz", "qw"].into_iter().enumerate() {
+        tip.push((axis.to_owned(), poses.iter().map(|p| p.rotation.coords[i]).collect()));
+    }
+    out.set_item("tip", frame(tip)?)?;
+    let a = &analysis;
+    let mut model = vec![("t_s".to_owned(), t_s(&a.association.t_ns))];
+    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+        model.push((
+            format!("tracked_{axis}_m"),
+            a.base_from_tip_tracked
+                .iter()
+                .map(|p| p.translation.vector[i])
+                .collect(),
+        ));
+    }
+    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+        model.push((
+            format!("model_{axis}_m"),
+            a.association
+                .base_from_tip_model
+                .iter()
+                .map(|p| p.translation.vector[i])
+                .collect(),
+        ));
+    }
+    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+        model.push((format!("error_{axis}_m"), a.tip_error_m.iter().map(|e| e[i]).collect()));
+    }
+    out.set_item("model", frame(model)?)?;
+    Ok(out)
+}
+
 /// A robot description: the built-in three-arm tool, or a robot file.
 #[pyclass(name = "Robot", frozen, module = "cannula")]
 struct PyRobot {
@@ -347,10 +494,11 @@ impl PyRobot {
     }
 }
 
-/// The module: `cannula.errors`, `cannula.Robot`.
+/// The module: `cannula.errors`, `cannula.read`, `cannula.Robot`.
 #[pymodule]
 fn cannula(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(errors, m)?)?;
+    m.add_function(wrap_pyfunction!(read, m)?)?;
     m.add_class::<PyRobot>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

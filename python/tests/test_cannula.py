@@ -187,3 +187,41 @@ def test_a_cut_log_warns_what_was_lost_and_gives_what_was_read(tmp_path, logs):
     said = " ".join(str(w.message) for w in caught)
     assert "cut off or damaged" in said, said
     assert "cut off or damaged" in cli("errors", cut, check=False).stderr
+
+
+def test_read_gives_the_logs_streams_in_si(logs):
+    """Against mcap-ros2-support (not our reader) for the joints, and
+    against errors() for the associated model tip."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    frames = cannula.read(logs["combined"])
+    assert {"commanded", "measured", "tip", "model"} <= set(frames)
+    assert "desired" not in frames  # not a compensated run
+    commanded = frames["commanded"]
+    assert commanded.columns == ["t_s", "insertion_m", "rotation_rad", "proximal_rad", "distal_rad"]
+    theirs = [
+        list(m.ros_msg.position[:4])
+        for m in read_ros2_messages(str(logs["combined"]), topics=["/cannula/joints/commanded"])
+    ]
+    assert np.array_equal(commanded.drop("t_s").to_numpy(), np.array(theirs))
+    assert np.all(np.diff(commanded["t_s"].to_numpy()) > 0)
+    model = frames["model"]
+    err = model.select("error_x_m", "error_y_m", "error_z_m").to_numpy()
+    tracked = model.select("tracked_x_m", "tracked_y_m", "tracked_z_m").to_numpy()
+    modelled = model.select("model_x_m", "model_y_m", "model_z_m").to_numpy()
+    assert np.abs(err - (tracked - modelled)).max() < 1e-15
+    rows = cannula.errors(logs["combined"], by="log")
+    norm = rows.filter((pl.col("kind") == "tip") & (pl.col("axis") == "norm"))["rmse"][0]
+    ours = np.sqrt(np.mean(np.sum(err**2, axis=1))) * 1e3
+    assert abs(ours - norm) < 1e-9 * norm, (ours, norm)
+    tip = frames["tip"]
+    assert tip.columns == ["t_s", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]
+    q = tip.select("qx", "qy", "qz", "qw").to_numpy()
+    assert np.abs(np.linalg.norm(q, axis=1) - 1).max() < 1e-9
+
+
+def test_read_of_a_foreign_log_has_its_one_joint_stream(logs):
+    kw = {k: v for k, v in FOREIGN_KW.items()}
+    frames = cannula.read(logs["foreign"], **kw)
+    assert set(frames) == {"commanded", "tip", "model"}
+    assert frames["model"].shape[0] > 1000
