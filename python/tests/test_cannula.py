@@ -225,3 +225,42 @@ def test_read_of_a_foreign_log_has_its_one_joint_stream(logs):
     frames = cannula.read(logs["foreign"], **kw)
     assert set(frames) == {"commanded", "tip", "model"}
     assert frames["model"].shape[0] > 1000
+
+
+def test_calibrate_gives_the_clis_parameters(logs, tmp_path):
+    log = logs["archive"] / "fk-distal-1.mcap"
+    cal = cannula.calibrate(log, fit=["lag", "static"], hysteresis="play")
+    out = tmp_path / "cli.toml"
+    j = json.loads(cli("calibrate", log, "--fit", "lag,static", "--hysteresis", "play", "--json", "--out", out).stdout)
+    ours = {r["name"]: r for r in cal.parameters.iter_rows(named=True)}
+    theirs = cannula.Calibration.load(out).parameters
+    assert ours.keys() == {r["name"] for r in theirs.iter_rows(named=True)}
+    for r in theirs.iter_rows(named=True):
+        o = ours[r["name"]]
+        assert o["status"] == r["status"], r["name"]
+        assert abs(o["value"] - r["value"]) <= 1e-9 * max(1.0, abs(r["value"])), (r, o)
+    assert abs(cal.train["norm_mm"][1] - j["train"]["after"]["norm_mm"]) < 1e-9
+    saved = tmp_path / "ours.toml"
+    cal.save(saved)
+    assert cannula.Calibration.load(saved).parameters.equals(cal.parameters)
+    # The saved calibration gives errors() the CLI's calibrated rows.
+    assert cannula.errors(log, calibration=saved).equals(parquet_of(tmp_path, log, "--calibration", saved))
+
+
+def test_a_calibration_worse_than_nominal_warns_and_is_not_saved(logs, tmp_path):
+    """Fitted on the default twin, held out on the twin without mechanical
+    errors (its nominal model is the truth), as tests/hostile-inputs.md."""
+    ideal = tmp_path / "ideal.mcap"
+    cli("record", "--protocol", "fk-distal", "--seed", "2", "--twin-config",
+        REPO / "fixtures" / "twin" / "ideal-mechanics.toml", "--out", ideal)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cal = cannula.calibrate(logs["archive"] / "fk-distal-1.mcap", validate=ideal)
+    said = " ".join(str(w.message) for w in caught)
+    assert "fits the held-out logs worse than the nominal one" in said, said
+    assert cal.worse_than_nominal is not None and "WORSE" in repr(cal)
+    with pytest.raises(ValueError, match="wrote no calibration"):
+        cal.save(tmp_path / "refused.toml")
+    assert not (tmp_path / "refused.toml").exists()
+    cal.save(tmp_path / "forced.toml", force=True)
+    assert cannula.Calibration.load(tmp_path / "forced.toml").validate["norm_mm"][1] > cal.validate["norm_mm"][0]

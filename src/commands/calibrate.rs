@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use cannula_analyzer::calibrate::{CalibrateOptions, CalibrationResult, calibrate};
 use cannula_analyzer::{LogData, ReadOptions, read_log};
-use cannula_model::calibration::{BeforeAfter, Group, HysteresisModel, TipRmse};
+use cannula_model::calibration::{Group, HysteresisModel, TipRmse};
 use rayon::prelude::*;
 
 use super::fixed;
@@ -259,10 +259,6 @@ fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// How much above the nominal model's error (relative) counts as a worse
-/// fit, on the training logs or the held-out ones.
-const WORSE_TOLERANCE: f64 = 1e-9;
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.out.exists() && !args.force {
         bail!("{} exists; give --force to replace it", args.out.display());
@@ -328,15 +324,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         b.finish_and_clear();
     }
     let result = result?;
-    let train = result.calibration.errors.train;
-    // Worse by more than rounding: a fit that changes nothing the positions
-    // show (a delay on a straight arm's rotation) ends a few ulps either way.
-    let worse_than = |b: &BeforeAfter| b.after.norm_mm > b.before.norm_mm * (1.0 + WORSE_TOLERANCE);
-    // A calibration that makes the held-out logs worse would make the robot
-    // worse: it is refused as one that fits its own logs worse is.
-    let held_out = result.calibration.errors.validate.filter(worse_than);
-    let worse = worse_than(&train) || held_out.is_some();
-    let written = !worse || args.force;
+    let worse = result.worse_than_nominal();
+    let written = worse.is_none() || args.force;
     if written {
         write_atomically(&args.out, &result.calibration.to_toml()?)?;
     }
@@ -353,21 +342,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             problems.len()
         )
     });
-    if worse {
-        let what = match held_out {
-            Some(v) if !worse_than(&train) => format!(
-                "the calibrated model fits the held-out logs worse than the nominal one (norm RMSE {} mm against {} mm), though it fits its training logs better ({} mm against {}): it does not carry over to them",
-                fixed(v.after.norm_mm, 3),
-                fixed(v.before.norm_mm, 3),
-                fixed(train.after.norm_mm, 3),
-                fixed(train.before.norm_mm, 3)
-            ),
-            _ => format!(
-                "the calibrated model fits its own training logs worse than the nominal one (norm RMSE {} mm against {} mm)",
-                fixed(train.after.norm_mm, 3),
-                fixed(train.before.norm_mm, 3)
-            ),
-        };
+    if let Some(what) = worse {
         let what = format!("{what}{}", partly.unwrap_or_default());
         if written {
             return Err(super::DataSkipped(format!("{what}; wrote {} anyway (--force)", args.out.display())).into());

@@ -21,7 +21,20 @@ fn the_python_module_passes_its_tests() {
     let py = python();
     let venv_bin = py.parent().expect("the venv's bin").to_owned();
     let wheels = tempdir();
-    let o = Command::new(venv_bin.join("maturin"))
+    let mut maturin = Command::new(venv_bin.join("maturin"));
+    // Without what cargo sets for a test process (its CARGO_* and library
+    // path): build scripts that watch them would rebuild polars on every
+    // switch between this test and a build from a shell.
+    for (key, _) in std::env::vars_os() {
+        let key = key.to_string_lossy().into_owned();
+        if (key.starts_with("CARGO_") && key != "CARGO_HOME" && key != "CARGO_TARGET_DIR")
+            || key == "CARGO"
+            || key == "LD_LIBRARY_PATH"
+        {
+            maturin.env_remove(&key);
+        }
+    }
+    let o = maturin
         .args(["build", "--release", "--quiet", "--manifest-path"])
         .arg(repo().join("python/Cargo.toml"))
         .arg("--out")

@@ -285,6 +285,35 @@ impl Context<'_> {
     }
 }
 
+/// How much above the nominal model's error (relative) counts as a worse
+/// fit, on the training logs or the held-out ones: more than rounding (a fit
+/// that changes nothing the positions show ends a few ulps either way).
+pub const WORSE_TOLERANCE: f64 = 1e-9;
+
+impl CalibrationResult {
+    /// Why this calibration must not replace the nominal model, if it must
+    /// not: it fits its own training logs worse than the nominal model does,
+    /// or the held-out ones (a calibration that makes the held-out logs worse
+    /// would make the robot worse). Every caller refuses to write it unless
+    /// told to, and says this.
+    pub fn worse_than_nominal(&self) -> Option<String> {
+        let worse = |b: &BeforeAfter| b.after.norm_mm > b.before.norm_mm * (1.0 + WORSE_TOLERANCE);
+        let (train, validate) = (&self.calibration.errors.train, &self.calibration.errors.validate);
+        if worse(train) {
+            return Some(format!(
+                "the calibrated model fits its own training logs worse than the nominal one (norm RMSE {:.3} mm against {:.3} mm)",
+                train.after.norm_mm, train.before.norm_mm
+            ));
+        }
+        validate.as_ref().filter(|v| worse(v)).map(|v| {
+            format!(
+                "the calibrated model fits the held-out logs worse than the nominal one (norm RMSE {:.3} mm against {:.3} mm), though it fits its training logs better ({:.3} mm against {:.3}): it does not carry over to them",
+                v.after.norm_mm, v.before.norm_mm, train.after.norm_mm, train.before.norm_mm
+            )
+        })
+    }
+}
+
 /// Fits the calibrated model on `train` and checks it on `validate`.
 /// `progress` hears what the fit is doing (for a terminal).
 pub fn calibrate(
