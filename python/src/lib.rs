@@ -9,6 +9,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::ffi::CString;
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
 
 use cannula_analyzer::calibrate::CalibrateOptions;
 use cannula_analyzer::session::{LoadedCalibration, read_notes, rows_of};
@@ -18,6 +19,7 @@ use cannula_analyzer::{
 use cannula_model::calibration::{BeforeAfter, Calibration, Group, HysteresisModel, ParameterValue, TipRmse};
 use cannula_model::ik::{IkOptions, IkSolver};
 use cannula_model::{JointKind, Robot};
+use cannula_recorder::{RecordOptions, TwinConfig};
 use nalgebra::Vector3;
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray3, PyReadonlyArray2};
@@ -598,6 +600,72 @@ fn calibrate(
     })
 }
 
+/// Records `protocol` (a built-in name, see `cannula protocols`, or a
+/// protocol .toml file) on the digital twin into the MCAP log `out`, as
+/// `cannula record --protocol` does, on the twin's virtual clock; returns
+/// the messages written per topic. `seed` draws the twin's noise and
+/// deviations; `twin_config` is a TOML file of twin parameters
+/// (docs/twin.md); `calibration` pre-compensates the commands for it (the
+/// protocol's joints become the desired ones); `start_time` is Unix
+/// seconds (default 2026-01-01). An existing `out` is refused unless
+/// `overwrite=True`. The GIL is released while it records.
+#[pyfunction]
+#[pyo3(signature = (protocol, out, *, seed=1, arm=None, robot=None, twin_config=None, calibration=None, start_time=1_767_225_600.0, overwrite=false))]
+#[allow(clippy::too_many_arguments)]
+fn record_twin<'py>(
+    py: Python<'py>,
+    protocol: &str,
+    out: PathBuf,
+    seed: u64,
+    arm: Option<usize>,
+    robot: Option<PathBuf>,
+    twin_config: Option<PathBuf>,
+    calibration: Option<PathBuf>,
+    start_time: f64,
+    overwrite: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let robot = PyRobot::load(robot)?.robot;
+    let twin = match twin_config {
+        Some(p) => TwinConfig::from_file(&p).map_err(|e| py_err(&e))?,
+        None => TwinConfig::default(),
+    };
+    let protocol = cannula_recorder::protocol::resolve(protocol, &robot, arm).map_err(|e| py_err(&e))?;
+    let compensation = match calibration {
+        Some(p) => {
+            let cal = LoadedCalibration::load(&p).map_err(|e| py_err(&e))?;
+            Some(
+                cal.for_arm(&robot, arm.unwrap_or(protocol.arm))
+                    .map_err(|e| py_err(&e))?,
+            )
+        }
+        None => None,
+    };
+    if !start_time.is_finite() {
+        return Err(PyValueError::new_err(format!("start_time: {start_time} is not a time")));
+    }
+    let options = RecordOptions {
+        protocol,
+        arm,
+        seed,
+        start_time_ns: (start_time * 1e9).round() as i64,
+        realtime: false,
+        out,
+        overwrite,
+        twin,
+        tap: None,
+        compensation,
+        allow_slew: false,
+    };
+    let summary = py
+        .detach(|| cannula_recorder::record(&robot, &options, &AtomicBool::new(false), |_, _| {}))
+        .map_err(|e| py_err(&e))?;
+    let out = PyDict::new(py);
+    for (topic, n) in &summary.messages {
+        out.set_item(topic, n)?;
+    }
+    Ok(out)
+}
+
 /// A robot description: the built-in three-arm tool, or a robot file.
 #[pyclass(name = "Robot", frozen, module = "cannula")]
 struct PyRobot {
@@ -742,12 +810,13 @@ impl PyRobot {
 }
 
 /// The module: `cannula.errors`, `cannula.read`, `cannula.calibrate`,
-/// `cannula.Calibration`, `cannula.Robot`.
+/// `cannula.Calibration`, `cannula.record_twin`, `cannula.Robot`.
 #[pymodule]
 fn cannula(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(errors, m)?)?;
     m.add_function(wrap_pyfunction!(read, m)?)?;
     m.add_function(wrap_pyfunction!(calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(record_twin, m)?)?;
     m.add_class::<PyCalibration>()?;
     m.add_class::<PyRobot>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -264,3 +264,31 @@ def test_a_calibration_worse_than_nominal_warns_and_is_not_saved(logs, tmp_path)
     assert not (tmp_path / "refused.toml").exists()
     cal.save(tmp_path / "forced.toml", force=True)
     assert cannula.Calibration.load(tmp_path / "forced.toml").validate["norm_mm"][1] > cal.validate["norm_mm"][0]
+
+
+def test_record_twin_writes_what_the_cli_records(tmp_path):
+    ours, theirs = tmp_path / "ours.mcap", tmp_path / "theirs.mcap"
+    counts = cannula.record_twin("fk-distal", ours, seed=3, start_time=1767225600)
+    cli("record", "--protocol", "fk-distal", "--seed", "3", "--start-time", "1767225600", "--out", theirs)
+    assert counts["/cannula/joints/commanded"] > 1000
+    assert cannula.errors(ours).equals(cannula.errors(theirs).with_columns(pl.lit("ours.mcap").alias("log")))
+    with pytest.raises(ValueError, match="exists"):
+        cannula.record_twin("fk-distal", ours)
+    with pytest.raises(ValueError, match="no-such-protocol"):
+        cannula.record_twin("no-such-protocol", tmp_path / "x.mcap")
+
+
+def test_the_notebook_runs_top_to_bottom(tmp_path):
+    """docs/notebook.ipynb in a real Jupyter kernel (nbclient, ipykernel),
+    in a scratch directory; it ships with its outputs stripped."""
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(REPO / "docs" / "notebook.ipynb", as_version=4)
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            assert not cell.get("outputs") and cell.get("execution_count") is None, "outputs not stripped"
+    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    assert any("image/png" in o.get("data", {}) for o in outputs), "no figure drawn"
