@@ -103,6 +103,27 @@ fn joints_of(joints: &str) -> PyResult<JointSource> {
     })
 }
 
+/// The read options of the keyword arguments `errors`, `read` and
+/// `calibrate` share (the CLI's `--joints`, `--arm`, `--joints-topic`,
+/// `--tip-topic`, `--joint-name`).
+fn read_options(
+    joints: &str,
+    arm: Option<usize>,
+    joints_topic: Option<String>,
+    tip_topic: Option<String>,
+    joint_names: Option<BTreeMap<String, String>>,
+) -> PyResult<ReadOptions> {
+    Ok(ReadOptions {
+        joints: joints_of(joints)?,
+        joints_topic,
+        tip_topic,
+        arm,
+        joint_names: joint_names.unwrap_or_default(),
+        robot: None,
+        keep_all_arms: false,
+    })
+}
+
 /// Every `.mcap` under `inputs` (files as given, directories searched).
 fn logs_under(inputs: &[PathBuf]) -> PyResult<Vec<PathBuf>> {
     let mut out = Vec::new();
@@ -168,15 +189,7 @@ fn errors(
         other => return Err(PyValueError::new_err(format!("by: `{other}` is none of segment, log"))),
     };
     let align = align_of(align)?;
-    let options = ReadOptions {
-        joints: joints_of(joints)?,
-        joints_topic,
-        tip_topic,
-        arm,
-        joint_names: joint_names.unwrap_or_default(),
-        robot: None,
-        keep_all_arms: false,
-    };
+    let options = read_options(joints, arm, joints_topic, tip_topic, joint_names)?;
     let inputs = paths_of(paths)?;
     let (rows, problems, tried) = py.detach(|| -> PyResult<(Vec<ErrorRow>, Vec<String>, usize)> {
         let logs = logs_under(&inputs)?;
@@ -260,15 +273,7 @@ fn read<'py>(
         )));
     }
     let align = align_of(align)?;
-    let options = ReadOptions {
-        joints: joints_of(joints)?,
-        joints_topic,
-        tip_topic,
-        arm,
-        joint_names: joint_names.unwrap_or_default(),
-        robot: None,
-        keep_all_arms: false,
-    };
+    let options = read_options(joints, arm, joints_topic, tip_topic, joint_names)?;
     type Read = (LogData, LogAnalysis, Vec<(&'static str, LogData)>);
     let (data, analysis, streams) = py
         .detach(|| -> Result<Read, String> {
@@ -546,15 +551,7 @@ fn calibrate(
             )));
         }
     };
-    let options = ReadOptions {
-        joints: joints_of(joints)?,
-        joints_topic,
-        tip_topic,
-        arm,
-        joint_names: joint_names.unwrap_or_default(),
-        robot: None,
-        keep_all_arms: false,
-    };
+    let options = read_options(joints, arm, joints_topic, tip_topic, joint_names)?;
     let train = paths_of(train)?;
     let validate = validate.map(paths_of).transpose()?.unwrap_or_default();
     let (result, notes) = py.detach(|| -> PyResult<_> {

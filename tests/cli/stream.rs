@@ -11,6 +11,34 @@ fn close(a: f64, b: f64, tol: f64) -> bool {
     (a - b).abs() <= tol * a.abs().max(b.abs()).max(1e-6)
 }
 
+/// The hand-edited calibration of `fixtures/calibrations/` whose every part acts.
+fn fixture_calibration() -> Calibration {
+    let path = repo().join("fixtures/calibrations/three-arm-tool-identify.toml");
+    Calibration::from_toml_str(&std::fs::read_to_string(&path).unwrap(), "cal").unwrap()
+}
+
+/// Both replays read back with the Rerun SDK (rows per entity, and each
+/// scalar entity's sum), asserted to have the same rows per entity.
+fn same_rows(
+    whole: &std::path::Path,
+    streamed: &std::path::Path,
+    what: &str,
+) -> (serde_json::Value, serde_json::Value) {
+    let read = |p: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&run_py("rrd_rows.py", &[p.to_str().unwrap(), "--sums"])).unwrap()
+    };
+    let (w, s) = (read(whole), read(streamed));
+    let (wr, sr) = (w["rows"].as_object().unwrap(), s["rows"].as_object().unwrap());
+    let differ: Vec<String> = wr
+        .keys()
+        .chain(sr.keys())
+        .filter(|k| wr.get(*k) != sr.get(*k))
+        .map(|k| format!("{k}: {:?} whole, {:?} streamed", wr.get(k), sr.get(k)))
+        .collect();
+    assert!(differ.is_empty(), "{what}: {differ:?}");
+    (w, s)
+}
+
 fn assert_rows_equal(streamed: &[ErrorRow], whole: &[ErrorRow], what: &str) {
     assert_eq!(streamed.len(), whole.len(), "{what}");
     for (s, w) in streamed.iter().zip(whole) {
@@ -54,8 +82,7 @@ fn streamed_rows_equal_the_in_memory_rows() {
 /// in-memory rows.
 #[test]
 fn streamed_calibrated_rows_equal_the_in_memory_rows() {
-    let path = repo().join("fixtures/calibrations/three-arm-tool-identify.toml");
-    let calibration = Calibration::from_toml_str(&std::fs::read_to_string(&path).unwrap(), "cal").unwrap();
+    let calibration = fixture_calibration();
     for protocol in ["combined", "fk-distal", "rotation-sweep"] {
         let log = shared_log(protocol);
         for joints in [JointSource::Commanded, JointSource::Measured] {
@@ -102,19 +129,8 @@ fn streamed_replay_holds_the_rows_of_the_in_memory_replay() {
         assert_eq!(rows.len(), a.rows.len());
         // Rows per entity, read back with the Rerun SDK: every entity, the
         // same number of rows (the styles and table are one static row each).
-        let count = |p: &std::path::Path| -> serde_json::Value {
-            serde_json::from_str(&run_py("rrd_rows.py", &[p.to_str().unwrap()])).unwrap()
-        };
-        let (w, s) = (count(&whole_rrd), count(&streamed_rrd));
-        let (w, s) = (w["rows"].as_object().unwrap(), s["rows"].as_object().unwrap());
-        let differ: Vec<String> = w
-            .keys()
-            .chain(s.keys())
-            .filter(|k| w.get(*k) != s.get(*k))
-            .map(|k| format!("{k}: {:?} whole, {:?} streamed", w.get(k), s.get(k)))
-            .collect();
-        assert!(differ.is_empty(), "{align:?}: {differ:?}");
-        assert!(w["/world/arm1/backbone"].as_u64().unwrap() > 4000, "{w:?}");
+        let (w, _) = same_rows(&whole_rrd, &streamed_rrd, &format!("{align:?}"));
+        assert!(w["rows"]["/world/arm1/backbone"].as_u64().unwrap() > 4000, "{w:?}");
     }
 }
 
@@ -125,8 +141,7 @@ fn streamed_replay_holds_the_rows_of_the_in_memory_replay() {
 /// computed forward over the windows.
 #[test]
 fn streamed_calibrated_replay_holds_the_rows_of_the_in_memory_replay() {
-    let path = repo().join("fixtures/calibrations/three-arm-tool-identify.toml");
-    let calibration = Calibration::from_toml_str(&std::fs::read_to_string(&path).unwrap(), "cal").unwrap();
+    let calibration = fixture_calibration();
     let log = shared_log("fk-distal");
     let dir = crate::util::tempdir();
     let (whole_rrd, streamed_rrd) = (dir.path().join("whole.rrd"), dir.path().join("streamed.rrd"));
@@ -142,19 +157,11 @@ fn streamed_calibrated_replay_holds_the_rows_of_the_in_memory_replay() {
     cannula_analyzer::session::replay_streamed(&log, &streamed_rrd, &options, Align::Home, Some(&model))
         .unwrap()
         .expect("sorted stamps");
-    let read = |p: &std::path::Path| -> serde_json::Value {
-        serde_json::from_str(&run_py("rrd_rows.py", &[p.to_str().unwrap(), "--sums"])).unwrap()
-    };
-    let (w, s) = (read(&whole_rrd), read(&streamed_rrd));
-    let (wr, sr) = (w["rows"].as_object().unwrap(), s["rows"].as_object().unwrap());
-    let differ: Vec<String> = wr
-        .keys()
-        .chain(sr.keys())
-        .filter(|k| wr.get(*k) != sr.get(*k))
-        .map(|k| format!("{k}: {:?} whole, {:?} streamed", wr.get(k), sr.get(k)))
-        .collect();
-    assert!(differ.is_empty(), "{differ:?}");
-    assert!(wr["/world/arm1/calibrated_backbone"].as_u64().unwrap() > 400, "{wr:?}");
+    let (w, s) = same_rows(&whole_rrd, &streamed_rrd, "calibrated");
+    assert!(
+        w["rows"]["/world/arm1/calibrated_backbone"].as_u64().unwrap() > 400,
+        "{w:?}"
+    );
     let (ws, ss) = (w["sums"].as_object().unwrap(), s["sums"].as_object().unwrap());
     assert!(ws.contains_key("/plots/error/calibrated_norm"), "{ws:?}");
     for (k, v) in ws {
