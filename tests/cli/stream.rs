@@ -56,33 +56,9 @@ fn assert_rows_equal(streamed: &[ErrorRow], whole: &[ErrorRow], what: &str) {
     }
 }
 
-#[test]
-fn streamed_rows_equal_the_in_memory_rows() {
-    for protocol in ["combined", "fk-distal", "rotation-sweep"] {
-        let log = shared_log(protocol);
-        for joints in [JointSource::Commanded, JointSource::Measured] {
-            for align in [Align::Home, Align::Rigid, Align::Tf, Align::None] {
-                let options = ReadOptions {
-                    joints,
-                    ..Default::default()
-                };
-                let whole = analyze(&read_log(&log, &options).unwrap(), align).unwrap();
-                let (_, rows) = stream::error_rows(&log, &options, align, None)
-                    .unwrap()
-                    .expect("sorted stamps");
-                assert_rows_equal(&rows, &whole.rows, &format!("{protocol} {joints:?} {align:?}"));
-            }
-        }
-    }
-}
-
-/// With a calibrated model (plays, coupling, the first-order lag, a 40 ms
-/// delay, the sensor's mount and a registration correction, all acting),
-/// the streamed passes compute its effective joints forward and give the
-/// in-memory rows.
-#[test]
-fn streamed_calibrated_rows_equal_the_in_memory_rows() {
-    let calibration = fixture_calibration();
+/// The streamed rows of three logs × two joint sources × four alignments
+/// against the in-memory ones, with the nominal model or `calibration`.
+fn streamed_rows_equal_in_memory(calibration: Option<&Calibration>) {
     for protocol in ["combined", "fk-distal", "rotation-sweep"] {
         let log = shared_log(protocol);
         for joints in [JointSource::Commanded, JointSource::Measured] {
@@ -92,20 +68,35 @@ fn streamed_calibrated_rows_equal_the_in_memory_rows() {
                     ..Default::default()
                 };
                 let data = read_log(&log, &options).unwrap();
-                let model = calibration.model_for(&data.robot, data.arm, "cal").unwrap();
-                assert!(model.lag_s > 0.03 && model.motor_tau_s > 0.0);
-                let whole = analyze_with(&data, align, Some(&model)).unwrap();
-                let (_, rows) = stream::error_rows(&log, &options, align, Some(&model))
+                let model = calibration.map(|c| c.model_for(&data.robot, data.arm, "cal").unwrap());
+                let whole = analyze_with(&data, align, model.as_ref()).unwrap();
+                let (_, rows) = stream::error_rows(&log, &options, align, model.as_ref())
                     .unwrap()
                     .expect("sorted stamps");
-                assert_rows_equal(
-                    &rows,
-                    &whole.rows,
-                    &format!("calibrated {protocol} {joints:?} {align:?}"),
-                );
+                let what = format!("{protocol} {joints:?} {align:?} calibrated {}", model.is_some());
+                assert_rows_equal(&rows, &whole.rows, &what);
             }
         }
     }
+}
+
+#[test]
+fn streamed_rows_equal_the_in_memory_rows() {
+    streamed_rows_equal_in_memory(None);
+}
+
+/// With a calibrated model (plays, coupling, the first-order lag, a 40 ms
+/// delay, the sensor's mount and a registration correction, all acting),
+/// the streamed passes compute its effective joints forward and give the
+/// in-memory rows.
+#[test]
+fn streamed_calibrated_rows_equal_the_in_memory_rows() {
+    let calibration = fixture_calibration();
+    let model = calibration
+        .model_for(&cannula_model::Robot::three_arm_tool(), 1, "cal")
+        .unwrap();
+    assert!(model.lag_s > 0.03 && model.motor_tau_s > 0.0);
+    streamed_rows_equal_in_memory(Some(&calibration));
 }
 
 #[test]
