@@ -474,6 +474,26 @@ impl JointRecovery {
         self.recover_where(q, q, model, tracked)
     }
 
+    /// The joints of one associated sample, as the tables count them: with a
+    /// calibrated model (`calibrated`: the log's own joints at the stamp, and
+    /// the tip frame of its sensor frame) [`JointRecovery::recover_where`] in
+    /// the tip's frame, else [`JointRecovery::recover`]. The in-memory and
+    /// the streamed measures both call this.
+    pub fn recover_sample(
+        &self,
+        q: &[f64],
+        calibrated: Option<(&[f64], &Isometry3<f64>)>,
+        model: &Isometry3<f64>,
+        tracked: &Isometry3<f64>,
+    ) -> RecoveredJoints {
+        match calibrated {
+            Some((commanded, sensor_from_tip)) => {
+                self.recover_where(q, commanded, &(model * sensor_from_tip), &(tracked * sensor_from_tip))
+            }
+            None => self.recover(q, model, tracked),
+        }
+    }
+
     /// [`JointRecovery::recover`], with the other bends judged still or not
     /// by `commanded` (the commanded joints at the same stamp) rather than
     /// by `q`: a calibrated model's effective bends are never quite still

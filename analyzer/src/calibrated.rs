@@ -22,21 +22,33 @@ pub fn first_order(joint_t_ns: &[i64], effective: &[f64], n: usize, tau_s: f64) 
         return out;
     }
     for k in 1..joint_t_ns.len().min(effective.len() / n) {
-        let dt = (joint_t_ns[k] - joint_t_ns[k - 1]) as f64 * 1e-9;
-        if dt <= 0.0 {
-            for j in 0..n {
-                out[k * n + j] = out[(k - 1) * n + j];
-            }
-            continue;
-        }
-        let a = (-dt / tau_s).exp();
-        for j in 0..n {
-            let (x0, x1) = (effective[(k - 1) * n + j], effective[k * n + j]);
-            let ts = tau_s * (x1 - x0) / dt;
-            out[k * n + j] = x1 - ts + (out[(k - 1) * n + j] - x0 + ts) * a;
-        }
+        let dt_s = (joint_t_ns[k] - joint_t_ns[k - 1]) as f64 * 1e-9;
+        let (done, rest) = out.split_at_mut(k * n);
+        first_order_step(
+            tau_s,
+            dt_s,
+            &effective[(k - 1) * n..k * n],
+            &effective[k * n..(k + 1) * n],
+            &done[(k - 1) * n..],
+            &mut rest[..n],
+        );
     }
     out
+}
+
+/// One step of [`first_order`] over `dt_s`: from input `x0` and output `y0`
+/// to input `x1`, the output `y1` (held when the step is not forward). The
+/// streamed passes (`stream::merge`) take the same step sample by sample.
+pub fn first_order_step(tau_s: f64, dt_s: f64, x0: &[f64], x1: &[f64], y0: &[f64], y1: &mut [f64]) {
+    if dt_s <= 0.0 {
+        y1.copy_from_slice(y0);
+        return;
+    }
+    let a = (-dt_s / tau_s).exp();
+    for (((y1, &x1), &x0), &y0) in y1.iter_mut().zip(x1).zip(x0).zip(y0) {
+        let ts = tau_s * (x1 - x0) / dt_s;
+        *y1 = x1 - ts + (y0 - x0 + ts) * a;
+    }
 }
 
 /// The effective joints at `t_ns − lag` for each stamp, flat (`n` per stamp),

@@ -236,10 +236,11 @@ fn measure(
         let model = &association.base_from_tip_model[k];
         let error = t.translation.vector - model.translation.vector;
         let q = association.q.row(k);
-        let rec = match (&commanded, &sensor_from_tip) {
-            (Some(c), Some(s)) => recovery.recover_where(q, c.row(k), &(model * s), &(t * s)),
-            _ => recovery.recover(q, model, &t),
-        };
+        let calibrated = commanded
+            .as_ref()
+            .zip(sensor_from_tip.as_ref())
+            .map(|(c, s)| (c.row(k), s));
+        let rec = recovery.recover_sample(q, calibrated, model, &t);
         let joint_error = |j: usize| rec.error(j, q);
         tables.add(association.t_ns[k], (&t, model), &error, &joint_error);
         each(t, error, &joint_error);

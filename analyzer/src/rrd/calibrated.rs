@@ -50,8 +50,8 @@ pub(super) fn send_path(rec: &RecordingStream, model_mm: Vec<[f32; 3]>, path: &P
 }
 
 /// Whether a joint sample's backbone is drawn: the first of each
-/// [`BACKBONE_PERIOD_NS`] of log time, as `backbone_samples` chooses them,
-/// one sample at a time.
+/// [`BACKBONE_PERIOD_NS`] of log time, one sample at a time (what
+/// `backbone_samples` chooses for the nominal arms, too).
 #[derive(Debug, Default)]
 pub(crate) struct BackboneClock {
     last_period: Option<i64>,

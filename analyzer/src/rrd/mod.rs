@@ -53,9 +53,8 @@ const BACKBONE_PERIOD_NS: i64 = 40_000_000;
 /// [`BACKBONE_PERIOD_NS`] of log time. Decided per sample from its predecessor
 /// alone, so a live view sending the log in windows draws the same ones.
 fn backbone_samples(log_t: &[i64]) -> Vec<usize> {
-    (0..log_t.len())
-        .filter(|&i| i == 0 || log_t[i].div_euclid(BACKBONE_PERIOD_NS) != log_t[i - 1].div_euclid(BACKBONE_PERIOD_NS))
-        .collect()
+    let mut clock = calibrated::BackboneClock::default();
+    (0..log_t.len()).filter(|&i| clock.draws(log_t[i])).collect()
 }
 
 /// How much of the major cannula, and of the arms inside it, a replay draws:

@@ -41,8 +41,8 @@ pub(crate) type Decided<'a> = dyn FnMut(Option<Associated>, i64, &Isometry3<f64>
 
 /// A calibrated arm's effective joint stream, computed as the joints arrive:
 /// static correction, hysteresis and coupling from rest at the first sample
-/// ([`CalibratedArm::step`]), then the first-order lag exactly as
-/// [`crate::calibrated::first_order`] computes it.
+/// ([`CalibratedArm::step`]), then the first-order lag by
+/// [`crate::calibrated::first_order`]'s own step.
 pub(crate) struct Effective<'a> {
     cal: &'a CalibratedArm,
     state: EffectiveState,
@@ -70,20 +70,9 @@ impl<'a> Effective<'a> {
         let tau = self.cal.motor_tau_s;
         let filtered = match &self.last {
             Some((t0, x0, y0)) if tau > 0.0 => {
-                let dt = (t_ns - t0) as f64 * 1e-9;
-                if dt <= 0.0 {
-                    y0.clone()
-                } else {
-                    let a = (-dt / tau).exp();
-                    e.iter()
-                        .zip(x0)
-                        .zip(y0)
-                        .map(|((&x1, &x0), &y0)| {
-                            let ts = tau * (x1 - x0) / dt;
-                            x1 - ts + (y0 - x0 + ts) * a
-                        })
-                        .collect()
-                }
+                let mut y1 = vec![0.0; e.len()];
+                crate::calibrated::first_order_step(tau, (t_ns - t0) as f64 * 1e-9, x0, &e, y0, &mut y1);
+                y1
             }
             _ => e.clone(),
         };

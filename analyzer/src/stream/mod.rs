@@ -217,10 +217,8 @@ fn account(
     let tracked = base_from_reference * a.reference_from_tip;
     on_tip(a, &tracked);
     let e = tracked.translation.vector - a.model.translation.vector;
-    let rec = match (&a.commanded, sensor_from_tip) {
-        (Some(c), Some(s)) => recovery.recover_where(&a.q, c, &(a.model * s), &(tracked * s)),
-        _ => recovery.recover(&a.q, &a.model, &tracked),
-    };
+    let calibrated = a.commanded.as_deref().zip(sensor_from_tip);
+    let rec = recovery.recover_sample(&a.q, calibrated, &a.model, &tracked);
     tables.add(a.t_ns, (&tracked, &a.model), &e, &|j| rec.error(j, &a.q));
 }
 
