@@ -56,6 +56,28 @@ fn py_err(e: &(dyn std::error::Error + 'static)) -> PyErr {
     }
 }
 
+/// `FileNotFoundError` when `e` is a missing file, else `ValueError`, with
+/// `message` (which says what was being done, and `e`).
+fn io_py_err(e: &std::io::Error, message: String) -> PyErr {
+    if e.kind() == std::io::ErrorKind::NotFound {
+        PyFileNotFoundError::new_err(message)
+    } else {
+        PyValueError::new_err(message)
+    }
+}
+
+/// `FileNotFoundError` unless `path` exists.
+fn must_exist(path: &std::path::Path) -> PyResult<()> {
+    if path.exists() {
+        Ok(())
+    } else {
+        Err(PyFileNotFoundError::new_err(format!(
+            "{}: no such file or directory",
+            path.display()
+        )))
+    }
+}
+
 /// One `UserWarning` per message.
 fn warn_each(py: Python<'_>, messages: &[String]) -> PyResult<()> {
     let category = py.get_type::<PyUserWarning>();
@@ -128,20 +150,8 @@ fn read_options(
 fn logs_under(inputs: &[PathBuf]) -> PyResult<Vec<PathBuf>> {
     let mut out = Vec::new();
     for p in inputs {
-        if !p.exists() {
-            return Err(PyFileNotFoundError::new_err(format!(
-                "{}: no such file or directory",
-                p.display()
-            )));
-        }
-        let found = collect_logs(p).map_err(|e| {
-            let message = format!("listing {}: {e}", p.display());
-            if e.kind() == std::io::ErrorKind::NotFound {
-                PyFileNotFoundError::new_err(message)
-            } else {
-                PyValueError::new_err(message)
-            }
-        })?;
+        must_exist(p)?;
+        let found = collect_logs(p).map_err(|e| io_py_err(&e, format!("listing {}: {e}", p.display())))?;
         if found.is_empty() {
             return Err(PyValueError::new_err(format!("{} holds no .mcap logs", p.display())));
         }
@@ -266,12 +276,7 @@ fn read<'py>(
     tip_topic: Option<String>,
     joint_names: Option<BTreeMap<String, String>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    if !path.exists() {
-        return Err(PyFileNotFoundError::new_err(format!(
-            "{}: no such file or directory",
-            path.display()
-        )));
-    }
+    must_exist(&path)?;
     let align = align_of(align)?;
     let options = read_options(joints, arm, joints_topic, tip_topic, joint_names)?;
     type Read = (LogData, LogAnalysis, Vec<(&'static str, LogData)>);
@@ -290,6 +295,11 @@ fn read<'py>(
             .into_iter()
             .take(sources)
             {
+                // The stream the analysis read is not read again.
+                if source == options.joints {
+                    streams.push((name, data.clone()));
+                    continue;
+                }
                 let o = ReadOptions {
                     joints: source,
                     ..options.clone()
@@ -396,14 +406,8 @@ impl PyCalibration {
     /// Reads a calibration file (`cannula calibrate --out`).
     #[staticmethod]
     fn load(path: PathBuf) -> PyResult<PyCalibration> {
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            let message = format!("reading calibration {}: {e}", path.display());
-            if e.kind() == std::io::ErrorKind::NotFound {
-                PyFileNotFoundError::new_err(message)
-            } else {
-                PyValueError::new_err(message)
-            }
-        })?;
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| io_py_err(&e, format!("reading calibration {}: {e}", path.display())))?;
         let calibration = Calibration::from_toml_str(&text, &path.display().to_string()).map_err(|e| py_err(&e))?;
         Ok(PyCalibration {
             calibration,
