@@ -268,6 +268,35 @@ fn foreign_log_matches_an_independent_computation() {
             );
         }
     }
+    // Its replay draws arm 2 from the mapped names: the plotted distal joint
+    // passes through every sample of the log as mcap-ros2-support reads it
+    // (it was drawn at 0 rad, the other arms' default, before 2026-12-18).
+    let mut replay: Vec<&str> = vec!["replay", log.to_str().unwrap()];
+    // The topics, arm and alignment of `base` (not its format), and the names.
+    replay.extend(base[2..10].iter().copied().chain(args[base.len()..].iter().copied()));
+    replay.extend(["--rrd", "foreign.rrd"]);
+    assert_code(&cannula(d.path(), &replay), 0);
+    let deg = (180.0 / std::f64::consts::PI).to_string();
+    for (joint, entity, scale) in [
+        ("arm2_distal_joint", "/plots/joints/arm2/distal_deg", deg.as_str()),
+        ("arm2_insertion_joint", "/plots/joints/arm2/insertion_mm", "1000"),
+    ] {
+        let rrd = d.path().join("foreign.rrd");
+        let plot: serde_json::Value = serde_json::from_str(&run_py(
+            "rrd_joint_plot.py",
+            &[
+                log.to_str().unwrap(),
+                "/robot/joint_states",
+                joint,
+                rrd.to_str().unwrap(),
+                entity,
+                scale,
+            ],
+        ))
+        .unwrap();
+        assert!(plot["max_abs_diff"].as_f64().unwrap() < 1e-9, "{entity}: {plot}");
+        assert!(plot["samples"].as_u64().unwrap() > 1000, "{plot}");
+    }
     // The same log with lz4 chunks (as other MCAP writers make them) gives the same table.
     let lz4 = d.path().join("foreign-lz4.mcap");
     run_py(

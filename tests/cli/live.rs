@@ -98,22 +98,40 @@ fn live_view_streams_the_replay_to_a_viewer() {
     let info = stdout(&cannula(dir.path(), &["info", log.to_str().unwrap()]));
     let joints = count(&info, "/cannula/joints/measured");
     let tips = count(&info, "/tracker/tip_in_reference");
-    let v: serde_json::Value = serde_json::from_str(&run_py("rrd_rows.py", &[saved.to_str().unwrap()])).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&run_py("rrd_rows.py", &[saved.to_str().unwrap(), "--plotted"])).unwrap();
     let rows = |e: &str| v["rows"][e].as_u64().unwrap_or(0);
-    // Every arm is drawn at 25 Hz of log time (one more row: the static
-    // style), from joints at 100 Hz: a quarter of the samples, give or take
-    // the wall clock's jitter.
+    // Every arm is drawn at most at 25 Hz of log time, from joints at 100 Hz,
+    // and only when its joints change: arm 1 bends for 3 s of the 5 (75
+    // backbones), arms 2 and 3 rest (one backbone each, and one per window
+    // the live view sent).
+    let quarter = joints as f64 / 4.0;
     for arm in 1..=3 {
-        let drawn = rows(&format!("/world/arm{arm}/backbone")).saturating_sub(1) as f64;
-        let quarter = joints as f64 / 4.0;
+        let drawn = rows(&format!("/world/arm{arm}/backbone")) as f64;
         assert!(
-            (drawn - quarter).abs() <= 3.0 + 0.05 * quarter,
+            drawn >= 1.0 && drawn <= quarter + 3.0,
             "{drawn} backbones for {joints} joint samples: {v}"
         );
     }
-    assert_eq!(rows("/plots/joints/arm1/distal_deg"), joints, "{v}");
+    assert!(rows("/world/arm1/backbone") >= 40, "{v}");
+    // Every measured joint sample reached the viewer: the plotted line passes
+    // through each (read with mcap-ros2-support), and each of its rows is one.
+    let plot: serde_json::Value = serde_json::from_str(&run_py(
+        "rrd_joint_plot.py",
+        &[
+            log.to_str().unwrap(),
+            "/cannula/joints/measured",
+            "arm1/distal",
+            saved.to_str().unwrap(),
+            "/plots/joints/arm1/distal_deg",
+            &(180.0 / std::f64::consts::PI).to_string(),
+        ],
+    ))
+    .unwrap();
+    assert_eq!(plot["samples"].as_u64(), Some(joints), "{plot}");
+    assert!(plot["max_abs_diff"].as_f64().unwrap() < 1e-9, "{plot}");
     // Every tracked tip inside the joint stream, once.
-    for e in ["/plots/error/norm", "/plots/tip/x/tracked", "/plots/tip/z/model"] {
+    for e in ["/plots/error/norm", "/plots/tip/x/tracked", "/plots/tip/z/tracked"] {
         let n = rows(e);
         assert!(n <= tips && n + 3 >= tips, "{e}: {n} rows for {tips} tips: {v}");
     }

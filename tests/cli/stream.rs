@@ -18,14 +18,16 @@ fn fixture_calibration() -> Calibration {
 }
 
 /// Both replays read back with the Rerun SDK (rows per entity, and each
-/// scalar entity's sum), asserted to have the same rows per entity.
+/// scalar entity's sum), asserted to have the same rows per entity: the rows
+/// that change what the viewer draws (`rrd_rows.py --plotted`; a replay in
+/// windows keeps a few more, on a joint at rest, at its windows' edges).
 fn same_rows(
     whole: &std::path::Path,
     streamed: &std::path::Path,
     what: &str,
 ) -> (serde_json::Value, serde_json::Value) {
     let read = |p: &std::path::Path| -> serde_json::Value {
-        serde_json::from_str(&run_py("rrd_rows.py", &[p.to_str().unwrap(), "--sums"])).unwrap()
+        serde_json::from_str(&run_py("rrd_rows.py", &[p.to_str().unwrap(), "--sums", "--plotted"])).unwrap()
     };
     let (w, s) = (read(whole), read(streamed));
     let (wr, sr) = (w["rows"].as_object().unwrap(), s["rows"].as_object().unwrap());
@@ -121,7 +123,10 @@ fn streamed_replay_holds_the_rows_of_the_in_memory_replay() {
         // Rows per entity, read back with the Rerun SDK: every entity, the
         // same number of rows (the styles and table are one static row each).
         let (w, _) = same_rows(&whole_rrd, &streamed_rrd, &format!("{align:?}"));
-        assert!(w["rows"]["/world/arm1/backbone"].as_u64().unwrap() > 4000, "{w:?}");
+        // Arm 1 drawn at 25 Hz while it bends (1,502 of the 4,250 drawn samples
+        // of its 170 s: it rests between the sweeps, where nothing is sent).
+        let drawn = w["rows"]["/world/arm1/backbone"].as_u64().unwrap();
+        assert!((1000..4250).contains(&drawn), "{w:?}");
     }
 }
 

@@ -99,10 +99,15 @@ pub(super) fn plan(reader: &LogReader, path: &Path, options: &ReadOptions) -> Re
             });
         }
     }
+    // The analyzed arm's joints by the names the options map them to (a
+    // foreign log's), the other arms' by ours.
     let all_names = robot
         .arms
         .iter()
-        .map(|a| a.joints.iter().map(|j| joint_name(a.index, &j.name)).collect())
+        .map(|a| match a.index == arm_index {
+            true => wanted.clone(),
+            false => a.joints.iter().map(|j| joint_name(a.index, &j.name)).collect(),
+        })
         .collect();
     Ok(Plan {
         robot,

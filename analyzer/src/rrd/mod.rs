@@ -292,28 +292,23 @@ fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
     // Joint-rate entities: every arm's backbone and every joint's value.
     let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
     let drawn = backbone_samples(&jl[..jl.len().min(data.all_arms_q.len())]);
-    let drawn_l: Vec<i64> = drawn.iter().map(|&i| jl[i]).collect();
-    let drawn_d: Vec<i64> = drawn.iter().map(|&i| jd[i]).collect();
     for arm in &robot.arms {
         let a = arm.index - 1;
         let kin = arm.kinematics();
-        // An arm at rest has the same backbone at every drawn sample: it is
-        // computed when its joints change, and copied otherwise.
-        let mut last: Option<(&[f64], Vec<[f32; 3]>)> = None;
-        let strips: Vec<Vec<[f32; 3]>> = drawn
-            .iter()
-            .map(|&i| {
-                let q = data.arm_joints_at(i, a);
-                match &last {
-                    Some((was, strip)) if *was == q => strip.clone(),
-                    _ => {
-                        let strip = distal_part(&kin.backbone(q, SAMPLES_PER_BEND), shown_from_z_m(robot));
-                        last = Some((q, strip.clone()));
-                        strip
-                    }
-                }
-            })
-            .collect();
+        // An arm at rest has the same backbone at every drawn sample, and the
+        // 3D view shows the latest one: a backbone is sent when its joints
+        // change (and at a window's first drawn sample).
+        let (mut last, mut strips, mut strip_l, mut strip_d) = (None, Vec::new(), Vec::new(), Vec::new());
+        for &i in drawn.iter().filter(|&&i| jl[i] >= from) {
+            let q = data.arm_joints_at(i, a);
+            if last == Some(q) {
+                continue;
+            }
+            last = Some(q);
+            strips.push(distal_part(&kin.backbone(q, SAMPLES_PER_BEND), shown_from_z_m(robot)));
+            strip_l.push(jl[i]);
+            strip_d.push(jd[i]);
+        }
         let color = ARM_COLORS[a % ARM_COLORS.len()];
         let entity = format!("world/arm{}/backbone", arm.index);
         // This arm's joints in a row of every arm's.
@@ -326,7 +321,7 @@ fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
                     .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
             ))?;
         }
-        send_strips(rec, &entity, &drawn_l, &drawn_d, &strips, path, from)?;
+        send_strips(rec, &entity, &strip_l, &strip_d, &strips, path, from)?;
         for (k, joint) in arm.joints.iter().enumerate() {
             let at = first_joint + k;
             let values: Vec<f64> = data
@@ -537,6 +532,19 @@ pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_plot_keeps_the_ends_of_each_run_of_equal_values() {
+        let v = [1.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0, 3.0, 3.0];
+        assert_eq!(send::plotted_rows(&v, 0), vec![0, 2, 3, 4, 5, 8]);
+        // From a window's first row on: that row is kept, whatever its value.
+        assert_eq!(send::plotted_rows(&v, 1), vec![1, 2, 3, 4, 5, 8]);
+        assert_eq!(send::plotted_rows(&v, 6), vec![6, 8]);
+        // A value that changes every row keeps every row; NaN is never equal.
+        assert_eq!(send::plotted_rows(&[0.0, 1.0, 2.0], 0), vec![0, 1, 2]);
+        assert_eq!(send::plotted_rows(&[f64::NAN; 3], 0), vec![0, 1, 2]);
+        assert!(send::plotted_rows(&[], 0).is_empty());
+    }
 
     #[test]
     fn the_backbone_is_cut_where_the_drawing_starts() {

@@ -47,7 +47,20 @@ pub(super) fn send_rows(
     Ok(())
 }
 
-/// Scalars to `entity`, one row per value.
+/// The rows of a plotted series from `first` on that its line needs: of each
+/// run of equal values, the first and the last row. The plot draws straight
+/// lines between rows and queries the whole log's time range, so the rows
+/// inside a run lie on the line its ends draw: without them the plot is the
+/// same, and a joint at rest costs two rows instead of one per sample. The
+/// first and last rows given are always kept (a window's edges).
+pub(super) fn plotted_rows(values: &[f64], first: usize) -> Vec<usize> {
+    let n = values.len();
+    (first..n)
+        .filter(|&i| i == first || i + 1 == n || values[i] != values[i - 1] || values[i] != values[i + 1])
+        .collect()
+}
+
+/// Scalars to `entity`: the rows of [`plotted_rows`].
 pub(super) fn send_scalars(
     rec: &RecordingStream,
     entity: &str,
@@ -57,12 +70,26 @@ pub(super) fn send_scalars(
     path: &Path,
     from_log_ns: i64,
 ) -> Result<(), RrdError> {
+    let n = log_t.len().min(device_t.len()).min(values.len());
+    let first = log_t[..n].partition_point(|&t| t < from_log_ns);
+    let kept = plotted_rows(&values[..n], first);
+    if kept.len() == n - first {
+        let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+            Ok(rerun::Scalars::new(values[r].iter().copied())
+                .columns_of_unit_batches()?
+                .collect())
+        };
+        return send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns);
+    }
+    let pick = |xs: &[i64]| -> Vec<i64> { kept.iter().map(|&i| xs[i]).collect() };
+    let (log_t, device_t) = (pick(log_t), pick(device_t));
+    let values: Vec<f64> = kept.iter().map(|&i| values[i]).collect();
     let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
         Ok(rerun::Scalars::new(values[r].iter().copied())
             .columns_of_unit_batches()?
             .collect())
     };
-    send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
+    send_rows(rec, entity, ROWS_PER_CHUNK, &log_t, &device_t, make, path, i64::MIN)
 }
 
 /// One point per row to `entity`.
