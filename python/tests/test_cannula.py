@@ -278,6 +278,53 @@ def test_record_twin_writes_what_the_cli_records(tmp_path):
         cannula.record_twin("no-such-protocol", tmp_path / "x.mcap")
 
 
+def test_command_for_gives_the_commands_the_cli_records(tmp_path):
+    """A compensated recording made by the CLI, read with mcap-ros2-support:
+    command_for() of its desired joints gives its commanded joints. The
+    fixture's lag is set to a whole number of the 10 ms samples (motor_tau_s
+    0, lag_s 40 ms), so that the stream looked ahead to is the protocol's
+    own values and the two agree to rounding."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    text = (REPO / "fixtures" / "calibrations" / "three-arm-tool-identify.toml").read_text()
+    assert "value = 0.035226025674885364" in text
+    cal_path = tmp_path / "cal.toml"
+    cal_path.write_text(text.replace("value = 0.035226025674885364", "value = 0.0"))
+    log = tmp_path / "compensated.mcap"
+    cli("record", "--protocol", "fk-distal", "--calibration", cal_path, "--out", log)
+
+    def stream(topic):
+        rows = [(m.ros_msg.header.stamp.sec * 10**9 + m.ros_msg.header.stamp.nanosec, list(m.ros_msg.position[:4]))
+                for m in read_ros2_messages(str(log), topics=[topic])]
+        return np.array([t for t, _ in rows]), np.array([q for _, q in rows])
+
+    t_ns, desired = stream("/cannula/joints/desired")
+    t2_ns, commanded = stream("/cannula/joints/commanded")
+    assert np.array_equal(t_ns, t2_ns) and len(t_ns) > 1000
+    cal = cannula.Calibration.load(cal_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ours = cal.command_for((t_ns - t_ns[0]) * 1e-9, desired)
+    assert ours.shape == commanded.shape
+    # Equal to rounding, but for the odd sample: a time computed as (stamp -
+    # first) * 1e-9 here and as step / rate in the twin differs by an ulp,
+    # and where a play reverses, the command found by bisection for it moves
+    # by up to 1.4e-7 rad (1 of the 17,001 samples).
+    diff = np.abs(ours - commanded).max(axis=1)
+    assert diff.max() < 1e-6, diff.max()
+    assert np.count_nonzero(diff > 1e-9) <= len(diff) // 1000, np.nonzero(diff > 1e-9)
+    assert np.abs(commanded - desired).max() > 1e-3  # the compensation acts
+    with pytest.raises(ValueError, match="t_s has 3 samples and q 2 rows"):
+        cal.command_for(np.array([0.0, 0.01, 0.02]), np.zeros((2, 4)))
+    with pytest.raises(ValueError, match="sample 0: 3 desired joints, but arm 1 has 4"):
+        cal.command_for(np.array([0.0, 0.01]), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="not after the one before"):
+        cal.command_for(np.array([0.0, 0.0]), np.zeros((2, 4)))
+    other = cannula.Robot.load(REPO / "fixtures" / "robots" / "two-dof-notched-tool.toml")
+    with pytest.raises(ValueError, match="three-arm-tool"):
+        cal.command_for(np.array([0.0]), np.zeros((1, 4)), robot=other)
+
+
 def test_the_notebook_runs_top_to_bottom(tmp_path):
     """docs/notebook.ipynb in a real Jupyter kernel (nbclient, ipykernel),
     in a scratch directory; it ships with its outputs stripped."""

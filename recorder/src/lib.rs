@@ -25,6 +25,7 @@ use cannula_schema::{
 };
 use nalgebra::Isometry3;
 
+pub use compensate::{CompensatedStream, StreamError, compensate_stream};
 pub use output::{Gap, MAX_WARNINGS, Tally};
 pub use protocol::{Protocol, ProtocolError};
 pub use twin::{JointCodec, Plant, PlantFrame, TwinConfig, TwinEvent};
