@@ -37,6 +37,8 @@ pub enum AnalyzeError {
     Robot(cannula_model::ModelError),
     #[error("{path}: the log has no messages")]
     Empty { path: PathBuf },
+    #[error("cancelled")]
+    Cancelled,
     #[error("{path}: no message could be read: {reason}")]
     Unreadable { path: PathBuf, reason: String },
     #[error("{path}: no {what} topic `{topic}` (the log has: {available})")]

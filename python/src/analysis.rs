@@ -16,13 +16,17 @@ use super::*;
 ///   are the calibrated model's.
 /// - `arm`, `joints_topic`, `tip_topic`, `joint_names` (a dict of joint to
 ///   name in the log): as the CLI's flags, for logs written by other tools.
+/// - `progress`: a progress bar over many logs (tqdm's, when installed).
+///
+/// Ctrl-C (a Jupyter kernel's interrupt) stops an archive's analysis within
+/// a log or so and raises `KeyboardInterrupt`.
 ///
 /// A log that cannot be read is skipped with a `UserWarning` saying why (the
 /// CLI's exit code 3); a log read with losses warns what was lost. Raises
 /// `ValueError` when no log could be analyzed, `FileNotFoundError` when a
 /// path does not exist.
 #[pyfunction]
-#[pyo3(signature = (paths, *, by="segment", align="home", joints="commanded", calibration=None, arm=None, joints_topic=None, tip_topic=None, joint_names=None))]
+#[pyo3(signature = (paths, *, by="segment", align="home", joints="commanded", calibration=None, arm=None, joints_topic=None, tip_topic=None, joint_names=None, progress=true))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn errors(
     py: Python<'_>,
@@ -35,6 +39,7 @@ pub(crate) fn errors(
     joints_topic: Option<String>,
     tip_topic: Option<String>,
     joint_names: Option<BTreeMap<String, String>>,
+    progress: bool,
 ) -> PyResult<PyDataFrame> {
     let whole_logs = match by {
         "segment" => false,
@@ -44,12 +49,20 @@ pub(crate) fn errors(
     let align = align_of(align)?;
     let options = read_options(joints, arm, joints_topic, tip_topic, joint_names)?;
     let inputs = paths_of(paths)?;
-    let (rows, problems, tried) = py.detach(|| -> PyResult<(Vec<ErrorRow>, Vec<String>, usize)> {
-        let logs = logs_under(&inputs)?;
+    let logs = py.detach(|| logs_under(&inputs))?;
+    let bar = (progress && logs.len() > 1).then_some((Some(logs.len()), "errors"));
+    let (rows, problems, tried) = interruptible(py, bar, |p| -> PyResult<(Vec<ErrorRow>, Vec<String>, usize)> {
         let calibration = LoadedCalibration::load_if(calibration.as_deref()).map_err(|e| py_err(&e))?;
-        let one = |path: &PathBuf| match rows_of(path, &options, align, calibration.as_ref()) {
-            Ok((data, rows)) => (rows, read_notes(path, &data)),
-            Err(e) => (Vec::new(), vec![e.to_string()]),
+        let one = |path: &PathBuf| {
+            if p.stopped() {
+                return (Vec::new(), Vec::new());
+            }
+            let out = match rows_of(path, &options, align, calibration.as_ref()) {
+                Ok((data, rows)) => (rows, read_notes(path, &data)),
+                Err(e) => (Vec::new(), vec![e.to_string()]),
+            };
+            p.step();
+            out
         };
         let results: Vec<(Vec<ErrorRow>, Vec<String>)> = if logs.len() == 1 {
             logs.iter().map(one).collect()

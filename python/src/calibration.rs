@@ -203,9 +203,11 @@ impl PyCalibration {
 ///
 /// A calibration worse than the nominal model warns (`UserWarning`, with
 /// the numbers), and `save` refuses it without `force=True`. The GIL is
-/// released during the fit.
+/// released during the fit; `progress` shows what it is doing (a tqdm bar,
+/// when tqdm is installed), and Ctrl-C (a Jupyter kernel's interrupt) stops
+/// it at its next evaluation and raises `KeyboardInterrupt`.
 #[pyfunction]
-#[pyo3(signature = (train, validate=None, *, fit=None, hysteresis="auto", align="home", joints="commanded", positions_only=false, arm=None, joints_topic=None, tip_topic=None, joint_names=None))]
+#[pyo3(signature = (train, validate=None, *, fit=None, hysteresis="auto", align="home", joints="commanded", positions_only=false, arm=None, joints_topic=None, tip_topic=None, joint_names=None, progress=true))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn calibrate(
     py: Python<'_>,
@@ -220,6 +222,7 @@ pub(crate) fn calibrate(
     joints_topic: Option<String>,
     tip_topic: Option<String>,
     joint_names: Option<BTreeMap<String, String>>,
+    progress: bool,
 ) -> PyResult<PyCalibration> {
     let align = align_of(align)?;
     let groups: BTreeSet<Group> = match fit {
@@ -249,7 +252,9 @@ pub(crate) fn calibrate(
     let options = read_options(joints, arm, joints_topic, tip_topic, joint_names)?;
     let train = paths_of(train)?;
     let validate = validate.map(paths_of).transpose()?.unwrap_or_default();
-    let (result, notes) = py.detach(|| -> PyResult<_> {
+    let bar = progress.then_some((None, "calibrate"));
+    let (result, notes) = interruptible(py, bar, |p| -> PyResult<_> {
+        p.say("reading the logs");
         let read = |inputs: &[PathBuf]| -> PyResult<Vec<(PathBuf, LogData)>> {
             logs_under(inputs)?
                 .into_iter()
@@ -276,9 +281,13 @@ pub(crate) fn calibrate(
             align,
             hysteresis,
             orientation: !positions_only,
+            cancel: Some(p.stop.clone()),
         };
-        let result =
-            cannula_analyzer::calibrate::calibrate(&train, &validate, &options, &|_| {}).map_err(|e| py_err(&e))?;
+        let result = cannula_analyzer::calibrate::calibrate(&train, &validate, &options, &|what| {
+            p.say(what);
+            p.step();
+        })
+        .map_err(|e| py_err(&e))?;
         Ok((result, notes))
     })?;
     warn_each(py, &notes)?;

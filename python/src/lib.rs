@@ -164,6 +164,105 @@ pub(crate) fn logs_under(inputs: &[PathBuf]) -> PyResult<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// What a long call's work tells the caller's thread while it runs: how
+/// much is done, what it is doing; and what the caller tells it: to stop.
+#[derive(Default)]
+pub(crate) struct Progress {
+    pub(crate) done: std::sync::atomic::AtomicUsize,
+    pub(crate) message: std::sync::Mutex<String>,
+    pub(crate) stop: std::sync::Arc<AtomicBool>,
+}
+
+impl Progress {
+    pub(crate) fn stopped(&self) -> bool {
+        self.stop.load(std::sync::atomic::Ordering::Relaxed)
+    }
+    pub(crate) fn step(&self) {
+        self.done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+    pub(crate) fn say(&self, what: &str) {
+        if let Ok(mut m) = self.message.lock() {
+            what.clone_into(&mut m);
+        }
+    }
+}
+
+/// A progress bar from tqdm (`tqdm.auto`, a widget in Jupyter), when
+/// tqdm is installed; `total` None counts nothing and shows the messages.
+fn progress_bar<'py>(py: Python<'py>, total: Option<usize>, desc: &str) -> Option<Bound<'py, PyAny>> {
+    let tqdm = py.import("tqdm.auto").ok()?;
+    let kwargs = PyDict::new(py);
+    kwargs.set_item("total", total).ok()?;
+    kwargs.set_item("desc", desc).ok()?;
+    kwargs
+        .set_item("unit", if total.is_some() { "log" } else { "step" })
+        .ok()?;
+    tqdm.getattr("tqdm").ok()?.call((), Some(&kwargs)).ok()
+}
+
+/// Runs `work` on a thread of its own, the GIL released, while the caller's
+/// thread wakes every 100 ms to take the GIL: to check for Ctrl-C (or a
+/// Jupyter kernel's interrupt), which sets [`Progress::stop`] for `work`
+/// and raises `KeyboardInterrupt` once it has stopped; and, with `bar`, to
+/// move a tqdm progress bar to `total` or show what `work` says.
+pub(crate) fn interruptible<T: Send>(
+    py: Python<'_>,
+    bar: Option<(Option<usize>, &str)>,
+    work: impl FnOnce(&Progress) -> PyResult<T> + Send,
+) -> PyResult<T> {
+    let progress = Progress::default();
+    let bar = bar.and_then(|(total, desc)| progress_bar(py, total, desc));
+    let (mut shown, mut said, mut interrupted) = (0, String::new(), None);
+    let value = std::thread::scope(|s| -> PyResult<T> {
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let rx = std::sync::Mutex::new(rx);
+        let progress = &progress;
+        let handle = s.spawn(move || {
+            let value = work(progress);
+            let _ = tx.send(());
+            value
+        });
+        loop {
+            let finished = py.detach(|| {
+                rx.lock()
+                    .map(|rx| rx.recv_timeout(std::time::Duration::from_millis(100)).is_ok())
+                    .unwrap_or(true)
+            });
+            if let Some(bar) = &bar {
+                let done = progress.done.load(std::sync::atomic::Ordering::Relaxed);
+                if done > shown {
+                    let _ = bar.call_method1("update", (done - shown,));
+                    shown = done;
+                }
+                let message = progress.message.lock().map(|m| m.clone()).unwrap_or_default();
+                if message != said {
+                    let _ = bar.call_method1("set_postfix_str", (message.as_str(),));
+                    said = message;
+                }
+            }
+            if interrupted.is_none()
+                && let Err(e) = py.check_signals()
+            {
+                progress.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                interrupted = Some(e);
+            }
+            if finished || handle.is_finished() {
+                break;
+            }
+        }
+        handle
+            .join()
+            .map_err(|_| pyo3::exceptions::PyRuntimeError::new_err("cannula: the work thread panicked"))?
+    });
+    if let Some(bar) = &bar {
+        let _ = bar.call_method0("close");
+    }
+    match interrupted {
+        Some(e) => Err(e),
+        None => value,
+    }
+}
+
 mod analysis;
 mod calibration;
 mod robot;

@@ -325,6 +325,43 @@ def test_command_for_gives_the_commands_the_cli_records(tmp_path):
         cal.command_for(np.array([0.0]), np.zeros((1, 4)), robot=other)
 
 
+def test_ctrl_c_stops_a_fit_at_once_and_raises_keyboardinterrupt(logs):
+    """The kernel's interrupt is SIGINT; `_thread.interrupt_main` raises it
+    as a signal would. Had the fit not stopped, KeyboardInterrupt would
+    still come, but only after the whole fit: the time tells them apart."""
+    import _thread
+    import threading
+    import time
+
+    log = logs["archive"] / "fk-distal-1.mcap"
+    t0 = time.monotonic()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cannula.calibrate(log, progress=False)
+    whole = time.monotonic() - t0
+    timer = threading.Timer(0.2, _thread.interrupt_main)
+    timer.start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        cannula.calibrate(log, progress=False)
+    stopped = time.monotonic() - t0
+    timer.join()
+    assert whole > 1.0, whole  # long enough to tell apart
+    assert stopped < 0.2 + 0.25 * whole, (stopped, whole)
+    # The module is usable after it.
+    assert cannula.errors(log).shape[0] > 0
+
+
+def test_an_archives_errors_show_a_progress_bar(logs, capsys):
+    rows = cannula.errors(logs["archive"], by="log")
+    bar = capsys.readouterr().err
+    assert "errors" in bar and "3/3" in bar, bar
+    assert rows.shape[0] > 0
+    cannula.errors(logs["archive"], by="log", progress=False)
+    cannula.errors(logs["combined"])
+    assert capsys.readouterr().err == ""  # no bar unasked, nor for one log
+
+
 def test_the_notebook_runs_top_to_bottom(tmp_path):
     """docs/notebook.ipynb in a real Jupyter kernel (nbclient, ipykernel),
     in a scratch directory; it ships with its outputs stripped."""

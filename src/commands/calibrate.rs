@@ -318,6 +318,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             HysteresisArg::Pi => Some(HysteresisModel::Pi),
         },
         orientation: !args.positions_only,
+        cancel: None,
     };
     let result = calibrate(&train, &validate, &calibrate_options, &progress);
     if let Some(b) = bar {

@@ -197,6 +197,7 @@ fn calibrated_held_out(
         // `auto` chooses `play` on the twin; fitting only that keeps the demo quick.
         hysteresis: Some(cannula_model::calibration::HysteresisModel::Play),
         orientation: true,
+        cancel: None,
     };
     let result = cannula_analyzer::calibrate::calibrate(&train, &[combined], &cal_options, &|_| {})?;
     let cal_path = args.out.join("calibration.toml");

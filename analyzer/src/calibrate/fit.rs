@@ -6,6 +6,8 @@
 //! over an unbounded u (MINUIT's transform), so every step stays inside.
 //! The Jacobian is by forward differences, one column per thread.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::storage::Owned;
 // levenberg-marquardt takes nalgebra's dynamic matrices (of the same nalgebra 0.34 as the workspace).
@@ -40,6 +42,7 @@ struct Problem<'a, 'b> {
     r: Option<Vec<f64>>,
     evaluations: usize,
     progress: &'a (dyn Fn(&str) + Sync),
+    cancel: Option<&'a AtomicBool>,
 }
 
 impl Problem<'_, '_> {
@@ -61,7 +64,11 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
         self.u.copy_from(u);
         let values = self.values(u.as_slice());
         self.ctx.remember(&values);
-        self.r = self.ctx.residuals(&values);
+        // No residuals end the minimization at once.
+        self.r = match self.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            true => None,
+            false => self.ctx.residuals(&values),
+        };
         self.evaluations += 1;
         if let Some(r) = &self.r {
             (self.progress)(&format!(
@@ -222,6 +229,11 @@ pub(crate) fn fit(
     warm: Option<&[(String, f64)]>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<super::CalibrationResult, AnalyzeError> {
+    let cancel = options.cancel.as_deref();
+    let cancelled = || cancel.is_some_and(|c| c.load(Ordering::Relaxed));
+    if cancelled() {
+        return Err(AnalyzeError::Cancelled);
+    }
     let path = ctx.logs[0].path.clone();
     let calibration_error = |reason: String| AnalyzeError::Calibration {
         path: path.clone(),
@@ -290,6 +302,7 @@ pub(crate) fn fit(
         r: None,
         evaluations: 0,
         progress,
+        cancel,
     };
     let mut problem = problem;
     let u0 = problem.u.clone();
@@ -300,6 +313,9 @@ pub(crate) fn fit(
         .with_gtol(1e-9)
         .with_patience(4)
         .minimize(problem);
+    if cancelled() {
+        return Err(AnalyzeError::Cancelled);
+    }
     let values = problem.values(problem.u.as_slice());
     let after_r = residuals(&ctx.arm_model(&values), ctx.report_logs)
         .ok_or_else(|| calibration_error(format!("the fit failed: {:?}", report.termination)))?;

@@ -47,6 +47,9 @@ pub struct CalibrateOptions {
     pub hysteresis: Option<HysteresisModel>,
     /// Fit the tracked orientation too (6-DoF sensors), not only positions.
     pub orientation: bool,
+    /// Set from elsewhere (a Ctrl-C) to stop the fit: it ends at its next
+    /// evaluation with [`AnalyzeError::Cancelled`].
+    pub cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl CalibrateOptions {
