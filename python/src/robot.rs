@@ -87,17 +87,22 @@ impl PyRobot {
         let flat: &[f64] = q.as_slice().unwrap_or_default();
         let count = q.nrows();
         let poses = py.detach(|| -> Result<Vec<f64>, String> {
-            // The limits first, in order, so that the first bad row is named.
-            for (i, row) in flat.chunks_exact(n.max(1)).enumerate() {
-                arm.check_limits(row).map_err(|e| format!("q[{i}]: {e}"))?;
-            }
             let kin = arm.kinematics();
             let mut out = vec![0.0; count * 16];
             const ROWS: usize = 4096;
-            out.par_chunks_mut(16 * ROWS)
+            // Each row's limits are checked as its pose is computed, in one
+            // pass over the rows on every thread; the first bad row of all is
+            // the one named.
+            let first_bad = out
+                .par_chunks_mut(16 * ROWS)
                 .zip(flat.par_chunks(n.max(1) * ROWS))
-                .for_each(|(poses, rows)| {
-                    for (pose, row) in poses.chunks_exact_mut(16).zip(rows.chunks_exact(n.max(1))) {
+                .enumerate()
+                .filter_map(|(chunk, (poses, rows))| {
+                    for (k, (pose, row)) in poses.chunks_exact_mut(16).zip(rows.chunks_exact(n.max(1))).enumerate() {
+                        if let Err(e) = arm.check_limits(row) {
+                            let i = chunk * ROWS + k;
+                            return Some((i, format!("q[{i}]: {e}")));
+                        }
                         let m = kin.tip_pose(row).to_homogeneous();
                         for r in 0..4 {
                             for c in 0..4 {
@@ -105,8 +110,13 @@ impl PyRobot {
                             }
                         }
                     }
-                });
-            Ok(out)
+                    None
+                })
+                .min_by_key(|(i, _)| *i);
+            match first_bad {
+                Some((_, e)) => Err(e),
+                None => Ok(out),
+            }
         });
         let poses = poses.map_err(PyValueError::new_err)?;
         let array = Array3::from_shape_vec((count, 4, 4), poses).map_err(|e| PyValueError::new_err(e.to_string()))?;

@@ -172,6 +172,11 @@ def test_bad_inputs_raise_with_the_clis_message(tmp_path, logs):
     assert str(e.value).split(": ", 1)[1].splitlines()[0] in cli_says, (str(e.value), cli_says)
     with pytest.raises(ValueError, match="outside its limits"):
         cannula.Robot.load().fk(1, np.full((2, 4), 10.0))
+    # The first bad row is named, though the rows are checked on many threads.
+    q = np.zeros((20000, 4))
+    q[[19000, 9000, 5000], 3] = 10.0
+    with pytest.raises(ValueError, match=r"^q\[5000\]: .*outside its limits"):
+        cannula.Robot.load().fk(1, q)
     with pytest.raises(ValueError, match="columns"):
         cannula.Robot.load().fk(1, np.zeros((2, 3)))
 
