@@ -297,6 +297,31 @@ fn foreign_log_matches_an_independent_computation() {
         assert!(plot["max_abs_diff"].as_f64().unwrap() < 1e-9, "{entity}: {plot}");
         assert!(plot["samples"].as_u64().unwrap() > 1000, "{plot}");
     }
+    // The log names arm 2's joints only: arms 1 and 3 are not drawn (they
+    // were drawn at home, where nothing said they were).
+    let rrd = d.path().join("foreign.rrd");
+    let v: serde_json::Value = serde_json::from_str(&run_py("rrd_rows.py", &[rrd.to_str().unwrap()])).unwrap();
+    let entities: Vec<&String> = v["rows"].as_object().unwrap().keys().collect();
+    assert!(
+        entities.iter().any(|e| e.as_str() == "/world/arm2/backbone"),
+        "{entities:?}"
+    );
+    assert!(
+        !entities.iter().any(|e| e.contains("arm1/") || e.contains("arm3/")),
+        "{entities:?}"
+    );
+    // The joints' tabs open on the analyzed arm's.
+    let b: serde_json::Value = serde_json::from_str(&run_py("rrd_blueprint.py", &[rrd.to_str().unwrap()])).unwrap();
+    let containers = b["containers"].as_object().unwrap();
+    let tabs: Vec<&serde_json::Value> = containers
+        .values()
+        .filter(|c| !c["ContainerBlueprint:active_tab"].is_null())
+        .collect();
+    assert_eq!(tabs.len(), 1, "{containers:?}");
+    // Each component's value is the list of its batch.
+    let active = tabs[0]["ContainerBlueprint:active_tab"][0].as_str().unwrap();
+    let opened = &containers[&format!("/{}", active.trim_start_matches('/'))];
+    assert_eq!(opened["ContainerBlueprint:display_name"][0], "arm 2", "{containers:?}");
     // The same log with lz4 chunks (as other MCAP writers make them) gives the same table.
     let lz4 = d.path().join("foreign-lz4.mcap");
     run_py(

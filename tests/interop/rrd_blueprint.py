@@ -1,6 +1,7 @@
 """Reads an .rrd's blueprint with the Rerun Python SDK: each view's
 components (ViewBlueprint, EyeControls3D, TimeAxis, VisibleTimeRanges) by
-entity, as JSON; with the log, also the first and last header stamp of its
+entity, and each container's (ContainerBlueprint: kind, display name, active
+tab), as JSON; with the log, also the first and last header stamp of its
 JointState and PoseStamped messages, ns, read with mcap-ros2-support.
 Usage: rrd_blueprint.py RRD [LOG.mcap]"""
 import json
@@ -11,10 +12,11 @@ from rerun.experimental import RrdReader
 reader = RrdReader(sys.argv[1])
 (blueprint,) = reader.blueprints()
 store = reader.store(store=blueprint)
-out = {}
+out, containers = {}, {}
 for chunk in store.stream():
     path = str(chunk.entity_path)
-    if not path.startswith("/view/"):
+    into = out if path.startswith("/view/") else containers if path.startswith("/container/") else None
+    if into is None:
         continue
     batch = chunk.to_record_batch()
     for name in batch.schema.names:
@@ -22,7 +24,7 @@ for chunk in store.stream():
             continue
         values = batch.column(name).to_pylist()
         if values and values[-1] is not None:
-            out.setdefault(path, {})[name] = values[-1]
+            into.setdefault(path, {})[name] = values[-1]
 stamps = None
 if len(sys.argv) > 2:
     from mcap_ros2.reader import read_ros2_messages
@@ -32,4 +34,4 @@ if len(sys.argv) > 2:
             s = m.ros_msg.header.stamp
             t = s.sec * 1_000_000_000 + s.nanosec
             stamps = [t, t] if stamps is None else [min(stamps[0], t), max(stamps[1], t)]
-print(json.dumps({"views": out, "stamps_ns": stamps}, default=str))
+print(json.dumps({"views": out, "containers": containers, "stamps_ns": stamps}, default=str))

@@ -251,6 +251,7 @@ impl Gather<'_, '_> {
             });
         }
         let mut data = self.data;
+        data.arms_in_log = self.all_index.iter().map(|a| a.iter().any(Option::is_some)).collect();
         for (topic, (n, first)) in &self.decode_errors {
             data.skipped_messages += n;
             data.warnings.push(format!(

@@ -80,6 +80,11 @@ pub struct LogData {
     /// arm 2's, …; SI), for drawing, when [`ReadOptions::keep_all_arms`] asks
     /// for them; otherwise empty. [`LogData::arm_joints_at`] picks an arm's.
     pub all_arms_q: Rows,
+    /// Per arm (robot order), whether the joint messages name any of its
+    /// joints. A log of other tools names the analyzed arm's only: the
+    /// others' positions are unknown, and a replay does not draw them.
+    /// Empty when not known (every arm is drawn).
+    pub arms_in_log: Vec<bool>,
     /// Tracked tip stamps, ns.
     pub tip_t_ns: Vec<i64>,
     /// Log (receive) times of the tracked tip samples, ns.
@@ -216,6 +221,7 @@ impl LogData {
             joint_log_t_ns: Vec::new(),
             joint_q: Rows::with_capacity(width, 0),
             all_arms_q: Rows::default(),
+            arms_in_log: Vec::new(),
             tip_t_ns: Vec::new(),
             tip_log_t_ns: Vec::new(),
             reference_from_tip: Vec::new(),

@@ -37,6 +37,9 @@ pub struct Framing {
     /// The box (base frame, m) of the tracked and modelled tip paths, which
     /// the 3D view opens on; `None`: the arms' reach.
     pub tip_box_m: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// The analyzed arm (1-based), whose joints' tab the plots open on; 0:
+    /// the first arm's.
+    pub arm: usize,
 }
 
 /// The smallest box holding `points`.
@@ -70,15 +73,17 @@ impl Framing {
         Framing {
             time_ns: log.zip(device).map(|(l, d)| [l, d]),
             tip_box_m: bounding_box(tips),
+            arm: data.arm,
         }
     }
 
     /// Of the spans a streamed pass found (`(i64::MAX, i64::MIN)` for none),
-    /// and the box of the tracked tips.
-    pub fn of_spans(spans: [(i64, i64); 2], tip_box_m: Option<(Vector3<f64>, Vector3<f64>)>) -> Framing {
+    /// the box of the tracked tips, and the analyzed arm.
+    pub fn of_spans(spans: [(i64, i64); 2], tip_box_m: Option<(Vector3<f64>, Vector3<f64>)>, arm: usize) -> Framing {
         Framing {
             time_ns: spans.iter().all(|s| s.0 <= s.1).then_some(spans),
             tip_box_m,
+            arm,
         }
     }
 }
@@ -98,6 +103,8 @@ enum Node {
         kind: ContainerKind,
         name: Option<String>,
         children: Vec<Node>,
+        /// Of a tab container, the child it opens on.
+        active: Option<usize>,
     },
 }
 
@@ -164,7 +171,11 @@ impl Node {
                 }
             }
             Node::Container {
-                kind, name, children, ..
+                kind,
+                name,
+                children,
+                active,
+                ..
             } => {
                 for c in children {
                     c.log(rec)?;
@@ -173,6 +184,9 @@ impl Node {
                     .with_contents(children.iter().map(|c| IncludedContent(c.path().as_str().into())));
                 if let Some(name) = name {
                     arch = arch.with_display_name(name.clone());
+                }
+                if let Some(child) = active.and_then(|k| children.get(k)) {
+                    arch = arch.with_active_tab(child.path().as_str());
                 }
                 rec.log(path, &arch)?;
             }
@@ -304,6 +318,7 @@ fn layout(robot: &Robot, framing: &Framing) -> Node {
                 kind: ContainerKind::Horizontal,
                 name: Some(format!("arm {}", arm.index)),
                 children: plots,
+                active: None,
             }
         })
         .collect();
@@ -320,9 +335,15 @@ fn layout(robot: &Robot, framing: &Framing) -> Node {
         kind,
         name: None,
         children,
+        active: None,
     };
     let tip_row = container(&mut ids, ContainerKind::Horizontal, tip);
-    let arm_tabs = container(&mut ids, ContainerKind::Tabs, arms);
+    // The tabs open on the analyzed arm's joints.
+    let analyzed = robot.arms.iter().position(|a| a.index == framing.arm);
+    let mut arm_tabs = container(&mut ids, ContainerKind::Tabs, arms);
+    if let Node::Container { active, .. } = &mut arm_tabs {
+        *active = analyzed;
+    }
     let plots = container(&mut ids, ContainerKind::Vertical, vec![tip_row, error, arm_tabs, table]);
     let scene = Node::View {
         id: ids.next(),

@@ -3,7 +3,7 @@
 //! written as `.rrd` files with a blueprint that opens on a 3D view beside the plots.
 //!
 //! Entities (mm in the 3D view; the base frame is `world`):
-//! - `world/major_cannula` and `world/arm{j}/backbone` from 10 mm before the
+//! - `world/major_cannula` and `world/arm{j}/backbone` (each arm the log's joints name) from 10 mm before the
 //!   major cannula's end (the 3D view frames the distal region), `world/reference` (frame axes)
 //! - `world/tip/tracked`, `world/tip/model` (current point) and `…_path` (whole trajectory)
 //! - `world/tip/error` (segment from model to tracked), `world/arm{j}/tip_frame`
@@ -276,7 +276,8 @@ fn log_scene(part: &Part<'_>, table_markdown: Option<&str>) -> Result<(), RrdErr
     Ok(())
 }
 
-/// `world/arm{j}/backbone` (25 Hz) and `plots/joints/arm{j}/*` (every joint sample).
+/// `world/arm{j}/backbone` (25 Hz) and `plots/joints/arm{j}/*` (every joint
+/// sample), of every arm the log's joint messages name.
 fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
     let Part {
         rec,
@@ -294,6 +295,9 @@ fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
     let drawn = backbone_samples(&jl[..jl.len().min(data.all_arms_q.len())]);
     for arm in &robot.arms {
         let a = arm.index - 1;
+        if data.arms_in_log.get(a) == Some(&false) {
+            continue; // the log does not say where it is
+        }
         let kin = arm.kinematics();
         // An arm at rest has the same backbone at every drawn sample, and the
         // 3D view shows the latest one: a backbone is sent when its joints

@@ -106,7 +106,7 @@ impl<'a> StreamedReplay<'a> {
         send_blueprint(
             &rec,
             &registered.data.robot,
-            &Framing::of_spans(registered.time_spans_ns, tip_box),
+            &Framing::of_spans(registered.time_spans_ns, tip_box, registered.data.arm),
             rrd_path,
         )?;
         if calibrated.is_some() {
