@@ -22,10 +22,25 @@ work="${CANNULA_AFL_WORK:-/tmp/cannula-afl}"
 mkdir -p "$work"
 echo "| target | seconds | executions | execs/s | edges found | corpus (min) | crashes | hangs | last new path before the end |"
 echo "|---|---|---|---|---|---|---|---|---|"
+# A TOML target's dictionary: AFL++'s TOML grammar tokens and every key and
+# table name of its seeds, so that mutations spell the keys our parsers know.
+afl_dicts="$(find "$HOME/.local/share/afl.rs" -path '*dictionaries/toml.dict' 2>/dev/null | head -n 1)"
+toml_dict() {
+  local t="$1" d="$work/$1.dict"
+  : >"$d"
+  [ -n "$afl_dicts" ] && cat "$afl_dicts" >>"$d"
+  sed -E 's/#.*//' fuzz/corpus/"$t"/seed-* 2>/dev/null \
+    | grep -oE '^\s*\[\[?[A-Za-z0-9_.]+\]\]?|[A-Za-z0-9_]+\s*=' \
+    | sed -E 's/^\s+//; s/\s*=$/ =/' | sort -u \
+    | awk '{gsub(/"/, "\\\""); printf "k%d=\"%s\"\n", NR, $0}' >>"$d"
+  echo "$d"
+}
 for t in "${targets[@]}"; do
   out="$work/$t"; rm -rf "$out"
+  dict=()
+  case "$t" in *_toml) dict=(-x "$(toml_dict "$t")") ;; esac
   # 1 s per input at most: a parser slower than that is a hang to fix.
-  cargo afl fuzz -i "fuzz/corpus/$t" -o "$out" -V "$secs" -t 1000 -m none -- "$bin" "$t" >"$work/$t.log" 2>&1 || true
+  cargo afl fuzz -i "fuzz/corpus/$t" -o "$out" -V "$secs" -t 1000 -m none "${dict[@]}" -- "$bin" "$t" >"$work/$t.log" 2>&1 || true
   stats="$out/default/fuzzer_stats"
   if [ ! -f "$stats" ]; then echo "| $t | failed to start: see $work/$t.log | | | | | | | |"; continue; fi
   get() { awk -F': *' -v k="$1" '$1 ~ "^"k" *$" {print $2}' "$stats"; }
