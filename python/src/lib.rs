@@ -223,10 +223,14 @@ pub(crate) fn interruptible<T: Send>(
             value
         });
         loop {
+            // Done, or the work thread gone (a panic, which `join` reports).
             let finished = py.detach(|| {
-                rx.lock()
-                    .map(|rx| rx.recv_timeout(std::time::Duration::from_millis(100)).is_ok())
-                    .unwrap_or(true)
+                rx.lock().map_or(true, |rx| {
+                    !matches!(
+                        rx.recv_timeout(std::time::Duration::from_millis(100)),
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout)
+                    )
+                })
             });
             if let Some(bar) = &bar {
                 let done = progress.done.load(std::sync::atomic::Ordering::Relaxed);
@@ -246,7 +250,7 @@ pub(crate) fn interruptible<T: Send>(
                 progress.stop.store(true, std::sync::atomic::Ordering::Relaxed);
                 interrupted = Some(e);
             }
-            if finished || handle.is_finished() {
+            if finished {
                 break;
             }
         }

@@ -164,26 +164,7 @@ pub fn compensate_stream(
 ) -> Result<CompensatedStream, StreamError> {
     let nominal = robot.arm(arm).map_err(|_| StreamError::NoArm(arm))?;
     let joints = nominal.joints.len();
-    for (i, (t, q)) in t_s.iter().zip(desired).enumerate() {
-        if q.len() != joints {
-            return Err(StreamError::Width {
-                sample: i,
-                count: q.len(),
-                arm,
-                joints,
-            });
-        }
-        if !t.is_finite() || q.iter().any(|v| !v.is_finite()) {
-            return Err(StreamError::NotFinite { sample: i });
-        }
-        if i > 0 && *t <= t_s[i - 1] {
-            return Err(StreamError::Time {
-                sample: i,
-                t_s: *t,
-                before_s: t_s[i - 1],
-            });
-        }
-    }
+    check_stream(arm, joints, t_s, desired)?;
     let n = t_s.len().min(desired.len());
     let mut compensator = Compensator::new(robot, arm, cal);
     let mut limiter = crate::limit::Limiter::new(robot);
@@ -217,13 +198,8 @@ pub fn compensate_stream(
                 false => desired[at][k],
             })
             .collect();
-        // In the compensator's order: a joint it lacks is wanted as is.
         let mut ahead = vec![0.0; compensator.names.len()];
-        for (k, s) in slot.iter().enumerate() {
-            if let Some(s) = s {
-                ahead[*s] = wanted[k];
-            }
-        }
+        scatter(&mut ahead, &slot, &wanted);
         let planned = compensator.commands_for(&ahead);
         let mut targets = vec![f64::NAN; limiter.setpoints().len()];
         for k in 0..joints {
@@ -238,16 +214,48 @@ pub fn compensate_stream(
             .extend(limiter.tick(now_ns, dt, &targets).into_iter().map(|text| (i, text)));
         let sent_arm = limiter.setpoints()[first..first + joints].to_vec();
         let mut sent = planned.clone();
-        for (k, s) in slot.iter().enumerate() {
-            if let Some(s) = s {
-                sent[*s] = sent_arm[k];
-            }
-        }
+        scatter(&mut sent, &slot, &sent_arm);
         compensator.sent(&sent, &planned);
         out.commands.push(sent_arm);
     }
     out.clamped = limiter.clamped;
     Ok(out)
+}
+
+/// Refuses a stream with a row of the wrong width, a value not finite, or a
+/// time not after the one before, naming the first such sample.
+fn check_stream(arm: usize, joints: usize, t_s: &[f64], desired: &[Vec<f64>]) -> Result<(), StreamError> {
+    for (i, (t, q)) in t_s.iter().zip(desired).enumerate() {
+        if q.len() != joints {
+            return Err(StreamError::Width {
+                sample: i,
+                count: q.len(),
+                arm,
+                joints,
+            });
+        }
+        if !t.is_finite() || q.iter().any(|v| !v.is_finite()) {
+            return Err(StreamError::NotFinite { sample: i });
+        }
+        if i > 0 && *t <= t_s[i - 1] {
+            return Err(StreamError::Time {
+                sample: i,
+                t_s: *t,
+                before_s: t_s[i - 1],
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Writes `values` (the arm's joint order) into `into` (the compensator's)
+/// where `slot` places them; a joint the compensator lacks is left as is.
+fn scatter(into: &mut [f64], slot: &[Option<usize>], values: &[f64]) {
+    for (s, v) in slot.iter().zip(values) {
+        if let Some(s) = s {
+            into[*s] = *v;
+        }
+    }
 }
 
 #[cfg(test)]

@@ -70,26 +70,24 @@ pub(super) fn send_scalars(
     path: &Path,
     from_log_ns: i64,
 ) -> Result<(), RrdError> {
-    let n = log_t.len().min(device_t.len()).min(values.len());
-    let first = log_t[..n].partition_point(|&t| t < from_log_ns);
-    let kept = plotted_rows(&values[..n], first);
-    if kept.len() == n - first {
+    let send = |log_t: &[i64], device_t: &[i64], values: &[f64], from_log_ns: i64| {
         let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
             Ok(rerun::Scalars::new(values[r].iter().copied())
                 .columns_of_unit_batches()?
                 .collect())
         };
-        return send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns);
+        send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
+    };
+    let n = log_t.len().min(device_t.len()).min(values.len());
+    let first = log_t[..n].partition_point(|&t| t < from_log_ns);
+    let kept = plotted_rows(&values[..n], first);
+    if kept.len() == n - first {
+        // Every row kept (a tip's series): sent from the slices as they are.
+        return send(log_t, device_t, values, from_log_ns);
     }
     let pick = |xs: &[i64]| -> Vec<i64> { kept.iter().map(|&i| xs[i]).collect() };
-    let (log_t, device_t) = (pick(log_t), pick(device_t));
     let values: Vec<f64> = kept.iter().map(|&i| values[i]).collect();
-    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
-        Ok(rerun::Scalars::new(values[r].iter().copied())
-            .columns_of_unit_batches()?
-            .collect())
-    };
-    send_rows(rec, entity, ROWS_PER_CHUNK, &log_t, &device_t, make, path, i64::MIN)
+    send(&pick(log_t), &pick(device_t), &values, i64::MIN)
 }
 
 /// One point per row to `entity`.
