@@ -3,9 +3,13 @@
 //!     cargo run --release -p cannula-fuzz -- list
 //!     cargo run --release -p cannula-fuzz -- run all --execs 1000000 [--seed N] [--save]
 //!     cargo run --release -p cannula-fuzz -- seed
+//!     cargo run --release -p cannula-fuzz -- replay <target|all> [--corpus DIR]
 //!
 //! `--save` adds inputs with new outcomes to `fuzz/corpus/<target>/` (at most
 //! 32 per target per run); crashes always go to `fuzz/crashes/<target>/`.
+//! `replay` runs every file of each target's corpus (of `DIR/<target>/` with
+//! `--corpus`, e.g. an older commit's) once: `scripts/fuzz-coverage.sh` runs
+//! it under source-based coverage to measure the lines the corpora reach.
 
 use std::time::Instant;
 
@@ -30,6 +34,29 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Some("seed") => seeds::write_all(&corpus_root()),
+        Some("replay") => {
+            let which = args.get(1).context("replay <target|all>")?;
+            let root = flag("--corpus").map_or_else(corpus_root, std::path::PathBuf::from);
+            let targets: Vec<_> = if which == "all" {
+                TARGETS.iter().collect()
+            } else {
+                vec![target(which).with_context(|| format!("no target `{which}`; see `list`"))?]
+            };
+            let mut panics = 0;
+            for t in targets {
+                let corpus = files(&root.join(t.name));
+                for path in &corpus {
+                    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+                    if let Err(msg) = cannula_fuzz::run_one(t, &bytes) {
+                        panics += 1;
+                        eprintln!("PANIC {}: {msg} ({})", t.name, path.display());
+                    }
+                }
+                println!("{:<22} {:>6} inputs", t.name, corpus.len());
+            }
+            anyhow::ensure!(panics == 0, "{panics} inputs panicked");
+            Ok(())
+        }
         Some("run") => {
             let which = args.get(1).context("run <target|all>")?;
             let execs: u64 = flag("--execs").map_or(Ok(100_000), |s| s.parse()).context("--execs")?;
@@ -77,7 +104,9 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         _ => {
-            eprintln!("usage: cannula-fuzz list | seed | run <target|all> [--execs N] [--seed N] [--save]");
+            eprintln!(
+                "usage: cannula-fuzz list | seed | run <target|all> [--execs N] [--seed N] [--save] | replay <target|all> [--corpus DIR]"
+            );
             std::process::exit(2);
         }
     }

@@ -132,6 +132,10 @@ pub fn write_all(root: &Path) -> anyhow::Result<()> {
         put(root, t, "twin-zstd.mcap", &log)?;
         put(root, t, "twin-uncompressed.mcap", &plain)?;
     }
+    // A recording cut off mid-chunk, as a killed recorder leaves it: the
+    // coverage report (scripts/fuzz-coverage.sh) found no corpus file without
+    // a data-end record.
+    put(root, "mcap_recover", "twin-cut.mcap", &plain[..plain.len() * 2 / 3])?;
     let names = vec!["arm1/insertion".to_owned(), "arm1/distal".to_owned()];
     let js = JointState {
         header: header(5, ""),
@@ -195,12 +199,12 @@ pub fn write_all(root: &Path) -> anyhow::Result<()> {
         let text = std::fs::read(fixtures.join(format!("robots/{name}.toml")))?;
         put(root, "robot_toml", &format!("{name}.toml"), &text)?;
     }
-    put(
-        root,
-        "protocol_toml",
-        "example.toml",
-        &std::fs::read(fixtures.join("protocols/example.toml"))?,
-    )?;
+    // tip-square sets its arm by IK (`tip_mm`), which no mutation of
+    // example.toml reached.
+    for name in ["example", "tip-square"] {
+        let text = std::fs::read(fixtures.join(format!("protocols/{name}.toml")))?;
+        put(root, "protocol_toml", &format!("{name}.toml"), &text)?;
+    }
     put(
         root,
         "commands_csv",
