@@ -7,10 +7,12 @@ independent of it: the CLI's Parquet read by polars, the CLI's `fk --json`,
 the arc model of tests/interop/arcs.py (homogeneous transforms, not our POE),
 the CLI's error messages.
 """
+import contextlib
 import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import warnings
@@ -330,6 +332,18 @@ def test_command_for_gives_the_commands_the_cli_records(tmp_path):
         cal.command_for(np.array([0.0]), np.zeros((1, 4)), robot=other)
 
 
+@contextlib.contextmanager
+def _python_handles_sigint():
+    """A process started in the background by a non-interactive shell (a CI
+    runner's `cmd &`) inherits SIGINT ignored, and then `interrupt_main` does
+    nothing: Python's own handler, as an interactive start installs it."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def test_ctrl_c_stops_a_fit_at_once_and_raises_keyboardinterrupt(logs):
     """The kernel's interrupt is SIGINT; `_thread.interrupt_main` raises it
     as a signal would. Had the fit not stopped, KeyboardInterrupt would
@@ -344,13 +358,14 @@ def test_ctrl_c_stops_a_fit_at_once_and_raises_keyboardinterrupt(logs):
         warnings.simplefilter("ignore")
         cannula.calibrate(log, progress=False)
     whole = time.monotonic() - t0
-    timer = threading.Timer(0.2, _thread.interrupt_main)
-    timer.start()
-    t0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        cannula.calibrate(log, progress=False)
-    stopped = time.monotonic() - t0
-    timer.join()
+    with _python_handles_sigint():
+        timer = threading.Timer(0.2, _thread.interrupt_main)
+        timer.start()
+        t0 = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            cannula.calibrate(log, progress=False)
+        stopped = time.monotonic() - t0
+        timer.join()
     assert whole > 1.0, whole  # long enough to tell apart
     assert stopped < 0.2 + 0.25 * whole, (stopped, whole)
     # The module is usable after it.

@@ -326,7 +326,15 @@ fn udp_tip_commands_go_through_ik_and_out_of_reach_is_refused() {
 #[test]
 fn a_bench_recording_pre_compensates_a_protocol_for_a_calibration() {
     let dir = tempdir();
-    let protocol = short_protocol(dir.path());
+    // short_protocol's peak held for a second: the desired stream reaches
+    // exactly 30° however late the wall-clock ticks come on a loaded machine
+    // (a 3 s peak was missed by 8 ms, 3e-3 rad, while another job ran).
+    let protocol = dir.path().join("plateau.toml");
+    std::fs::write(
+        &protocol,
+        "name = \"plateau\"\narm = 1\n[joints]\ndistal_deg = [[0, 0], [1.5, 0], [3, 30], [4, 30], [5.5, 0], [6, 0]]\n",
+    )
+    .unwrap();
     // A calibration of the distal joint's static model and play, from a sweep.
     let cal = crate::util::distal_calibration(dir.path());
     let emu = emulate(dir.path(), "encoder-board", &[]);
@@ -352,8 +360,7 @@ fn a_bench_recording_pre_compensates_a_protocol_for_a_calibration() {
     // the commands sent are not (the fitted gain and play are inverted).
     let max = |topic: &str| crate::util::topic_max(&log, topic, "arm1/distal");
     let (desired, sent) = (max("/cannula/joints/desired"), max("/cannula/joints/commanded"));
-    // (On the wall clock, the tick nearest the 3 s peak is within a few ms of it.)
-    assert!((desired - 30f64.to_radians()).abs() < 2e-3, "desired {desired}");
+    assert!((desired - 30f64.to_radians()).abs() < 1e-9, "desired {desired}");
     assert!((sent - desired).abs() > 0.01, "sent {sent} rad, desired {desired} rad");
     // UDP commands are not a trajectory to compensate: refused, clearly.
     let o = cannula(
