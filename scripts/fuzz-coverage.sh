@@ -37,8 +37,13 @@ fi
 export CARGO_TARGET_DIR="${CANNULA_COV_TARGET:-$HOME/.cache/cannula-cov-target}"
 # The PyPI tools are built without zlib: the names and the coverage map go
 # uncompressed.
-RUSTFLAGS="-C instrument-coverage -C llvm-args=-enable-name-compression=false" cargo build --release -p cannula-fuzz --no-default-features >&2
+# The proc macros and build scripts are instrumented too: their profiles go to
+# the work directory, not the repository.
+LLVM_PROFILE_FILE="$work/build-%p-%m.profraw" \
+  RUSTFLAGS="-C instrument-coverage -C llvm-args=-enable-name-compression=false" cargo build --release -p cannula-fuzz --no-default-features >&2
 bin="$CARGO_TARGET_DIR/release/cannula-fuzz"
+# Any run of it not given a profile of its own (`list`) writes there too.
+export LLVM_PROFILE_FILE="$work/other-%p.profraw"
 
 corpora=()
 for rev in "${revs[@]}"; do

@@ -16,6 +16,20 @@ fn put(root: &Path, target: &str, name: &str, bytes: &[u8]) -> anyhow::Result<()
     std::fs::write(dir.join(format!("seed-{name}")), bytes).with_context(|| format!("{target}/{name}"))
 }
 
+/// `log` up to its data-end record (MCAP opcode 0x0F), walking the records
+/// after the magic: opcode, u64 little-endian length, body.
+fn cut_at_data_end(log: &[u8]) -> Option<&[u8]> {
+    let mut at = 8;
+    while at + 9 <= log.len() {
+        if log[at] == 0x0F {
+            return Some(&log[..at]);
+        }
+        let len = u64::from_le_bytes(log[at + 1..at + 9].try_into().ok()?);
+        at = at.checked_add(9)?.checked_add(usize::try_from(len).ok()?)?;
+    }
+    None
+}
+
 fn tiny_log() -> anyhow::Result<Vec<u8>> {
     use cannula_recorder::{Protocol, RecordOptions, TwinConfig};
     // Unique to this call and removed when it drops (it was a fixed per-pid path).
@@ -136,6 +150,10 @@ pub fn write_all(root: &Path) -> anyhow::Result<()> {
     // coverage report (scripts/fuzz-coverage.sh) found no corpus file without
     // a data-end record.
     put(root, "mcap_recover", "twin-cut.mcap", &plain[..plain.len() * 2 / 3])?;
+    // And one cut just before its data-end record: every record whole, the
+    // end missing (`schema/src/recover.rs`'s "cut off" without a damaged record).
+    let whole = cut_at_data_end(&plain).context("the seed log has no data-end record")?;
+    put(root, "mcap_recover", "twin-cut-at-record.mcap", whole)?;
     let names = vec!["arm1/insertion".to_owned(), "arm1/distal".to_owned()];
     let js = JointState {
         header: header(5, ""),
