@@ -30,6 +30,40 @@ fn cut_at_data_end(log: &[u8]) -> Option<&[u8]> {
     None
 }
 
+/// `log` (uncompressed chunks) with its first chunk's first message record
+/// given a length past the chunk's end, and the chunk's CRC made right again.
+/// A chunk's body: start and end time (u64 each), uncompressed size (u64),
+/// uncompressed CRC (u32), compression (u32-prefixed string), records
+/// (u64-prefixed).
+fn damage_inside_chunk(log: &[u8]) -> Option<Vec<u8>> {
+    let u64_at = |b: &[u8], i: usize| Some(u64::from_le_bytes(b.get(i..i + 8)?.try_into().ok()?));
+    let mut at = 8;
+    while log.get(at)? != &0x06 {
+        at = at
+            .checked_add(9)?
+            .checked_add(usize::try_from(u64_at(log, at + 1)?).ok()?)?;
+    }
+    let crc_at = at + 9 + 24;
+    let compression_len = u32::from_le_bytes(log.get(crc_at + 4..crc_at + 8)?.try_into().ok()?) as usize;
+    if compression_len != 0 {
+        return None;
+    }
+    let records_at = crc_at + 8 + 8;
+    let records_len = usize::try_from(u64_at(log, records_at - 8)?).ok()?;
+    let mut out = log.to_vec();
+    let records = out.get_mut(records_at..records_at + records_len)?;
+    let mut i = 0;
+    while records.get(i)? != &0x05 {
+        i = i
+            .checked_add(9)?
+            .checked_add(usize::try_from(u64_at(records, i + 1)?).ok()?)?;
+    }
+    records[i + 1..i + 9].copy_from_slice(&(records_len as u64 * 2).to_le_bytes());
+    let crc = crc32fast::hash(records);
+    out[crc_at..crc_at + 4].copy_from_slice(&crc.to_le_bytes());
+    Some(out)
+}
+
 fn tiny_log() -> anyhow::Result<Vec<u8>> {
     use cannula_recorder::{Protocol, RecordOptions, TwinConfig};
     // Unique to this call and removed when it drops (it was a fixed per-pid path).
@@ -154,6 +188,12 @@ pub fn write_all(root: &Path) -> anyhow::Result<()> {
     // end missing (`schema/src/recover.rs`'s "cut off" without a damaged record).
     let whole = cut_at_data_end(&plain).context("the seed log has no data-end record")?;
     put(root, "mcap_recover", "twin-cut-at-record.mcap", whole)?;
+    // And one whose first chunk's CRC is right but whose first message inside
+    // it claims more bytes than the chunk holds: a mutation that damages a
+    // record breaks the CRC first, so no run reached recover.rs's "a record
+    // inside a chunk is damaged".
+    let damaged = damage_inside_chunk(&plain).context("the seed log has no message in a chunk")?;
+    put(root, "mcap_recover", "twin-record-damaged-under-crc.mcap", &damaged)?;
     let names = vec!["arm1/insertion".to_owned(), "arm1/distal".to_owned()];
     let js = JointState {
         header: header(5, ""),
