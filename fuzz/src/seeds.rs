@@ -16,18 +16,22 @@ fn put(root: &Path, target: &str, name: &str, bytes: &[u8]) -> anyhow::Result<()
     std::fs::write(dir.join(format!("seed-{name}")), bytes).with_context(|| format!("{target}/{name}"))
 }
 
-/// `log` up to its data-end record (MCAP opcode 0x0F), walking the records
-/// after the magic: opcode, u64 little-endian length, body.
+/// The MCAP records of `bytes` from `at` on, as (offset, opcode): each is an
+/// opcode, a u64 little-endian length and that many bytes. Stops at the
+/// first whose header does not fit.
+fn records(bytes: &[u8], mut at: usize) -> impl Iterator<Item = (usize, u8)> + '_ {
+    std::iter::from_fn(move || {
+        let head = bytes.get(at..at.checked_add(9)?)?;
+        let len = usize::try_from(u64::from_le_bytes(head[1..].try_into().ok()?)).ok()?;
+        let here = at;
+        at = at.checked_add(9)?.checked_add(len)?;
+        Some((here, head[0]))
+    })
+}
+
+/// `log` up to its data-end record (opcode 0x0F), the records after the magic.
 fn cut_at_data_end(log: &[u8]) -> Option<&[u8]> {
-    let mut at = 8;
-    while at + 9 <= log.len() {
-        if log[at] == 0x0F {
-            return Some(&log[..at]);
-        }
-        let len = u64::from_le_bytes(log[at + 1..at + 9].try_into().ok()?);
-        at = at.checked_add(9)?.checked_add(usize::try_from(len).ok()?)?;
-    }
-    None
+    records(log, 8).find(|&(_, op)| op == 0x0F).map(|(at, _)| &log[..at])
 }
 
 /// `log` (uncompressed chunks) with its first chunk's first message record
@@ -36,30 +40,23 @@ fn cut_at_data_end(log: &[u8]) -> Option<&[u8]> {
 /// uncompressed CRC (u32), compression (u32-prefixed string), records
 /// (u64-prefixed).
 fn damage_inside_chunk(log: &[u8]) -> Option<Vec<u8>> {
-    let u64_at = |b: &[u8], i: usize| Some(u64::from_le_bytes(b.get(i..i + 8)?.try_into().ok()?));
-    let mut at = 8;
-    while log.get(at)? != &0x06 {
-        at = at
-            .checked_add(9)?
-            .checked_add(usize::try_from(u64_at(log, at + 1)?).ok()?)?;
-    }
+    let (at, _) = records(log, 8).find(|&(_, op)| op == 0x06)?;
     let crc_at = at + 9 + 24;
-    let compression_len = u32::from_le_bytes(log.get(crc_at + 4..crc_at + 8)?.try_into().ok()?) as usize;
+    let compression_len = u32::from_le_bytes(log.get(crc_at + 4..crc_at + 8)?.try_into().ok()?);
     if compression_len != 0 {
         return None;
     }
     let records_at = crc_at + 8 + 8;
-    let records_len = usize::try_from(u64_at(log, records_at - 8)?).ok()?;
+    let records_len = usize::try_from(u64::from_le_bytes(
+        log.get(records_at - 8..records_at)?.try_into().ok()?,
+    ))
+    .ok()?;
+    let inside = log.get(records_at..records_at.checked_add(records_len)?)?;
+    let (message, _) = records(inside, 0).find(|&(_, op)| op == 0x05)?;
     let mut out = log.to_vec();
-    let records = out.get_mut(records_at..records_at + records_len)?;
-    let mut i = 0;
-    while records.get(i)? != &0x05 {
-        i = i
-            .checked_add(9)?
-            .checked_add(usize::try_from(u64_at(records, i + 1)?).ok()?)?;
-    }
-    records[i + 1..i + 9].copy_from_slice(&(records_len as u64 * 2).to_le_bytes());
-    let crc = crc32fast::hash(records);
+    let len_at = records_at + message + 1;
+    out[len_at..len_at + 8].copy_from_slice(&(records_len as u64 * 2).to_le_bytes());
+    let crc = crc32fast::hash(&out[records_at..records_at + records_len]);
     out[crc_at..crc_at + 4].copy_from_slice(&crc.to_le_bytes());
     Some(out)
 }
