@@ -378,7 +378,7 @@ fn calibrating_the_twin_with_a_combined_run_predicts_a_held_out_combined_run() {
         "/world/tip/model",
         "/world/tip/calibrated",
         "/world/arm1/calibrated_backbone",
-        "/plots/error/calibrated_norm",
+        "/plots/error/calibrated",
     ] {
         assert!(entities.contains_key(name), "{name} missing from {:?}", entities.keys());
     }

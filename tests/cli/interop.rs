@@ -169,11 +169,11 @@ fn every_rrd_we_write_verifies_and_holds_the_entities() {
         "/world/tip/model",
         "/world/tip/tracked_path",
         "/world/tip/error",
-        "/plots/tip/x/tracked",
-        "/plots/tip/z/model",
-        "/plots/error/norm",
-        "/plots/joints/arm1/distal_deg",
-        "/plots/joints/arm3/insertion_mm",
+        "/plots/tip/x",
+        "/plots/tip/z",
+        "/plots/error",
+        "/plots/joints/arm1/deg",
+        "/plots/joints/arm3/mm",
         "/errors/table",
     ] {
         assert!(
@@ -183,6 +183,14 @@ fn every_rrd_we_write_verifies_and_holds_the_entities() {
         );
     }
     assert!(e["/world/arm1/backbone"].to_string().contains("LineStrips3D:strips"));
+    // The series that share an entity keep their names (the plots' legends).
+    for entity in ["/plots/tip/x", "/plots/error", "/plots/joints/arm1/deg"] {
+        assert!(
+            e[entity].to_string().contains("SeriesLines:names"),
+            "{entity}: {}",
+            e[entity]
+        );
+    }
     assert!(e["/errors/table"].to_string().contains("TextDocument:text"));
     let timelines: Vec<&str> = v["timelines"]
         .as_array()
@@ -277,9 +285,14 @@ fn foreign_log_matches_an_independent_computation() {
     replay.extend(["--rrd", "foreign.rrd"]);
     assert_code(&cannula(d.path(), &replay), 0);
     let deg = (180.0 / std::f64::consts::PI).to_string();
-    for (joint, entity, scale) in [
-        ("arm2_distal_joint", "/plots/joints/arm2/distal_deg", deg.as_str()),
-        ("arm2_insertion_joint", "/plots/joints/arm2/insertion_mm", "1000"),
+    for (joint, entity, series, scale) in [
+        (
+            "arm2_distal_joint",
+            "/plots/joints/arm2/deg",
+            "distal_deg",
+            deg.as_str(),
+        ),
+        ("arm2_insertion_joint", "/plots/joints/arm2/mm", "insertion_mm", "1000"),
     ] {
         let rrd = d.path().join("foreign.rrd");
         let plot: serde_json::Value = serde_json::from_str(&run_py(
@@ -290,6 +303,7 @@ fn foreign_log_matches_an_independent_computation() {
                 joint,
                 rrd.to_str().unwrap(),
                 entity,
+                series,
                 scale,
             ],
         ))

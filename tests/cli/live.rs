@@ -123,7 +123,8 @@ fn live_view_streams_the_replay_to_a_viewer() {
             "/cannula/joints/measured",
             "arm1/distal",
             saved.to_str().unwrap(),
-            "/plots/joints/arm1/distal_deg",
+            "/plots/joints/arm1/deg",
+            "distal_deg",
             &(180.0 / std::f64::consts::PI).to_string(),
         ],
     ))
@@ -131,7 +132,7 @@ fn live_view_streams_the_replay_to_a_viewer() {
     assert_eq!(plot["samples"].as_u64(), Some(joints), "{plot}");
     assert!(plot["max_abs_diff"].as_f64().unwrap() < 1e-9, "{plot}");
     // Every tracked tip inside the joint stream, once.
-    for e in ["/plots/error/norm", "/plots/tip/x/tracked", "/plots/tip/z/tracked"] {
+    for e in ["/plots/error", "/plots/tip/x", "/plots/tip/z"] {
         let n = rows(e);
         assert!(n <= tips && n + 3 >= tips, "{e}: {n} rows for {tips} tips: {v}");
     }

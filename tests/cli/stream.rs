@@ -159,7 +159,7 @@ fn streamed_calibrated_replay_holds_the_rows_of_the_in_memory_replay() {
         "{w:?}"
     );
     let (ws, ss) = (w["sums"].as_object().unwrap(), s["sums"].as_object().unwrap());
-    assert!(ws.contains_key("/plots/error/calibrated_norm"), "{ws:?}");
+    assert!(ws.contains_key("/plots/error/calibrated"), "{ws:?}");
     for (k, v) in ws {
         let (a, b) = (v.as_f64().unwrap(), ss[k].as_f64().unwrap());
         assert!(close(a, b, 1e-9), "{k}: {a} whole, {b} streamed");

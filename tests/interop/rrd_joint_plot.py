@@ -4,8 +4,10 @@ leave out rows inside a run of equal values (its line is straight there), so
 the check is on the line the viewer draws: at every sample's stamp
 (`device_time`), the plotted polyline, interpolated between its rows, equals
 the sample's position (scaled to display units), and every plotted row is a
-sample's. Prints JSON: samples, plotted rows, largest difference.
-Usage: rrd_joint_plot.py LOG TOPIC JOINT_NAME RRD ENTITY SCALE"""
+sample's. An entity holds several series, one scalar each per row: SERIES is
+found by its name in the entity's static `SeriesLines:names` (the legend).
+Prints JSON: samples, plotted rows, largest difference.
+Usage: rrd_joint_plot.py LOG TOPIC JOINT_NAME RRD ENTITY SERIES SCALE"""
 import bisect
 import json
 import sys
@@ -15,7 +17,7 @@ from mcap_ros2.reader import read_ros2_messages
 from rerun.experimental import RrdReader
 
 warnings.simplefilter("ignore")
-log, topic, name, rrd, entity, scale = sys.argv[1:7]
+log, topic, name, rrd, entity, series, scale = sys.argv[1:8]
 scale = float(scale)
 
 samples = []
@@ -24,16 +26,25 @@ for m in read_ros2_messages(log, topics=[topic]):
     stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
     samples.append((stamp, msg.position[list(msg.name).index(name)] * scale))
 
-rows = []
+names, columns = None, []
 for chunk in RrdReader(rrd).stream().to_chunks():
     if str(chunk.entity_path) != entity:
         continue
     batch = chunk.to_record_batch()
-    if "device_time" not in batch.schema.names:
-        continue
-    times = batch.column("device_time").cast("int64").to_pylist()
-    values = batch.column("Scalars:scalars").to_pylist()
-    rows += [(t, v[0]) for t, v in zip(times, values)]
+    if "SeriesLines:names" in batch.schema.names:
+        names = [n for row in batch.column("SeriesLines:names").to_pylist() if row for n in row]
+    if "device_time" in batch.schema.names:
+        columns.append((batch.column("device_time").cast("int64").to_pylist(),
+                        batch.column("Scalars:scalars").to_pylist()))
+if names is None or series not in names:
+    sys.exit(f"{entity} names no series {series!r} (its SeriesLines:names: {names})")
+k = names.index(series)
+rows = []
+for times, values in columns:
+    for t, v in zip(times, values):
+        if len(v) != len(names):
+            sys.exit(f"{entity}: a row of {len(v)} scalars for {len(names)} series")
+        rows.append((t, v[k]))
 rows.sort()
 if not rows or not samples:
     sys.exit(f"no rows ({len(rows)}) or no samples ({len(samples)})")

@@ -1,8 +1,9 @@
 """Entities and row counts of an .rrd, read with the Rerun Python SDK. It
 reads files without a footer too, as `rerun --save` writes them from a live
 stream (which `rerun rrd verify` rejects). Prints JSON: entity -> rows on
-the log_time timeline, and the blueprint count; with --sums, also each
-scalar entity's sum of values.
+the log_time timeline and static rows (a plot's legend, its static series
+names and colours, is not counted); with --sums, also each scalar entity's
+sum of values (of every series in its rows).
 
 With --plotted, the rows are those that change what the viewer shows, in
 log-time order: of a plotted series, a row is left out when it lies inside a
@@ -27,6 +28,9 @@ for chunk in reader.stream().to_chunks():
     entity = str(chunk.entity_path)
     batch = chunk.to_record_batch()
     names = batch.schema.names
+    components = [n for n in names if ":" in n]
+    if components and all(n.startswith("SeriesLines:") for n in components):
+        continue  # a plot's legend (static names and colours), not rows
     component = next((c for c in ("Scalars:scalars", "LineStrips3D:strips") if c in names), None)
     if "--plotted" in flags and component and "log_time" in names:
         times = batch.column("log_time").cast("int64").to_pylist()

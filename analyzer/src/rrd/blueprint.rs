@@ -298,13 +298,8 @@ fn layout(robot: &Robot, framing: &Framing) -> Node {
         .map(|arm| {
             let mut plots = Vec::new();
             for unit in ["mm", "deg"] {
-                let contents: Vec<String> = arm
-                    .joints
-                    .iter()
-                    .filter(|j| j.kind.display_unit() == unit)
-                    .map(|j| format!("+ /plots/joints/arm{}/{}_{unit}", arm.index, j.name))
-                    .collect();
-                if !contents.is_empty() {
+                if arm.joints.iter().any(|j| j.kind.display_unit() == unit) {
+                    let contents = vec![format!("+ /{}", super::arms::joints_entity(arm.index, unit))];
                     plots.push(plot(
                         &mut ids,
                         format!("arm {} joints ({unit})", arm.index),

@@ -1,6 +1,7 @@
 //! The calibrated model beside the nominal one in a replay:
 //! `world/tip/calibrated` (and `_path`), `world/arm{j}/calibrated_backbone`,
-//! `plots/tip/{x,y,z}/calibrated` and `plots/error/calibrated_{x,y,z,norm}`.
+//! `plots/tip/{x,y,z}/calibrated` and `plots/error/calibrated` (its series
+//! `calibrated_{x,y,z,norm}`).
 //! A whole replay sends them at once; a streamed one in windows of samples,
 //! as its second pass measures them, and the path at the end. Both go
 //! through [`CalibratedRows::send`], so they write the same rows.
@@ -11,12 +12,16 @@ use cannula_model::calibration::CalibratedArm;
 use nalgebra::Vector3;
 use rerun::RecordingStream;
 
-use super::send::{send_points, send_scalars, send_strips};
-use super::{BACKBONE_PERIOD_NS, RrdError, SAMPLES_PER_BEND, distal_part, err, mm, shown_from_z_m};
+use super::send::{send_points, send_series, send_series_style, send_strips};
+use super::{
+    BACKBONE_PERIOD_NS, ERROR_SERIES, RrdError, SAMPLES_PER_BEND, distal_part, err, error_series, mm, shown_from_z_m,
+};
 use crate::frames::{JointSource, LogData};
 use crate::metrics::LogAnalysis;
 
 const GREEN: [u8; 3] = [120, 255, 120];
+/// The calibrated errors' lines: the nominal ones' hues, paler, and the norm green.
+const ERROR_COLORS: [[u8; 3]; 4] = [[255, 160, 160], [170, 240, 170], [160, 180, 255], GREEN];
 
 /// The styles of the calibrated entities (static), for arm `arm`.
 pub(super) fn send_statics(rec: &RecordingStream, arm: usize, path: &Path) -> Result<(), RrdError> {
@@ -34,7 +39,18 @@ pub(super) fn send_statics(rec: &RecordingStream, arm: usize, path: &Path) -> Re
         &rerun::LineStrips3D::update_fields()
             .with_radii([0.5f32])
             .with_colors([rerun::Color::from_unmultiplied_rgba(r, g, b, 160)]),
-    ))
+    ))?;
+    for axis in ["x", "y", "z"] {
+        send_series_style(
+            rec,
+            &format!("plots/tip/{axis}/calibrated"),
+            &["calibrated".into()],
+            &[GREEN],
+            path,
+        )?;
+    }
+    let names = ERROR_SERIES.map(|s| format!("calibrated_{s}"));
+    send_series_style(rec, "plots/error/calibrated", &names, &ERROR_COLORS, path)
 }
 
 /// The whole calibrated tip path, mm (static).
@@ -144,28 +160,12 @@ impl CalibratedRows {
         )?;
         for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
             let model_i: Vec<f64> = self.model_mm.iter().map(|p| p[i] as f64).collect();
-            let error_i: Vec<f64> = self.error_m.iter().map(|e| e[i] * 1e3).collect();
-            send_scalars(
-                rec,
-                &format!("plots/tip/{axis}/calibrated"),
-                tl,
-                td,
-                &model_i,
-                path,
-                i64::MIN,
-            )?;
-            send_scalars(
-                rec,
-                &format!("plots/error/calibrated_{axis}"),
-                tl,
-                td,
-                &error_i,
-                path,
-                i64::MIN,
-            )?;
+            let entity = format!("plots/tip/{axis}/calibrated");
+            send_series(rec, &entity, tl, td, &[&model_i], path, i64::MIN)?;
         }
-        let norms: Vec<f64> = self.error_m.iter().map(|e| e.norm() * 1e3).collect();
-        send_scalars(rec, "plots/error/calibrated_norm", tl, td, &norms, path, i64::MIN)?;
+        let errors = error_series(&self.error_m);
+        let errors: Vec<&[f64]> = errors.iter().map(Vec::as_slice).collect();
+        send_series(rec, "plots/error/calibrated", tl, td, &errors, path, i64::MIN)?;
         *self = CalibratedRows::default();
         Ok(())
     }

@@ -7,10 +7,13 @@
 //!   major cannula's end (the 3D view frames the distal region), `world/reference` (frame axes)
 //! - `world/tip/tracked`, `world/tip/model` (current point) and `…_path` (whole trajectory)
 //! - `world/tip/error` (segment from model to tracked), `world/arm{j}/tip_frame`
-//! - `plots/tip/{x,y,z}/{tracked,model}`, `plots/error/{x,y,z,norm}`, `plots/joints/arm{j}/{joint}`
+//! - plots, each entity's series in one row of scalars (one pair of time columns for all of them;
+//!   the series' names and colours in its static `SeriesLines`): `plots/tip/{x,y,z}` (tracked,
+//!   model), `plots/error` (x, y, z, norm), `plots/joints/arm{j}/{mm,deg}` (the arm's joints shown
+//!   in that unit, `{joint}_{unit}`)
 //! - `errors/table` (Markdown)
 //! - with a calibration: `world/tip/calibrated{,_path}`, `world/arm{j}/calibrated_backbone`,
-//!   `plots/tip/{x,y,z}/calibrated`, `plots/error/calibrated_{x,y,z,norm}`
+//!   `plots/tip/{x,y,z}/calibrated`, `plots/error/calibrated` (`calibrated_{x,y,z,norm}`)
 //!
 //! Timelines: `log_time` (recorder receive time) and `device_time` (message stamps).
 
@@ -25,14 +28,17 @@ use rerun::RecordingStreamBuilder;
 use crate::frames::LogData;
 use crate::metrics::LogAnalysis;
 
+mod arms;
 mod blueprint;
 mod calibrated;
 mod send;
 mod streamed;
+mod tip;
+use arms::log_arms;
 pub use blueprint::Framing;
 use blueprint::send_blueprint;
-use send::{LIST_ROWS_PER_CHUNK, send_points, send_rows, send_scalars, send_strips};
 pub use streamed::{StreamedReplay, StreamedReplayError};
+use tip::{ERROR_SERIES, TipRows, error_series, log_tip, log_tip_plots};
 
 /// Errors of Rerun export.
 #[derive(Debug, thiserror::Error)]
@@ -187,33 +193,6 @@ struct Part<'a> {
     path: &'a Path,
 }
 
-/// The associated tracked samples' receive times and the tracked and
-/// modelled tip positions (mm), shared by the 3D view and the plots.
-struct TipRows {
-    log_t: Vec<i64>,
-    tracked: Vec<[f32; 3]>,
-    model: Vec<[f32; 3]>,
-}
-
-impl TipRows {
-    fn of(data: &LogData, analysis: &LogAnalysis) -> TipRows {
-        let assoc = &analysis.association;
-        TipRows {
-            log_t: assoc.tip_index.iter().map(|&i| data.tip_log_t_ns[i]).collect(),
-            tracked: analysis
-                .base_from_tip_tracked
-                .iter()
-                .map(|g| mm(&g.translation.vector))
-                .collect(),
-            model: assoc
-                .base_from_tip_model
-                .iter()
-                .map(|g| mm(&g.translation.vector))
-                .collect(),
-        }
-    }
-}
-
 /// Sends the replay of `data` (or the rows of it in `window`) to `rec`: the
 /// one code path of `.rrd` files and the live view. `label` names the
 /// destination in errors. One part per group of entities the blueprint
@@ -234,10 +213,10 @@ pub fn log_replay(
         path: label,
     };
     log_scene(&part, table_markdown)?;
-    log_arms(&part)?;
     let tips = TipRows::of(data, analysis);
+    log_tip_plots(&part, &tips)?;
     log_tip(&part, &tips)?;
-    log_tip_plots(&part, &tips)
+    log_arms(&part)
 }
 
 /// `world` (its axes), `world/major_cannula`, `world/reference` and `errors/table`.
@@ -275,229 +254,6 @@ fn log_scene(part: &Part<'_>, table_markdown: Option<&str>) -> Result<(), RrdErr
     }
     Ok(())
 }
-
-/// `world/arm{j}/backbone` (25 Hz) and `plots/joints/arm{j}/*` (every joint
-/// sample), of every arm the log's joint messages name.
-fn log_arms(part: &Part<'_>) -> Result<(), RrdError> {
-    let Part {
-        rec,
-        data,
-        window,
-        path,
-        ..
-    } = *part;
-    let e = err(path);
-    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-    let robot = &data.robot;
-    let from = window.from_log_ns;
-    // Joint-rate entities: every arm's backbone and every joint's value.
-    let (jl, jd) = (&data.joint_log_t_ns, &data.joint_t_ns);
-    let drawn = backbone_samples(&jl[..jl.len().min(data.all_arms_q.len())]);
-    for arm in &robot.arms {
-        let a = arm.index - 1;
-        if data.arms_in_log.get(a) == Some(&false) {
-            continue; // the log does not say where it is
-        }
-        let kin = arm.kinematics();
-        // An arm at rest has the same backbone at every drawn sample, and the
-        // 3D view shows the latest one: a backbone is sent when its joints
-        // change (and at a window's first drawn sample).
-        let (mut last, mut strips, mut strip_l, mut strip_d) = (None, Vec::new(), Vec::new(), Vec::new());
-        for &i in drawn.iter().filter(|&&i| jl[i] >= from) {
-            let q = data.arm_joints_at(i, a);
-            if last == Some(q) {
-                continue;
-            }
-            last = Some(q);
-            strips.push(distal_part(&kin.backbone(q, SAMPLES_PER_BEND), shown_from_z_m(robot)));
-            strip_l.push(jl[i]);
-            strip_d.push(jd[i]);
-        }
-        let color = ARM_COLORS[a % ARM_COLORS.len()];
-        let entity = format!("world/arm{}/backbone", arm.index);
-        // This arm's joints in a row of every arm's.
-        let first_joint = data.arm_columns(a).start;
-        if window.statics {
-            re(rec.log_static(
-                entity.as_str(),
-                &rerun::LineStrips3D::update_fields()
-                    .with_radii([0.965f32])
-                    .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
-            ))?;
-        }
-        send_strips(rec, &entity, &strip_l, &strip_d, &strips, path, from)?;
-        for (k, joint) in arm.joints.iter().enumerate() {
-            let at = first_joint + k;
-            let values: Vec<f64> = data
-                .all_arms_q
-                .iter()
-                .map(|all| joint.kind.to_display(all[at]))
-                .collect();
-            let entity = format!(
-                "plots/joints/arm{}/{}_{}",
-                arm.index,
-                joint.name,
-                joint.kind.display_unit()
-            );
-            send_scalars(rec, &entity, jl, jd, &values, path, from)?;
-        }
-    }
-    Ok(())
-}
-
-/// `world/tip/{tracked,model}{,_path}`, `world/tip/error` and `world/arm{j}/tip_frame`.
-fn log_tip(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdError> {
-    let Part {
-        rec,
-        data,
-        analysis,
-        window,
-        path,
-    } = *part;
-    let e = err(path);
-    let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-    let axis_colors = [
-        rerun::Color::from_rgb(230, 60, 60),
-        rerun::Color::from_rgb(60, 200, 60),
-        rerun::Color::from_rgb(60, 90, 230),
-    ];
-    // Tracker-rate entities, from their own point in the log (see `Window`).
-    let tips_from = window.tips_from_log_ns;
-    let assoc = &analysis.association;
-    let (tl, td) = (&tips.log_t, &assoc.t_ns);
-    let (tracked, model) = (&tips.tracked, &tips.model);
-    let red = rerun::Color::from_rgb(255, 80, 80);
-    let cyan = rerun::Color::from_rgb(80, 220, 255);
-    if window.paths {
-        re(rec.log_static(
-            "world/tip/tracked_path",
-            &rerun::LineStrips3D::new([tracked.clone()])
-                .with_radii([0.05f32])
-                .with_colors([red]),
-        ))?;
-        re(rec.log_static(
-            "world/tip/model_path",
-            &rerun::LineStrips3D::new([model.clone()])
-                .with_radii([0.05f32])
-                .with_colors([cyan]),
-        ))?;
-    }
-    for (name, points, color) in [("tracked", &tracked, red), ("model", &model, cyan)] {
-        let entity = format!("world/tip/{name}");
-        if window.statics {
-            re(rec.log_static(
-                entity.as_str(),
-                &rerun::Points3D::update_fields()
-                    .with_radii([0.25f32])
-                    .with_colors([color]),
-            ))?;
-        }
-        send_points(rec, &entity, tl, td, points, path, tips_from)?;
-    }
-    if window.statics {
-        re(rec.log_static(
-            "world/tip/error",
-            &rerun::LineStrips3D::update_fields()
-                .with_radii([0.08f32])
-                .with_colors([rerun::Color::from_rgb(255, 255, 255)]),
-        ))?;
-    }
-    send_rows(
-        rec,
-        "world/tip/error",
-        LIST_ROWS_PER_CHUNK,
-        tl,
-        td,
-        |r| {
-            let segments: Vec<[[f32; 3]; 2]> = r.map(|k| [model[k], tracked[k]]).collect();
-            Ok(rerun::LineStrips3D::update_fields()
-                .with_strips(segments)
-                .columns_of_unit_batches()?
-                .collect())
-        },
-        path,
-        tips_from,
-    )?;
-    // The modelled tip frame of the analyzed arm: three arrows per sample.
-    let frame_entity = format!("world/arm{}/tip_frame", data.arm);
-    if window.statics {
-        re(rec.log_static(
-            frame_entity.as_str(),
-            &rerun::Arrows3D::update_fields().with_colors(axis_colors),
-        ))?;
-    }
-    send_rows(
-        rec,
-        &frame_entity,
-        LIST_ROWS_PER_CHUNK,
-        tl,
-        td,
-        |r| {
-            let n = r.len();
-            let mut vectors = Vec::with_capacity(3 * n);
-            let mut origins = Vec::with_capacity(3 * n);
-            for k in r {
-                let g = &assoc.base_from_tip_model[k];
-                for a in [Vector3::x(), Vector3::y(), Vector3::z()] {
-                    let v = g.rotation * a * 3.0;
-                    vectors.push([v.x as f32, v.y as f32, v.z as f32]);
-                    origins.push(model[k]);
-                }
-            }
-            Ok(rerun::Arrows3D::update_fields()
-                .with_vectors(vectors)
-                .with_origins(origins)
-                .columns(std::iter::repeat_n(3, n))?
-                .collect())
-        },
-        path,
-        tips_from,
-    )?;
-    Ok(())
-}
-
-/// `plots/tip/{x,y,z}/{tracked,model}` and `plots/error/{x,y,z,norm}`.
-fn log_tip_plots(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdError> {
-    let Part {
-        rec,
-        analysis,
-        window,
-        path,
-        ..
-    } = *part;
-    let tips_from = window.tips_from_log_ns;
-    let (tl, td) = (&tips.log_t, &analysis.association.t_ns);
-    let (tracked, model) = (&tips.tracked, &tips.model);
-    for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-        let tracked_i: Vec<f64> = tracked.iter().map(|p| p[i] as f64).collect();
-        let model_i: Vec<f64> = model.iter().map(|p| p[i] as f64).collect();
-        let error_i: Vec<f64> = analysis.tip_error_m.iter().map(|e| e[i] * 1e3).collect();
-        send_scalars(
-            rec,
-            &format!("plots/tip/{axis}/tracked"),
-            tl,
-            td,
-            &tracked_i,
-            path,
-            tips_from,
-        )?;
-        send_scalars(
-            rec,
-            &format!("plots/tip/{axis}/model"),
-            tl,
-            td,
-            &model_i,
-            path,
-            tips_from,
-        )?;
-        send_scalars(rec, &format!("plots/error/{axis}"), tl, td, &error_i, path, tips_from)?;
-    }
-    let norms: Vec<f64> = analysis.tip_error_m.iter().map(|e| e.norm() * 1e3).collect();
-    send_scalars(rec, "plots/error/norm", tl, td, &norms, path, tips_from)?;
-    Ok(())
-}
-
-const ARM_COLORS: [[u8; 3]; 3] = [[240, 180, 60], [90, 170, 240], [150, 220, 120]];
 
 /// Writes the reachable workspace of every arm as a point cloud (the paper's Fig. 5).
 pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path) -> Result<usize, RrdError> {
@@ -540,14 +296,31 @@ mod tests {
     #[test]
     fn a_plot_keeps_the_ends_of_each_run_of_equal_values() {
         let v = [1.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0, 3.0, 3.0];
-        assert_eq!(send::plotted_rows(&v, 0), vec![0, 2, 3, 4, 5, 8]);
+        assert_eq!(send::plotted_rows(&[&v], 0), vec![0, 2, 3, 4, 5, 8]);
         // From a window's first row on: that row is kept, whatever its value.
-        assert_eq!(send::plotted_rows(&v, 1), vec![1, 2, 3, 4, 5, 8]);
-        assert_eq!(send::plotted_rows(&v, 6), vec![6, 8]);
+        assert_eq!(send::plotted_rows(&[&v], 1), vec![1, 2, 3, 4, 5, 8]);
+        assert_eq!(send::plotted_rows(&[&v], 6), vec![6, 8]);
         // A value that changes every row keeps every row; NaN is never equal.
-        assert_eq!(send::plotted_rows(&[0.0, 1.0, 2.0], 0), vec![0, 1, 2]);
-        assert_eq!(send::plotted_rows(&[f64::NAN; 3], 0), vec![0, 1, 2]);
+        assert_eq!(send::plotted_rows(&[&[0.0, 1.0, 2.0]], 0), vec![0, 1, 2]);
+        assert_eq!(send::plotted_rows(&[&[f64::NAN; 3]], 0), vec![0, 1, 2]);
+        assert!(send::plotted_rows(&[&[]], 0).is_empty());
         assert!(send::plotted_rows(&[], 0).is_empty());
+    }
+
+    #[test]
+    fn series_that_share_rows_keep_a_row_any_of_them_needs() {
+        // One joint moves while the other rests, then the other way round:
+        // a row is left out only where both rest.
+        let a = [0.0, 1.0, 2.0, 2.0, 2.0, 2.0, 2.0];
+        let b = [5.0, 5.0, 5.0, 5.0, 5.0, 6.0, 7.0];
+        let both = send::plotted_rows(&[&a, &b], 0);
+        assert_eq!(both, vec![0, 1, 2, 4, 5, 6]);
+        // Each series' own rows are among them, so each line is drawn as alone.
+        for s in [&a[..], &b[..]] {
+            assert!(send::plotted_rows(&[s], 0).iter().all(|i| both.contains(i)));
+        }
+        // The shorter series sets the rows.
+        assert_eq!(send::plotted_rows(&[&a, &b[..3]], 0), vec![0, 1, 2]);
     }
 
     #[test]

@@ -47,47 +47,91 @@ pub(super) fn send_rows(
     Ok(())
 }
 
-/// The rows of a plotted series from `first` on that its line needs: of each
-/// run of equal values, the first and the last row. The plot draws straight
-/// lines between rows and queries the whole log's time range, so the rows
-/// inside a run lie on the line its ends draw: without them the plot is the
-/// same, and a joint at rest costs two rows instead of one per sample. The
-/// first and last rows given are always kept (a window's edges).
-pub(super) fn plotted_rows(values: &[f64], first: usize) -> Vec<usize> {
-    let n = values.len();
-    (first..n)
-        .filter(|&i| i == first || i + 1 == n || values[i] != values[i - 1] || values[i] != values[i + 1])
-        .collect()
+/// The rows from `first` on that the lines of `series` (one slice per
+/// series, row by row) need: of each run of rows in which no series
+/// changes, the first and the last. The plot draws straight lines between
+/// rows and queries the whole log's time range, so the rows inside a run lie
+/// on the lines its ends draw: without them the plot is the same, and joints
+/// at rest cost two rows instead of one per sample. The first and last rows
+/// given are always kept (a window's edges).
+pub(super) fn plotted_rows(series: &[&[f64]], first: usize) -> Vec<usize> {
+    let n = series.iter().map(|s| s.len()).min().unwrap_or(0);
+    let moves = |i: usize| series.iter().any(|s| s[i] != s[i - 1] || s[i] != s[i + 1]);
+    (first..n).filter(|&i| i == first || i + 1 == n || moves(i)).collect()
 }
 
-/// Scalars to `entity`: the rows of [`plotted_rows`].
-pub(super) fn send_scalars(
+/// The names and colours of the series of `entity` (static): a plot's
+/// legend. The series that share an entity share its pair of time columns.
+pub(super) fn send_series_style(
+    rec: &RecordingStream,
+    entity: &str,
+    names: &[String],
+    colors: &[[u8; 3]],
+    path: &Path,
+) -> Result<(), RrdError> {
+    rec.log_static(
+        entity,
+        &rerun::SeriesLines::new()
+            .with_names(names.iter().map(String::as_str))
+            .with_colors(colors.iter().map(|&[r, g, b]| rerun::Color::from_rgb(r, g, b))),
+    )
+    .map_err(|x| err(path)(x.to_string()))
+}
+
+/// Scalars to `entity`, one per series in each row: the rows of
+/// [`plotted_rows`], with one pair of time columns for all the series.
+pub(super) fn send_series(
     rec: &RecordingStream,
     entity: &str,
     log_t: &[i64],
     device_t: &[i64],
-    values: &[f64],
+    values: &[&[f64]],
     path: &Path,
     from_log_ns: i64,
 ) -> Result<(), RrdError> {
-    let send = |log_t: &[i64], device_t: &[i64], values: &[f64], from_log_ns: i64| {
-        let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
-            Ok(rerun::Scalars::new(values[r].iter().copied())
-                .columns_of_unit_batches()?
-                .collect())
-        };
-        send_rows(rec, entity, ROWS_PER_CHUNK, log_t, device_t, make, path, from_log_ns)
-    };
-    let n = log_t.len().min(device_t.len()).min(values.len());
+    let k = values.len();
+    let n = values
+        .iter()
+        .map(|s| s.len())
+        .fold(log_t.len().min(device_t.len()), usize::min);
+    if k == 0 || n == 0 {
+        return Ok(());
+    }
+    let values: Vec<&[f64]> = values.iter().map(|s| &s[..n]).collect();
     let first = log_t[..n].partition_point(|&t| t < from_log_ns);
-    let kept = plotted_rows(&values[..n], first);
+    let kept = plotted_rows(&values, first);
+    // Row-major: the row's value of each series in turn.
+    let flat: Vec<f64> = kept.iter().flat_map(|&i| values.iter().map(move |s| s[i])).collect();
+    let make = |r: std::ops::Range<usize>| -> Result<Columns, rerun::SerializationError> {
+        let rows = r.len();
+        Ok(rerun::Scalars::new(flat[r.start * k..r.end * k].iter().copied())
+            .columns(std::iter::repeat_n(k, rows))?
+            .collect())
+    };
     if kept.len() == n - first {
-        // Every row kept (a tip's series): sent from the slices as they are.
-        return send(log_t, device_t, values, from_log_ns);
+        // Every row kept (a tip's series): the times as they are.
+        return send_rows(
+            rec,
+            entity,
+            ROWS_PER_CHUNK,
+            &log_t[first..n],
+            &device_t[first..n],
+            make,
+            path,
+            i64::MIN,
+        );
     }
     let pick = |xs: &[i64]| -> Vec<i64> { kept.iter().map(|&i| xs[i]).collect() };
-    let values: Vec<f64> = kept.iter().map(|&i| values[i]).collect();
-    send(&pick(log_t), &pick(device_t), &values, i64::MIN)
+    send_rows(
+        rec,
+        entity,
+        ROWS_PER_CHUNK,
+        &pick(log_t),
+        &pick(device_t),
+        make,
+        path,
+        i64::MIN,
+    )
 }
 
 /// One point per row to `entity`.
