@@ -1,6 +1,7 @@
 //! Analysis of `cannula` logs, and of any ROS 2 MCAP log with a JointState and
 //! a PoseStamped topic: time association of the tracked and modelled tip,
-//! registration, error metrics and tables (polars), in memory or streamed
+//! registration, error metrics and tables (Parquet through arrow-rs, with the
+//! `parquet` feature), in memory or streamed
 //! ([`stream`]); the calibration fit ([`calibrate`]); the HTML report
 //! ([`report`]); and Rerun export ([`rrd`]). [`session`] is what a command
 //! calls: calibrations loaded, the streamed or in-memory pass chosen, rows

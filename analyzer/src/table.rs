@@ -4,8 +4,6 @@
 
 use std::io::Write;
 
-use polars::prelude::{Column, DataFrame, ParquetWriter, PolarsError};
-
 use crate::metrics::ErrorRow;
 
 /// Output formats.
@@ -18,39 +16,11 @@ pub enum Format {
     Parquet,
 }
 
-/// The rows as a DataFrame with the columns
-/// `log, protocol, segment, arm, joints, align, kind, axis, unit, rmse, mae, max, samples`.
-pub fn to_dataframe(rows: &[ErrorRow]) -> Result<DataFrame, PolarsError> {
-    let s = |f: &dyn Fn(&ErrorRow) -> String| rows.iter().map(f).collect::<Vec<String>>();
-    let n = |f: &dyn Fn(&ErrorRow) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
-    DataFrame::new(
-        rows.len(),
-        vec![
-            Column::new("log".into(), s(&|r| r.log.clone())),
-            Column::new("protocol".into(), s(&|r| r.protocol.clone())),
-            Column::new("segment".into(), s(&|r| r.segment.clone())),
-            Column::new("arm".into(), rows.iter().map(|r| r.arm as u32).collect::<Vec<u32>>()),
-            Column::new("joints".into(), s(&|r| r.joints.clone())),
-            Column::new("align".into(), s(&|r| r.align.clone())),
-            Column::new("kind".into(), s(&|r| r.kind.clone())),
-            Column::new("axis".into(), s(&|r| r.axis.clone())),
-            Column::new("unit".into(), s(&|r| r.unit.clone())),
-            Column::new("rmse".into(), n(&|r| r.rmse)),
-            Column::new("mae".into(), n(&|r| r.mae)),
-            Column::new("max".into(), n(&|r| r.max)),
-            Column::new("samples".into(), rows.iter().map(|r| r.samples).collect::<Vec<u64>>()),
-        ],
-    )
-}
-
 /// Writes `rows` in `format`.
 pub fn write(rows: &[ErrorRow], format: Format, out: &mut dyn Write) -> Result<(), TableError> {
     match format {
         Format::Csv => write_csv(rows, out)?,
-        Format::Parquet => {
-            let mut df = to_dataframe(rows)?;
-            ParquetWriter::new(out).finish(&mut df)?;
-        }
+        Format::Parquet => write_parquet(rows, out)?,
         Format::Json => {
             serde_json::to_writer_pretty(&mut *out, rows)?;
             writeln!(out)?;
@@ -60,17 +30,15 @@ pub fn write(rows: &[ErrorRow], format: Format, out: &mut dyn Write) -> Result<(
     Ok(())
 }
 
-/// The columns of [`to_dataframe`], in its order.
-const COLUMNS: [&str; 13] = [
+/// The tables' columns, in their order (docs/model.md, *Error tables*).
+pub const COLUMNS: [&str; 13] = [
     "log", "protocol", "segment", "arm", "joints", "align", "kind", "axis", "unit", "rmse", "mae", "max", "samples",
 ];
 
-/// The CSV polars' `CsvWriter` writes for [`to_dataframe`] (the test holds
-/// the two byte-equal), without polars: its writer zeroes an 8 MiB buffer
-/// on first use, a tenth of a short `errors` run. Strings are quoted when
-/// they hold a comma, a quote or a line break (quotes doubled), and an empty
-/// one is `""`; floats are the shortest text that reads back the same
-/// (`zmij`, as polars).
+/// The rows as CSV with a header of [`COLUMNS`] (as polars' `CsvWriter`
+/// wrote them until 2026-12-25, byte for byte). Strings are quoted when they
+/// hold a comma, a quote or a line break (quotes doubled), and an empty one
+/// is `""`; floats are the shortest text that reads back the same (`zmij`).
 fn write_csv(rows: &[ErrorRow], out: &mut dyn Write) -> std::io::Result<()> {
     fn text(buf: &mut Vec<u8>, s: &str) {
         if s.is_empty() {
@@ -114,6 +82,64 @@ fn write_csv(rows: &[ErrorRow], out: &mut dyn Write) -> std::io::Result<()> {
         buf.push(b'\n');
     }
     out.write_all(&buf)
+}
+
+/// The rows as a Parquet file with the columns of [`COLUMNS`]: strings
+/// UTF-8, `arm` u32, `samples` u64, the rest f64 (all nullable, none null, as
+/// polars wrote them), zstd-compressed. Built whole in memory (a table of
+/// thousands of logs is a few MB), then written.
+#[cfg(feature = "parquet")]
+fn write_parquet(rows: &[ErrorRow], out: &mut dyn Write) -> Result<(), TableError> {
+    use std::sync::Arc;
+
+    use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+    use arrow_schema::{Field, Schema};
+    use parquet::arrow::ArrowWriter;
+    use parquet::basic::{Compression, ZstdLevel};
+    use parquet::file::properties::WriterProperties;
+
+    let parquet = |e: &dyn std::fmt::Display| TableError::Parquet(e.to_string());
+    let text = |f: fn(&ErrorRow) -> &str| -> ArrayRef { Arc::new(StringArray::from_iter_values(rows.iter().map(f))) };
+    let float = |f: fn(&ErrorRow) -> f64| -> ArrayRef { Arc::new(Float64Array::from_iter_values(rows.iter().map(f))) };
+    let columns: [ArrayRef; 13] = [
+        text(|r| &r.log),
+        text(|r| &r.protocol),
+        text(|r| &r.segment),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.arm as u32))),
+        text(|r| &r.joints),
+        text(|r| &r.align),
+        text(|r| &r.kind),
+        text(|r| &r.axis),
+        text(|r| &r.unit),
+        float(|r| r.rmse),
+        float(|r| r.mae),
+        float(|r| r.max),
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.samples))),
+    ];
+    let fields: Vec<Field> = COLUMNS
+        .iter()
+        .zip(&columns)
+        .map(|(name, c)| Field::new(*name, c.data_type().clone(), true))
+        .collect();
+    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), columns.to_vec()).map_err(|e| parquet(&e))?;
+    let properties = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::default()))
+        .build();
+    let mut file = Vec::new();
+    let mut writer = ArrowWriter::try_new(&mut file, batch.schema(), Some(properties)).map_err(|e| parquet(&e))?;
+    writer.write(&batch).map_err(|e| parquet(&e))?;
+    writer.close().map_err(|e| parquet(&e))?;
+    out.write_all(&file)?;
+    Ok(())
+}
+
+/// Without the `parquet` feature (the Python module's build), Parquet is
+/// refused, not written wrong.
+#[cfg(not(feature = "parquet"))]
+fn write_parquet(_rows: &[ErrorRow], _out: &mut dyn Write) -> Result<(), TableError> {
+    Err(TableError::Parquet(
+        "this build of cannula-analyzer has no Parquet writer (its `parquet` feature is off)".into(),
+    ))
 }
 
 /// The nominal model's row beside each of `calibrated` (the same log,
@@ -294,16 +320,14 @@ fn write_text_beside(
 pub enum TableError {
     #[error("{0}")]
     Io(#[from] std::io::Error),
-    #[error("{0}")]
-    Polars(#[from] polars::prelude::PolarsError),
+    #[error("writing Parquet: {0}")]
+    Parquet(String),
     #[error("{0}")]
     Json(#[from] serde_json::Error),
 }
 
 #[cfg(test)]
 mod tests {
-    use polars::prelude::{CsvWriter, SerWriter};
-
     use super::*;
 
     fn row(log: &str, axis: &str, x: f64, samples: u64) -> ErrorRow {
@@ -324,10 +348,9 @@ mod tests {
         }
     }
 
-    /// Our CSV against polars' writer, byte for byte: names that need
-    /// quoting, an empty field, and floats from 0 and NaN to the extremes.
-    #[test]
-    fn the_csv_is_the_one_polars_writes() {
+    /// Names that need quoting, an empty field, and floats from 0 and NaN to
+    /// the extremes.
+    fn hostile_rows() -> Vec<ErrorRow> {
         let mut rows = Vec::new();
         for (i, x) in [
             0.0,
@@ -359,22 +382,62 @@ mod tests {
                 i as u64 * 1_000_003,
             ));
         }
+        rows
+    }
+
+    fn same_float(a: f64, b: f64) -> bool {
+        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+    }
+
+    /// Our CSV read back by the `csv` crate (a reader that is not ours):
+    /// the header, and every field of every row as written, floats to the
+    /// bit (and -0 kept).
+    #[test]
+    fn the_csv_reads_back_as_written() {
+        let rows = hostile_rows();
         let mut ours = Vec::new();
         write_csv(&rows, &mut ours).unwrap();
-        let mut theirs = Vec::new();
-        let mut df = to_dataframe(&rows).unwrap();
-        CsvWriter::new(&mut theirs)
-            .include_header(true)
-            .finish(&mut df)
-            .unwrap();
-        assert_eq!(String::from_utf8_lossy(&ours), String::from_utf8_lossy(&theirs));
+        let mut reader = csv::Reader::from_reader(ours.as_slice());
+        assert_eq!(reader.headers().unwrap().iter().collect::<Vec<_>>(), COLUMNS);
+        let back: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+        assert_eq!(back.len(), rows.len());
+        for (r, b) in rows.iter().zip(&back) {
+            let text = [
+                &r.log,
+                &r.protocol,
+                &r.segment,
+                &r.joints,
+                &r.align,
+                &r.kind,
+                &r.axis,
+                &r.unit,
+            ];
+            let at = [0, 1, 2, 4, 5, 6, 7, 8];
+            for (s, k) in text.iter().zip(at) {
+                assert_eq!(&b[k], s.as_str(), "{k} of {b:?}");
+            }
+            assert_eq!(b[3].parse::<usize>().unwrap(), r.arm);
+            for (x, k) in [(r.rmse, 9), (r.mae, 10), (r.max, 11)] {
+                let got: f64 = b[k].parse().unwrap();
+                assert!(same_float(got, x), "{k}: {} read as {got}, wrote {x}", &b[k]);
+            }
+            assert_eq!(b[12].parse::<u64>().unwrap(), r.samples);
+        }
+        // Without rows: the header alone.
         let mut none = Vec::new();
         write_csv(&[], &mut none).unwrap();
-        let mut theirs = Vec::new();
-        CsvWriter::new(&mut theirs)
-            .include_header(true)
-            .finish(&mut to_dataframe(&[]).unwrap())
-            .unwrap();
-        assert_eq!(none, theirs);
+        assert_eq!(String::from_utf8(none).unwrap(), format!("{}\n", COLUMNS.join(",")));
+    }
+
+    /// The text polars' `CsvWriter` wrote for these rows, byte for byte:
+    /// `fixtures/tables/hostile-rows-by-polars.csv`, written by polars 0.55
+    /// (Rust, the tables' writer until 2026-12-25) and equal to what Python's
+    /// polars 2.2 `write_csv` writes for them.
+    #[test]
+    fn the_csv_is_the_text_polars_writes() {
+        let mut ours = Vec::new();
+        write_csv(&hostile_rows(), &mut ours).unwrap();
+        let theirs = include_str!("../../fixtures/tables/hostile-rows-by-polars.csv");
+        assert_eq!(String::from_utf8_lossy(&ours), theirs);
     }
 }

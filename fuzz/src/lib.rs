@@ -80,8 +80,6 @@ fn mcap_frames(bytes: &[u8]) -> Outcome {
         Ok(d) => d,
         Err(e) => return outcome::<(), _>(Err(e)),
     };
-    let _ = data.joints_frame();
-    let _ = data.tip_frame();
     for align in [Align::Home, Align::Rigid, Align::None] {
         let _ = analyze(&data, align);
     }

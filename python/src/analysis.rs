@@ -86,8 +86,36 @@ pub(crate) fn errors(
         )));
     }
     warn_each(py, &problems)?;
-    let frame = table::to_dataframe(&rows).map_err(|e| py_err(&e))?;
+    let frame = rows_frame(&rows).map_err(|e| py_err(&e))?;
     Ok(PyDataFrame(frame))
+}
+
+/// The rows as a frame with the columns of `cannula errors --format
+/// parquet` ([`table::COLUMNS`]): strings, `arm` u32, the errors f64 and
+/// `samples` u64.
+fn rows_frame(rows: &[ErrorRow]) -> Result<DataFrame, polars::prelude::PolarsError> {
+    let s = |f: &dyn Fn(&ErrorRow) -> &str| rows.iter().map(|r| f(r).to_owned()).collect::<Vec<String>>();
+    let n = |f: &dyn Fn(&ErrorRow) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
+    let [log, protocol, segment, arm, joints, align, kind, axis, unit, rmse, mae, max, samples] =
+        table::COLUMNS.map(|c| c.into());
+    DataFrame::new(
+        rows.len(),
+        vec![
+            Column::new(log, s(&|r| &r.log)),
+            Column::new(protocol, s(&|r| &r.protocol)),
+            Column::new(segment, s(&|r| &r.segment)),
+            Column::new(arm, rows.iter().map(|r| r.arm as u32).collect::<Vec<u32>>()),
+            Column::new(joints, s(&|r| &r.joints)),
+            Column::new(align, s(&|r| &r.align)),
+            Column::new(kind, s(&|r| &r.kind)),
+            Column::new(axis, s(&|r| &r.axis)),
+            Column::new(unit, s(&|r| &r.unit)),
+            Column::new(rmse, n(&|r| r.rmse)),
+            Column::new(mae, n(&|r| r.mae)),
+            Column::new(max, n(&|r| r.max)),
+            Column::new(samples, rows.iter().map(|r| r.samples).collect::<Vec<u64>>()),
+        ],
+    )
 }
 
 /// A frame of `f64` columns (the first named `t_s`), built in Rust.

@@ -1,13 +1,12 @@
 //! Reading a log (ours or any ROS 2 MCAP with a JointState and a PoseStamped
-//! topic) into time-sorted joint and tip samples, and into polars DataFrames.
+//! topic) into time-sorted joint and tip samples.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use cannula_model::Robot;
-use cannula_schema::{LogMetadata, LogReader, ReadReport, joint_name};
+use cannula_schema::{LogMetadata, LogReader, ReadReport};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use polars::prelude::{Column, DataFrame, NamedFrom, PolarsError, Series};
 
 use crate::AnalyzeError;
 use crate::rows::Rows;
@@ -241,49 +240,5 @@ impl LogData {
     /// Arm `a`'s (0-based) joints at joint sample `i`, from [`LogData::all_arms_q`].
     pub fn arm_joints_at(&self, i: usize, a: usize) -> &[f64] {
         &self.all_arms_q.row(i)[self.arm_columns(a)]
-    }
-
-    /// The joint samples as a DataFrame: `t_s` (from the log start) and one
-    /// column per joint of the analyzed arm, SI, named `arm{j}/{joint}`.
-    pub fn joints_frame(&self) -> Result<DataFrame, PolarsError> {
-        let arm = &self.robot.arms[self.arm - 1];
-        let mut columns = vec![Column::new(
-            "t_s".into(),
-            self.joint_t_ns
-                .iter()
-                .map(|t| (t - self.start_ns) as f64 * 1e-9)
-                .collect::<Vec<f64>>(),
-        )];
-        for (k, j) in arm.joints.iter().enumerate() {
-            let values: Vec<f64> = self.joint_q.iter().map(|q| q[k]).collect();
-            columns.push(Series::new(joint_name(self.arm, &j.name).into(), values).into());
-        }
-        DataFrame::new(self.joint_t_ns.len(), columns)
-    }
-
-    /// The tracked tip samples as a DataFrame: `t_s` and reference_from_tip as
-    /// `x_m, y_m, z_m, qx, qy, qz, qw`.
-    pub fn tip_frame(&self) -> Result<DataFrame, PolarsError> {
-        let col = |name: &str, f: &dyn Fn(&Isometry3<f64>) -> f64| -> Column {
-            Series::new(name.into(), self.reference_from_tip.iter().map(f).collect::<Vec<f64>>()).into()
-        };
-        let t: Vec<f64> = self
-            .tip_t_ns
-            .iter()
-            .map(|t| (t - self.start_ns) as f64 * 1e-9)
-            .collect();
-        DataFrame::new(
-            t.len(),
-            vec![
-                Column::new("t_s".into(), t),
-                col("x_m", &|p| p.translation.x),
-                col("y_m", &|p| p.translation.y),
-                col("z_m", &|p| p.translation.z),
-                col("qx", &|p| p.rotation.i),
-                col("qy", &|p| p.rotation.j),
-                col("qz", &|p| p.rotation.k),
-                col("qw", &|p| p.rotation.w),
-            ],
-        )
     }
 }
