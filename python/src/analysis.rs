@@ -96,8 +96,21 @@ pub(crate) fn errors(
 fn rows_frame(rows: &[ErrorRow]) -> Result<DataFrame, polars::prelude::PolarsError> {
     let s = |f: &dyn Fn(&ErrorRow) -> &str| rows.iter().map(|r| f(r).to_owned()).collect::<Vec<String>>();
     let n = |f: &dyn Fn(&ErrorRow) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
-    let [log, protocol, segment, arm, joints, align, kind, axis, unit, rmse, mae, max, samples] =
-        table::COLUMNS.map(|c| c.into());
+    let [
+        log,
+        protocol,
+        segment,
+        arm,
+        joints,
+        align,
+        kind,
+        axis,
+        unit,
+        rmse,
+        mae,
+        max,
+        samples,
+    ] = table::COLUMNS.map(|c| c.into());
     DataFrame::new(
         rows.len(),
         vec![
