@@ -14,7 +14,8 @@ use rerun::RecordingStream;
 
 use super::send::{send_points, send_series, send_series_style, send_strips};
 use super::{
-    BACKBONE_PERIOD_NS, ERROR_SERIES, RrdError, SAMPLES_PER_BEND, distal_part, err, error_series, mm, shown_from_z_m,
+    BACKBONE_PERIOD_NS, ERROR_SERIES, RrdError, SAMPLES_PER_BEND, distal_part, err, error_series, mm, path_strip,
+    shown_from_z_m,
 };
 use crate::frames::{JointSource, LogData};
 use crate::metrics::LogAnalysis;
@@ -55,14 +56,8 @@ pub(super) fn send_statics(rec: &RecordingStream, arm: usize, path: &Path) -> Re
 
 /// The whole calibrated tip path, mm (static).
 pub(super) fn send_path(rec: &RecordingStream, model_mm: Vec<[f32; 3]>, path: &Path) -> Result<(), RrdError> {
-    let [r, g, b] = GREEN;
-    rec.log_static(
-        "world/tip/calibrated_path",
-        &rerun::LineStrips3D::new([model_mm])
-            .with_radii([0.05f32])
-            .with_colors([rerun::Color::from_rgb(r, g, b)]),
-    )
-    .map_err(|x| err(path)(x.to_string()))
+    rec.log_static("world/tip/calibrated_path", &path_strip(model_mm, GREEN))
+        .map_err(|x| err(path)(x.to_string()))
 }
 
 /// Whether a joint sample's backbone is drawn: the first of each

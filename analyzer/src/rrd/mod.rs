@@ -38,7 +38,7 @@ use arms::log_arms;
 pub use blueprint::Framing;
 use blueprint::send_blueprint;
 pub use streamed::{StreamedReplay, StreamedReplayError};
-use tip::{ERROR_SERIES, TipRows, error_series, log_tip, log_tip_plots};
+use tip::{CYAN, ERROR_SERIES, RED, TipRows, error_series, log_tip, log_tip_plots};
 
 /// Errors of Rerun export.
 #[derive(Debug, thiserror::Error)]
@@ -108,6 +108,14 @@ fn open(path: &Path, app: &'static str) -> Result<RecordingStream, RrdError> {
         .map_err(|e| err(path)(e.to_string()))
 }
 
+/// A frame's axes: x red, y green, z blue (the frames' arrows and the error plots' x, y, z).
+const AXIS_COLORS: [[u8; 3]; 3] = [[230, 60, 60], [60, 200, 60], [60, 90, 230]];
+
+fn rgb([r, g, b]: [u8; 3]) -> rerun::Color {
+    rerun::Color::from_rgb(r, g, b)
+}
+
+/// The axes of the frame `iso` (base frame, m) as arrows `length_mm` long.
 fn frame_arrows(iso: &Isometry3<f64>, length_mm: f32) -> rerun::Arrows3D {
     let o = mm(&iso.translation.vector);
     let axes = [Vector3::x(), Vector3::y(), Vector3::z()].map(|a| {
@@ -116,11 +124,14 @@ fn frame_arrows(iso: &Isometry3<f64>, length_mm: f32) -> rerun::Arrows3D {
     });
     rerun::Arrows3D::from_vectors(axes)
         .with_origins([o, o, o])
-        .with_colors([
-            rerun::Color::from_rgb(230, 60, 60),
-            rerun::Color::from_rgb(60, 200, 60),
-            rerun::Color::from_rgb(60, 90, 230),
-        ])
+        .with_colors(AXIS_COLORS.map(rgb))
+}
+
+/// A whole trajectory (mm) as one thin line strip (a tip's `…_path`, static).
+fn path_strip(points: Vec<[f32; 3]>, color: [u8; 3]) -> rerun::LineStrips3D {
+    rerun::LineStrips3D::new([points])
+        .with_radii([0.05f32])
+        .with_colors([rgb(color)])
 }
 
 /// Writes the replay of one analyzed log; `table_markdown` goes in `errors/table`.

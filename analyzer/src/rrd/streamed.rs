@@ -13,7 +13,7 @@ use nalgebra::{Isometry3, Vector3};
 use cannula_model::calibration::CalibratedArm;
 
 use super::calibrated::{self, BackboneClock, CalibratedRows};
-use super::{Framing, RrdError, Window, err, log_replay, mm, open, send_blueprint};
+use super::{CYAN, Framing, RED, RrdError, Window, err, log_replay, mm, open, path_strip, send_blueprint};
 use crate::AnalyzeError;
 use crate::analysis::{Align, Association};
 use crate::frames::{LogData, Sample};
@@ -258,21 +258,14 @@ impl StreamedReplay<'_> {
         let (rec, rrd_path) = (&self.rec, self.rrd_path.as_path());
         let e = err(rrd_path);
         let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-        let red = rerun::Color::from_rgb(255, 80, 80);
-        let cyan = rerun::Color::from_rgb(80, 220, 255);
         // The two paths are the whole log's: the largest things a streamed
         // replay holds. Each is handed over (not copied), and written out before
         // the next is built, so the peak holds one path and its chunk, not four.
         for (entity, path, color) in [
-            ("world/tip/tracked_path", std::mem::take(&mut self.tracked_path), red),
-            ("world/tip/model_path", std::mem::take(&mut self.model_path), cyan),
+            ("world/tip/tracked_path", std::mem::take(&mut self.tracked_path), RED),
+            ("world/tip/model_path", std::mem::take(&mut self.model_path), CYAN),
         ] {
-            re(rec.log_static(
-                entity,
-                &rerun::LineStrips3D::new([path])
-                    .with_radii([0.05f32])
-                    .with_colors([color]),
-            ))?;
+            re(rec.log_static(entity, &path_strip(path, color)))?;
             rec.flush_blocking().map_err(|x| e(x.to_string()))?;
         }
         if let Some(c) = self.calibrated.as_mut() {

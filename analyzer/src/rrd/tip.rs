@@ -4,7 +4,7 @@
 use nalgebra::Vector3;
 
 use super::send::{LIST_ROWS_PER_CHUNK, send_points, send_rows, send_series, send_series_style};
-use super::{LogAnalysis, LogData, Part, RrdError, err, mm};
+use super::{AXIS_COLORS, LogAnalysis, LogData, Part, RrdError, err, frame_arrows, mm, path_strip, rgb};
 
 /// The associated tracked samples' receive times and the tracked and
 /// modelled tip positions (mm), shared by the 3D view and the plots.
@@ -44,39 +44,23 @@ pub(super) fn log_tip(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdError> {
     } = *part;
     let e = err(path);
     let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
-    let axis_colors = [
-        rerun::Color::from_rgb(230, 60, 60),
-        rerun::Color::from_rgb(60, 200, 60),
-        rerun::Color::from_rgb(60, 90, 230),
-    ];
     // Tracker-rate entities, from their own point in the log (see `Window`).
     let tips_from = window.tips_from_log_ns;
     let assoc = &analysis.association;
     let (tl, td) = (&tips.log_t, &assoc.t_ns);
     let (tracked, model) = (&tips.tracked, &tips.model);
-    let [red, cyan] = [RED, CYAN].map(|[r, g, b]| rerun::Color::from_rgb(r, g, b));
     if window.paths {
-        re(rec.log_static(
-            "world/tip/tracked_path",
-            &rerun::LineStrips3D::new([tracked.clone()])
-                .with_radii([0.05f32])
-                .with_colors([red]),
-        ))?;
-        re(rec.log_static(
-            "world/tip/model_path",
-            &rerun::LineStrips3D::new([model.clone()])
-                .with_radii([0.05f32])
-                .with_colors([cyan]),
-        ))?;
+        re(rec.log_static("world/tip/tracked_path", &path_strip(tracked.clone(), RED)))?;
+        re(rec.log_static("world/tip/model_path", &path_strip(model.clone(), CYAN)))?;
     }
-    for (name, points, color) in [("tracked", &tracked, red), ("model", &model, cyan)] {
+    for (name, points, color) in [("tracked", &tracked, RED), ("model", &model, CYAN)] {
         let entity = format!("world/tip/{name}");
         if window.statics {
             re(rec.log_static(
                 entity.as_str(),
                 &rerun::Points3D::update_fields()
                     .with_radii([0.25f32])
-                    .with_colors([color]),
+                    .with_colors([rgb(color)]),
             ))?;
         }
         send_points(rec, &entity, tl, td, points, path, tips_from)?;
@@ -113,13 +97,7 @@ pub(super) fn log_tip(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdError> {
     if window.statics {
         re(rec.log_static(
             frame_entity.as_str(),
-            &rerun::Arrows3D::from_vectors([
-                [TIP_AXIS_MM, 0.0, 0.0],
-                [0.0, TIP_AXIS_MM, 0.0],
-                [0.0, 0.0, TIP_AXIS_MM],
-            ])
-            .with_origins([[0.0f32; 3]; 3])
-            .with_colors(axis_colors),
+            &frame_arrows(&nalgebra::Isometry3::identity(), TIP_AXIS_MM),
         ))?;
     }
     send_rows(
@@ -182,9 +160,10 @@ pub(super) fn log_tip_plots(part: &Part<'_>, tips: &TipRows) -> Result<(), RrdEr
 /// The series of `plots/error` (and, prefixed `calibrated_`, of
 /// `plots/error/calibrated`), in the order of its rows.
 pub(super) const ERROR_SERIES: [&str; 4] = ["x", "y", "z", "norm"];
-const ERROR_COLORS: [[u8; 3]; 4] = [[230, 60, 60], [60, 200, 60], [60, 90, 230], [235, 235, 235]];
-const RED: [u8; 3] = [255, 80, 80];
-const CYAN: [u8; 3] = [80, 220, 255];
+const ERROR_COLORS: [[u8; 3]; 4] = [AXIS_COLORS[0], AXIS_COLORS[1], AXIS_COLORS[2], [235, 235, 235]];
+/// The tracked and the modelled tip, in the 3D view and the plots.
+pub(super) const RED: [u8; 3] = [255, 80, 80];
+pub(super) const CYAN: [u8; 3] = [80, 220, 255];
 
 /// Tip errors (tracked − model, m) as the series of [`ERROR_SERIES`], mm.
 pub(super) fn error_series(error_m: &[Vector3<f64>]) -> [Vec<f64>; 4] {
