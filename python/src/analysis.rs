@@ -28,8 +28,8 @@ use super::*;
 #[pyfunction]
 #[pyo3(signature = (paths, *, by="segment", align="home", joints="commanded", calibration=None, arm=None, joints_topic=None, tip_topic=None, joint_names=None, progress=true))]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn errors(
-    py: Python<'_>,
+pub(crate) fn errors<'py>(
+    py: Python<'py>,
     paths: &Bound<'_, PyAny>,
     by: &str,
     align: &str,
@@ -40,7 +40,7 @@ pub(crate) fn errors(
     tip_topic: Option<String>,
     joint_names: Option<BTreeMap<String, String>>,
     progress: bool,
-) -> PyResult<PyDataFrame> {
+) -> PyResult<Bound<'py, PyAny>> {
     let whole_logs = match by {
         "segment" => false,
         "log" => true,
@@ -86,15 +86,13 @@ pub(crate) fn errors(
         )));
     }
     warn_each(py, &problems)?;
-    let frame = rows_frame(&rows).map_err(|e| py_err(&e))?;
-    Ok(PyDataFrame(frame))
+    rows_frame(py, &rows)
 }
 
 /// The rows as a frame with the columns of `cannula errors --format
 /// parquet` ([`table::COLUMNS`]): strings, `arm` u32, the errors f64 and
 /// `samples` u64.
-fn rows_frame(rows: &[ErrorRow]) -> Result<DataFrame, polars::prelude::PolarsError> {
-    let s = |f: &dyn Fn(&ErrorRow) -> &str| rows.iter().map(|r| f(r).to_owned()).collect::<Vec<String>>();
+fn rows_frame<'py>(py: Python<'py>, rows: &[ErrorRow]) -> PyResult<Bound<'py, PyAny>> {
     let n = |f: &dyn Fn(&ErrorRow) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
     let [
         log,
@@ -110,34 +108,30 @@ fn rows_frame(rows: &[ErrorRow]) -> Result<DataFrame, polars::prelude::PolarsErr
         mae,
         max,
         samples,
-    ] = table::COLUMNS.map(|c| c.into());
-    DataFrame::new(
-        rows.len(),
-        vec![
-            Column::new(log, s(&|r| &r.log)),
-            Column::new(protocol, s(&|r| &r.protocol)),
-            Column::new(segment, s(&|r| &r.segment)),
-            Column::new(arm, rows.iter().map(|r| r.arm as u32).collect::<Vec<u32>>()),
-            Column::new(joints, s(&|r| &r.joints)),
-            Column::new(align, s(&|r| &r.align)),
-            Column::new(kind, s(&|r| &r.kind)),
-            Column::new(axis, s(&|r| &r.axis)),
-            Column::new(unit, s(&|r| &r.unit)),
-            Column::new(rmse, n(&|r| r.rmse)),
-            Column::new(mae, n(&|r| r.mae)),
-            Column::new(max, n(&|r| r.max)),
-            Column::new(samples, rows.iter().map(|r| r.samples).collect::<Vec<u64>>()),
-        ],
-    )
+    ] = table::COLUMNS;
+    Frame::new(py)?
+        .strings(log, rows.iter().map(|r| &r.log))?
+        .strings(protocol, rows.iter().map(|r| &r.protocol))?
+        .strings(segment, rows.iter().map(|r| &r.segment))?
+        .u32(arm, rows.iter().map(|r| r.arm as u32).collect())?
+        .strings(joints, rows.iter().map(|r| &r.joints))?
+        .strings(align, rows.iter().map(|r| &r.align))?
+        .strings(kind, rows.iter().map(|r| &r.kind))?
+        .strings(axis, rows.iter().map(|r| &r.axis))?
+        .strings(unit, rows.iter().map(|r| &r.unit))?
+        .f64(rmse, n(&|r| r.rmse))?
+        .f64(mae, n(&|r| r.mae))?
+        .f64(max, n(&|r| r.max))?
+        .u64(samples, rows.iter().map(|r| r.samples).collect())?
+        .build()
 }
 
-/// A frame of `f64` columns (the first named `t_s`), built in Rust.
-fn frame(columns: Vec<(String, Vec<f64>)>) -> PyResult<PyDataFrame> {
-    let height = columns.first().map_or(0, |(_, v)| v.len());
-    let columns: Vec<Column> = columns.into_iter().map(|(n, v)| Column::new(n.into(), v)).collect();
-    DataFrame::new(height, columns)
-        .map(PyDataFrame)
-        .map_err(|e| PyValueError::new_err(e.to_string()))
+/// A frame of `f64` columns (the first named `t_s`).
+fn frame<'py>(py: Python<'py>, columns: Vec<(String, Vec<f64>)>) -> PyResult<Bound<'py, PyAny>> {
+    columns
+        .into_iter()
+        .try_fold(Frame::new(py)?, |f, (name, values)| f.f64(&name, values))?
+        .build()
 }
 
 /// The unit suffix of a joint's SI column.
@@ -228,7 +222,7 @@ pub(crate) fn read<'py>(
             let values = (0..d.joint_q.len()).map(|k| d.joint_q.row(k)[j]).collect();
             columns.push((format!("{}_{}", joint.name, si_suffix(joint.kind)), values));
         }
-        out.set_item(*name, frame(columns)?)?;
+        out.set_item(*name, frame(py, columns)?)?;
     }
     let poses = &data.reference_from_tip;
     let mut tip = vec![("t_s".to_owned(), t_s(&data.tip_t_ns))];
@@ -238,7 +232,7 @@ pub(crate) fn read<'py>(
     for (i, axis) in ["qx", "qy", "qz", "qw"].into_iter().enumerate() {
         tip.push((axis.to_owned(), poses.iter().map(|p| p.rotation.coords[i]).collect()));
     }
-    out.set_item("tip", frame(tip)?)?;
+    out.set_item("tip", frame(py, tip)?)?;
     let a = &analysis;
     let mut model = vec![("t_s".to_owned(), t_s(&a.association.t_ns))];
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
@@ -263,6 +257,6 @@ pub(crate) fn read<'py>(
     for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
         model.push((format!("error_{axis}_m"), a.tip_error_m.iter().map(|e| e[i]).collect()));
     }
-    out.set_item("model", frame(model)?)?;
+    out.set_item("model", frame(py, model)?)?;
     Ok(out)
 }

@@ -12,26 +12,18 @@ pub(crate) struct PyCalibration {
     worse: Option<String>,
 }
 
-fn before_after_frame(set: &str, b: &BeforeAfter) -> PyResult<PyDataFrame> {
+fn before_after_frame<'py>(py: Python<'py>, set: &str, b: &BeforeAfter) -> PyResult<Bound<'py, PyAny>> {
     let rows = [("before", &b.before), ("after", &b.after)];
     let col = |f: &dyn Fn(&TipRmse) -> f64| rows.iter().map(|(_, r)| f(r)).collect::<Vec<f64>>();
-    DataFrame::new(
-        2,
-        vec![
-            Column::new("logs".into(), vec![set; 2]),
-            Column::new("model".into(), rows.iter().map(|(w, _)| *w).collect::<Vec<&str>>()),
-            Column::new("x_mm".into(), col(&|r| r.x_mm)),
-            Column::new("y_mm".into(), col(&|r| r.y_mm)),
-            Column::new("z_mm".into(), col(&|r| r.z_mm)),
-            Column::new("norm_mm".into(), col(&|r| r.norm_mm)),
-            Column::new(
-                "samples".into(),
-                rows.iter().map(|(_, r)| r.samples).collect::<Vec<u64>>(),
-            ),
-        ],
-    )
-    .map(PyDataFrame)
-    .map_err(|e| PyValueError::new_err(e.to_string()))
+    Frame::new(py)?
+        .strings("logs", [set; 2])?
+        .strings("model", rows.iter().map(|(w, _)| *w))?
+        .f64("x_mm", col(&|r| r.x_mm))?
+        .f64("y_mm", col(&|r| r.y_mm))?
+        .f64("z_mm", col(&|r| r.z_mm))?
+        .f64("norm_mm", col(&|r| r.norm_mm))?
+        .u64("samples", rows.iter().map(|(_, r)| r.samples).collect())?
+        .build()
 }
 
 #[pymethods]
@@ -109,41 +101,35 @@ impl PyCalibration {
     /// Every parameter: name, unit, group, nominal, value, std (None where
     /// the logs do not fix it) and status, SI.
     #[getter]
-    fn parameters(&self) -> PyResult<PyDataFrame> {
+    fn parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let p = &self.calibration.parameters;
-        let strings = |f: &dyn Fn(&ParameterValue) -> String| p.iter().map(f).collect::<Vec<String>>();
         let numbers = |f: &dyn Fn(&ParameterValue) -> f64| p.iter().map(f).collect::<Vec<f64>>();
-        DataFrame::new(
-            p.len(),
-            vec![
-                Column::new("name".into(), strings(&|v| v.name.clone())),
-                Column::new("unit".into(), strings(&|v| v.unit.clone())),
-                Column::new("group".into(), strings(&|v| v.group.as_str().to_owned())),
-                Column::new("nominal".into(), numbers(&|v| v.nominal)),
-                Column::new("value".into(), numbers(&|v| v.value)),
-                Column::new("std".into(), p.iter().map(|v| v.std).collect::<Vec<Option<f64>>>()),
-                Column::new("status".into(), strings(&|v| v.status.clone())),
-            ],
-        )
-        .map(PyDataFrame)
-        .map_err(|e| PyValueError::new_err(e.to_string()))
+        Frame::new(py)?
+            .strings("name", p.iter().map(|v| &v.name))?
+            .strings("unit", p.iter().map(|v| &v.unit))?
+            .strings("group", p.iter().map(|v| v.group.as_str()))?
+            .f64("nominal", numbers(&|v| v.nominal))?
+            .f64("value", numbers(&|v| v.value))?
+            .optional_f64("std", p.iter().map(|v| v.std).collect())?
+            .strings("status", p.iter().map(|v| &v.status))?
+            .build()
     }
 
     /// The training logs' tip RMSE (mm), nominal model (`before`) and
     /// calibrated (`after`).
     #[getter]
-    fn train(&self) -> PyResult<PyDataFrame> {
-        before_after_frame("train", &self.calibration.errors.train)
+    fn train<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        before_after_frame(py, "train", &self.calibration.errors.train)
     }
 
     /// The held-out logs' tip RMSE (mm) before and after, or None.
     #[getter]
-    fn validate(&self) -> PyResult<Option<PyDataFrame>> {
+    fn validate<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
         self.calibration
             .errors
             .validate
             .as_ref()
-            .map(|v| before_after_frame("validate", v))
+            .map(|v| before_after_frame(py, "validate", v))
             .transpose()
     }
 

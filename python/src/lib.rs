@@ -27,12 +27,12 @@ use cannula_recorder::{RecordOptions, TwinConfig};
 use nalgebra::Vector3;
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
-use polars::prelude::{Column, DataFrame};
 use pyo3::exceptions::{PyFileNotFoundError, PyUserWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use pyo3_polars::PyDataFrame;
 use rayon::prelude::*;
+
+use frame::Frame;
 
 /// The Python exception for an error: `FileNotFoundError` when a file is
 /// missing anywhere in its causes, else `ValueError`; the message is the
@@ -269,6 +269,7 @@ pub(crate) fn interruptible<T: Send>(
 
 mod analysis;
 mod calibration;
+mod frame;
 mod robot;
 mod twin;
 

@@ -78,6 +78,8 @@ def test_errors_equals_the_clis_parquet(logs, tmp_path, which):
     ours = cannula.errors(path, **kw)
     theirs = parquet_of(tmp_path, path, *flags)
     assert ours.columns == theirs.columns
+    # The dtypes are those of the CLI's file (arrow-rs's Parquet writer).
+    assert ours.schema == theirs.schema, f"{ours.schema}\n{theirs.schema}"
     assert ours.shape == theirs.shape and ours.shape[0] > 0
     assert ours.equals(theirs), f"{ours}\n{theirs}"
 
@@ -247,6 +249,11 @@ def test_calibrate_gives_the_clis_parameters(logs, tmp_path):
         assert o["status"] == r["status"], r["name"]
         assert abs(o["value"] - r["value"]) <= 1e-9 * max(1.0, abs(r["value"])), (r, o)
     assert abs(cal.train["norm_mm"][1] - j["train"]["after"]["norm_mm"]) < 1e-9
+    assert cal.train.schema["samples"] == pl.UInt64 and cal.train["samples"][0] > 0
+    # A parameter the logs do not fix has no std: a null, not NaN.
+    assert cal.parameters.schema["std"] == pl.Float64
+    unfixed = sum(1 for r in j["parameters"] if r["std"] is None)
+    assert unfixed > 0 and cal.parameters["std"].null_count() == unfixed
     saved = tmp_path / "ours.toml"
     cal.save(saved)
     assert cannula.Calibration.load(saved).parameters.equals(cal.parameters)

@@ -23,7 +23,7 @@ fn the_python_module_passes_its_tests() {
     let wheels = tempdir();
     let mut maturin = Command::new(venv_bin.join("maturin"));
     // Without what cargo sets for a test process (its CARGO_* and library
-    // path): build scripts that watch them would rebuild polars on every
+    // path): build scripts that watch them would rebuild the module's crates on every
     // switch between this test and a build from a shell.
     for (key, _) in std::env::vars_os() {
         let key = key.to_string_lossy().into_owned();
