@@ -1,6 +1,7 @@
 //! The arms in a replay: each arm's backbone in the 3D view and its joints'
 //! plots, of every arm the log's joint messages name.
 
+use super::rerun;
 use cannula_model::{Arm, Joint};
 
 use super::send::{LIST_ROWS_PER_CHUNK, send_series, send_series_style, send_strips};

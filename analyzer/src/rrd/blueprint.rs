@@ -7,6 +7,7 @@
 //! range (`view/{id}/TimeAxis`, `view/{id}/VisibleTimeRanges`) are only
 //! reachable this way.
 
+use super::rerun;
 use std::path::Path;
 
 use cannula_model::Robot;

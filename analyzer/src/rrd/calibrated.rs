@@ -6,6 +6,7 @@
 //! as its second pass measures them, and the path at the end. Both go
 //! through [`CalibratedRows::send`], so they write the same rows.
 
+use super::rerun;
 use std::path::Path;
 
 use cannula_model::calibration::CalibratedArm;

@@ -28,6 +28,25 @@ use rerun::RecordingStreamBuilder;
 use crate::frames::LogData;
 use crate::metrics::LogAnalysis;
 
+/// rerun's SDK under the names the umbrella crate `rerun` gives it (its
+/// prelude), for what this module uses; the umbrella crate itself is not a
+/// dependency (the workspace's Cargo.toml says why).
+pub(crate) mod rerun {
+    pub use re_sdk::log::TimeColumn;
+    pub use re_sdk::*;
+    pub use re_sdk_types::archetypes::{
+        Arrows3D, LineStrips3D, Points3D, Scalars, SeriesLines, TextDocument, Transform3D, ViewCoordinates,
+    };
+    pub use re_sdk_types::blueprint;
+    pub use re_sdk_types::components::{Color, MediaType};
+    pub use re_sdk_types::datatypes::Quaternion;
+
+    pub mod external {
+        pub use re_sdk::external::*;
+        pub use re_sdk_types;
+    }
+}
+
 mod arms;
 mod blueprint;
 mod calibrated;

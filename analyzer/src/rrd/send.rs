@@ -1,6 +1,7 @@
 //! Rows to Rerun as columns: scalars, points and line strips, in chunks, on
 //! both timelines (`log_time`, `device_time`).
 
+use super::rerun;
 use std::path::Path;
 
 use rerun::{RecordingStream, TimeColumn};

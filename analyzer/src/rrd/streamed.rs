@@ -6,6 +6,7 @@
 //! as a whole replay. Memory stays at a window, the error accumulators and
 //! the tip paths (24 bytes per tracked sample), whatever the log's length.
 
+use super::rerun;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Vector3};

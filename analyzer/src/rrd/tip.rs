@@ -1,6 +1,7 @@
 //! The tip in a replay: the tracked and modelled tips, the error between
 //! them and the modelled tip frame in the 3D view, and their plots.
 
+use super::rerun;
 use nalgebra::Vector3;
 
 use super::send::{LIST_ROWS_PER_CHUNK, send_points, send_rows, send_series, send_series_style};
