@@ -4,6 +4,7 @@ use cannula_model::{Arm, JointKind, SegmentKind};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use crate::frames::LogData;
+use crate::parts::fill_in_parts;
 use crate::rows::Rows;
 use crate::{AnalyzeError, Unregistered};
 
@@ -100,30 +101,49 @@ pub fn tips_within_joint_span(data: &LogData) -> Vec<usize> {
 }
 
 /// Evaluates the model at every tracker stamp from joints interpolated in time.
+/// The stamps are taken in parts, one per core ([`fill_in_parts`]); each part
+/// starts its walk along the joint stream where a walk from the first stamp
+/// would be, so the result is the same as one pass.
 pub fn associate(data: &LogData) -> Association {
     let arm = &data.robot.arms[data.arm - 1];
     let kin = arm.kinematics();
-    let tip_index = tips_within_joint_span(data);
-    let mut out = Association {
-        t_ns: Vec::with_capacity(tip_index.len()),
-        tip_index: Vec::with_capacity(tip_index.len()),
-        q: Rows::with_capacity(data.joint_q.width(), tip_index.len()),
-        base_from_tip_model: Vec::with_capacity(tip_index.len()),
-        dropped: data.tip_t_ns.len() - tip_index.len(),
-    };
-    let mut hint = 0;
-    let mut q = Vec::with_capacity(data.joint_q.width());
-    for i in tip_index {
-        let t = data.tip_t_ns[i];
-        // Inside the span, so the interpolation has a value.
-        if interpolate(&data.joint_t_ns, &data.joint_q, t, &mut hint, &mut q) {
-            out.base_from_tip_model.push(kin.tip_pose(&q));
-            out.t_ns.push(t);
-            out.tip_index.push(i);
-            out.q.push(&q);
-        }
+    let width = data.joint_q.width();
+    let dropped = data.tip_t_ns.len();
+    // Joint stamps without their joints (a hand-made LogData) give no sample.
+    if data.joint_t_ns.len() > data.joint_q.len() {
+        return Association {
+            q: Rows::with_capacity(width, 0),
+            dropped,
+            ..Association::default()
+        };
     }
-    out
+    // Every stamp inside the span has an interpolated value.
+    let tip_index = tips_within_joint_span(data);
+    let n = tip_index.len();
+    let mut base_from_tip_model = vec![Isometry3::identity(); n];
+    let mut q_flat = vec![0.0; n * width];
+    fill_in_parts(&mut base_from_tip_model, &mut q_flat, width, |range, poses, rows| {
+        let tips = &tip_index[range];
+        // The last joint sample at or before the part's first stamp.
+        let mut hint = tips.first().map_or(0, |&i| {
+            let t = data.tip_t_ns[i];
+            data.joint_t_ns.partition_point(|&s| s <= t).saturating_sub(1)
+        });
+        let mut q = Vec::with_capacity(width);
+        for (j, &i) in tips.iter().enumerate() {
+            let inside = interpolate(&data.joint_t_ns, &data.joint_q, data.tip_t_ns[i], &mut hint, &mut q);
+            debug_assert!(inside, "tip {i} inside the joints' span");
+            poses[j] = kin.tip_pose(&q);
+            rows[j * width..(j + 1) * width].copy_from_slice(&q);
+        }
+    });
+    Association {
+        t_ns: tip_index.iter().map(|&i| data.tip_t_ns[i]).collect(),
+        q: Rows::from_flat(width, q_flat),
+        base_from_tip_model,
+        dropped: dropped - n,
+        tip_index,
+    }
 }
 
 /// Running mean of unit quaternions (sign-aligned normalized sum), good for

@@ -12,6 +12,7 @@ pub mod calibrate;
 pub mod calibrated;
 pub mod frames;
 pub mod metrics;
+mod parts;
 pub mod report;
 pub mod rows;
 #[cfg(feature = "rrd")]

@@ -13,6 +13,7 @@ use crate::analysis::{
     Align, Association, JointRecovery, Turns, associate, joints_at, register, tips_within_joint_span,
 };
 use crate::frames::{JointSource, LogData};
+use crate::parts::each_in_order;
 
 /// One row of an error table: one (log, segment, quantity).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -229,22 +230,33 @@ fn measure(
         Against::Nominal | Against::Compensated(..) => (None, None),
     };
     let tracked_tip = against.sensor_from_tip();
-    let mut tables = Tables::new(data);
-    for (k, &i) in association.tip_index.iter().enumerate() {
-        let sensor = base_from_reference * data.reference_from_tip[i];
+    // Each sample's tracked frame, tip error and recovered joints, in parts
+    // (one per core); the tables then take them in order, one at a time, as
+    // the streamed pass does, so both sum the same numbers in the same order.
+    let sample = |k: usize| {
+        let sensor = base_from_reference * data.reference_from_tip[association.tip_index[k]];
         let t = tracked_tip.map_or(sensor, |s| sensor * s);
         let model = &association.base_from_tip_model[k];
         let error = t.translation.vector - model.translation.vector;
-        let q = association.q.row(k);
         let calibrated = commanded
             .as_ref()
             .zip(sensor_from_tip.as_ref())
             .map(|(c, s)| (c.row(k), s));
-        let rec = recovery.recover_sample(q, calibrated, model, &t);
+        let rec = recovery.recover_sample(association.q.row(k), calibrated, model, &t);
+        (t, error, rec)
+    };
+    let mut tables = Tables::new(data);
+    each_in_order(association.tip_index.len(), sample, |k, (t, error, rec)| {
+        let q = association.q.row(k);
         let joint_error = |j: usize| rec.error(j, q);
-        tables.add(association.t_ns[k], (&t, model), &error, &joint_error);
+        tables.add(
+            association.t_ns[k],
+            (&t, &association.base_from_tip_model[k]),
+            &error,
+            &joint_error,
+        );
         each(t, error, &joint_error);
-    }
+    });
     Ok(Measured {
         rows: tables.rows(data, align),
         notes: tables.notes(),
