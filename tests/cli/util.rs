@@ -124,7 +124,8 @@ pub fn repo() -> PathBuf {
 /// The Python of the interoperability venv, made on first use from
 /// `tests/interop/requirements.txt` (at `$CANNULA_VENV`, default
 /// `~/.cache/cannula-venv`). Panics with the reason when it cannot be made:
-/// these checks never pass silently.
+/// these checks never pass silently. `scripts/test-env.sh` (which `.ci/run`
+/// starts beside the build) makes the same venv with the same stamp.
 pub fn python() -> PathBuf {
     static PY: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     PY.get_or_init(|| {
@@ -162,7 +163,7 @@ pub fn python() -> PathBuf {
 /// The `node_modules` of Foxglove's decoders, installed on first use with npm
 /// from `tests/interop/package.json` (at `$CANNULA_NODE`, default
 /// `~/.cache/cannula-node`, beside the venv). Panics with the reason when they
-/// cannot be installed.
+/// cannot be installed. `scripts/test-env.sh` installs them the same way.
 pub fn node_modules() -> PathBuf {
     static DIR: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     DIR.get_or_init(|| {
