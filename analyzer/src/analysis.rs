@@ -108,7 +108,9 @@ pub fn associate(data: &LogData) -> Association {
     let arm = &data.robot.arms[data.arm - 1];
     let kin = arm.kinematics();
     let width = data.joint_q.width();
-    let dropped = data.tip_t_ns.len();
+    let tip_index = tips_within_joint_span(data);
+    let n = tip_index.len();
+    let dropped = data.tip_t_ns.len() - n;
     // Joint stamps without their joints (a hand-made LogData) give no sample.
     if data.joint_t_ns.len() > data.joint_q.len() {
         return Association {
@@ -118,8 +120,6 @@ pub fn associate(data: &LogData) -> Association {
         };
     }
     // Every stamp inside the span has an interpolated value.
-    let tip_index = tips_within_joint_span(data);
-    let n = tip_index.len();
     let mut base_from_tip_model = vec![Isometry3::identity(); n];
     let mut q_flat = vec![0.0; n * width];
     fill_in_parts(&mut base_from_tip_model, &mut q_flat, width, |range, poses, rows| {
@@ -141,7 +141,7 @@ pub fn associate(data: &LogData) -> Association {
         t_ns: tip_index.iter().map(|&i| data.tip_t_ns[i]).collect(),
         q: Rows::from_flat(width, q_flat),
         base_from_tip_model,
-        dropped: dropped - n,
+        dropped,
         tip_index,
     }
 }

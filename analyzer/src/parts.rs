@@ -18,15 +18,20 @@ const SAMPLES_PER_PART: usize = 8192;
 /// bytes a sample) stays within a megabyte.
 const SAMPLES_HELD_PER_PART: usize = 4096;
 
-/// `0..n` cut into consecutive ranges, one per thread of rayon's pool, at
-/// most one per [`SAMPLES_PER_PART`] samples, and at least one.
-fn ranges(n: usize) -> Vec<Range<usize>> {
-    let parts = rayon::current_num_threads().min(n / SAMPLES_PER_PART).max(1);
-    (0..parts).map(|p| p * n / parts..(p + 1) * n / parts).collect()
+/// How many parts a pass over `n` samples takes: one per thread of rayon's
+/// pool, at most one per [`SAMPLES_PER_PART`] samples, and at least one.
+fn parts(n: usize) -> usize {
+    rayon::current_num_threads().min(n / SAMPLES_PER_PART).max(1)
 }
 
-/// `f(range, items, rows)` for each range of `0..items.len()` (cut as
-/// [`ranges`] cuts), in parallel: `items` is the range's slice of `items`,
+/// `range` cut into `parts` consecutive ranges of nearly equal length.
+fn cut(range: Range<usize>, parts: usize) -> impl Iterator<Item = Range<usize>> {
+    let (start, len) = (range.start, range.len());
+    (0..parts).map(move |p| start + p * len / parts..start + (p + 1) * len / parts)
+}
+
+/// `f(range, items, rows)` for each of the [`parts`] ranges of
+/// `0..items.len()`, in parallel: `items` is the range's slice of `items`,
 /// `rows` its slice of `rows`, `width` values per item. The same as one call
 /// over everything whenever what `f` writes of a range depends on that range
 /// alone.
@@ -42,13 +47,13 @@ pub(crate) fn fill_in_parts<T: Send>(
         "rows of {width} for {} items",
         items.len()
     );
-    let ranges = ranges(items.len());
-    if let [all] = ranges.as_slice() {
-        return f(all.clone(), items, rows);
+    let (n, parts) = (items.len(), parts(items.len()));
+    if parts == 1 {
+        return f(0..n, items, rows);
     }
-    let mut pieces = Vec::with_capacity(ranges.len());
+    let mut pieces = Vec::with_capacity(parts);
     let (mut items, mut rows) = (items, rows);
-    for range in ranges {
+    for range in cut(0..n, parts) {
         let (these, rest) = items.split_at_mut(range.len());
         let (these_rows, rest_rows) = rows.split_at_mut(range.len() * width);
         pieces.push((range, these, these_rows));
@@ -66,7 +71,7 @@ pub(crate) fn fill_in_parts<T: Send>(
 /// kept from round to round. On one part (a short log, or one thread) each
 /// sample is made and taken in turn, nothing held.
 pub(crate) fn each_in_order<T: Send>(n: usize, make: impl Fn(usize) -> T + Sync, mut take: impl FnMut(usize, T)) {
-    let parts = ranges(n).len();
+    let parts = parts(n);
     if parts == 1 {
         return (0..n).for_each(|k| take(k, make(k)));
     }
@@ -74,11 +79,12 @@ pub(crate) fn each_in_order<T: Send>(n: usize, make: impl Fn(usize) -> T + Sync,
     let mut start = 0;
     while start < n {
         let end = (start + parts * SAMPLES_HELD_PER_PART).min(n);
-        let len = end - start;
-        held.par_iter_mut().enumerate().for_each(|(p, made)| {
-            made.clear();
-            made.extend((start + p * len / parts..start + (p + 1) * len / parts).map(&make));
-        });
+        held.par_iter_mut()
+            .zip(cut(start..end, parts).collect::<Vec<_>>())
+            .for_each(|(made, range)| {
+                made.clear();
+                made.extend(range.map(&make));
+            });
         for (k, t) in (start..end).zip(held.iter_mut().flat_map(|made| made.drain(..))) {
             take(k, t);
         }
@@ -102,10 +108,12 @@ mod tests {
     #[test]
     fn the_parts_cover_every_sample_once_in_order() {
         for n in SIZES {
-            let cut = ranges(n);
-            let covered: Vec<usize> = cut.iter().flat_map(|r| r.clone()).collect();
-            assert_eq!(covered, (0..n).collect::<Vec<_>>(), "n = {n}");
-            assert!(cut.iter().all(|r| !r.is_empty() || n == 0), "{cut:?}");
+            for range in [0..n, 5..5 + n] {
+                let pieces: Vec<Range<usize>> = cut(range.clone(), parts(n)).collect();
+                let covered: Vec<usize> = pieces.iter().flat_map(|r| r.clone()).collect();
+                assert_eq!(covered, range.clone().collect::<Vec<_>>(), "{range:?}");
+                assert!(pieces.iter().all(|r| !r.is_empty() || n == 0), "{pieces:?}");
+            }
         }
     }
 
