@@ -121,74 +121,64 @@ pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// `scripts/test-env.sh PART` (the one place that makes the tests'
+/// environment), or what it printed when it failed. `dir` is where it
+/// makes the part, passed as the script's `$CANNULA_VENV` / `$CANNULA_NODE`.
+fn test_env(part: &str, dir: Option<(&str, &Path)>) -> Result<(), String> {
+    let mut cmd = Command::new("bash");
+    cmd.arg(repo().join("scripts/test-env.sh")).arg(part);
+    if let Some((var, dir)) = dir {
+        cmd.env(var, dir);
+    }
+    let o = cmd
+        .output()
+        .map_err(|e| format!("bash scripts/test-env.sh {part}: {e}"))?;
+    if o.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "scripts/test-env.sh {part} failed ({}):\n{}{}",
+            o.status,
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ))
+    }
+}
+
+/// `$var`, else `~/.cache/{name}` (`/tmp/.cache/{name}` without a home).
+fn cache_dir(var: &str, name: &str) -> PathBuf {
+    std::env::var_os(var).map(PathBuf::from).unwrap_or_else(|| {
+        PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| "/tmp".into()))
+            .join(".cache")
+            .join(name)
+    })
+}
+
 /// The Python of the interoperability venv, made on first use from
-/// `tests/interop/requirements.txt` (at `$CANNULA_VENV`, default
-/// `~/.cache/cannula-venv`). Panics with the reason when it cannot be made:
-/// these checks never pass silently. `scripts/test-env.sh` (which `.ci/run`
-/// starts beside the build) makes the same venv with the same stamp.
+/// `tests/interop/requirements.txt` by `scripts/test-env.sh` (at
+/// `$CANNULA_VENV`, default `~/.cache/cannula-venv`). Panics with the reason
+/// when it cannot be made: these checks never pass silently.
 pub fn python() -> PathBuf {
     static PY: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     PY.get_or_init(|| {
-        let venv = std::env::var_os("CANNULA_VENV").map(PathBuf::from).unwrap_or_else(|| {
-            PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| "/tmp".into())).join(".cache/cannula-venv")
-        });
-        let py = venv.join("bin/python");
-        let requirements = repo().join("tests/interop/requirements.txt");
-        let stamp = venv.join("cannula-requirements.txt");
-        let wanted = std::fs::read_to_string(&requirements).map_err(|e| format!("{}: {e}", requirements.display()))?;
-        let ready = py.exists() && std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted);
-        if !ready {
-            let run = |cmd: &mut Command| -> Result<(), String> {
-                let o = cmd.output().map_err(|e| format!("{cmd:?}: {e}"))?;
-                if o.status.success() {
-                    Ok(())
-                } else {
-                    Err(format!("{cmd:?} failed: {}", String::from_utf8_lossy(&o.stderr)))
-                }
-            };
-            if !py.exists() {
-                run(Command::new("python3").arg("-m").arg("venv").arg(&venv))?;
-            }
-            run(Command::new(&py)
-                .args(["-m", "pip", "install", "-q", "-r"])
-                .arg(&requirements))?;
-            std::fs::write(&stamp, wanted).map_err(|e| e.to_string())?;
-        }
-        Ok(py)
+        let venv = cache_dir("CANNULA_VENV", "cannula-venv");
+        test_env("venv", Some(("CANNULA_VENV", &venv)))?;
+        Ok(venv.join("bin/python"))
     })
     .clone()
     .unwrap_or_else(|e| panic!("cannot set up the interoperability venv: {e}"))
 }
 
 /// The `node_modules` of Foxglove's decoders, installed on first use with npm
-/// from `tests/interop/package.json` (at `$CANNULA_NODE`, default
-/// `~/.cache/cannula-node`, beside the venv). Panics with the reason when they
-/// cannot be installed. `scripts/test-env.sh` installs them the same way.
+/// from `tests/interop/package.json` by `scripts/test-env.sh` (at
+/// `$CANNULA_NODE`, default `~/.cache/cannula-node`, beside the venv). Panics
+/// with the reason when they cannot be installed.
 pub fn node_modules() -> PathBuf {
     static DIR: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     DIR.get_or_init(|| {
-        let dir = std::env::var_os("CANNULA_NODE").map(PathBuf::from).unwrap_or_else(|| {
-            PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| "/tmp".into())).join(".cache/cannula-node")
-        });
-        let manifest = repo().join("tests/interop/package.json");
-        let wanted = std::fs::read_to_string(&manifest).map_err(|e| format!("{}: {e}", manifest.display()))?;
-        let modules = dir.join("node_modules");
-        let ready = modules.is_dir() && std::fs::read_to_string(dir.join("package.json")).is_ok_and(|s| s == wanted);
-        if !ready {
-            std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-            std::fs::write(dir.join("package.json"), &wanted).map_err(|e| e.to_string())?;
-            let o = Command::new("npm")
-                .args(["install", "--no-audit", "--no-fund", "--no-package-lock", "--prefix"])
-                .arg(&dir)
-                .output()
-                .map_err(|e| format!("npm (is node installed?): {e}"))?;
-            if !o.status.success() {
-                // A half-made install is redone next time.
-                let _ = std::fs::remove_file(dir.join("package.json"));
-                return Err(format!("npm install failed: {}", String::from_utf8_lossy(&o.stderr)));
-            }
-        }
-        Ok(modules)
+        let dir = cache_dir("CANNULA_NODE", "cannula-node");
+        test_env("node", Some(("CANNULA_NODE", &dir)))?;
+        Ok(dir.join("node_modules"))
     })
     .clone()
     .unwrap_or_else(|e| panic!("cannot install Foxglove's decoders: {e}"))
@@ -246,39 +236,16 @@ pub fn run_py(script: &str, args: &[&str]) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
-/// Debian's Chromium, installed with apt-get on first use when missing (as
-/// the venv is made on first use). Panics with the reason when it cannot be.
+/// Debian's Chromium (`$CANNULA_CHROMIUM`, default `/usr/bin/chromium`),
+/// installed with apt-get by `scripts/test-env.sh` on first use when missing
+/// (as the venv is made on first use). Panics with the reason when it cannot be.
 pub fn chromium() -> PathBuf {
     static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     BIN.get_or_init(|| {
         let bin = PathBuf::from(std::env::var_os("CANNULA_CHROMIUM").unwrap_or_else(|| "/usr/bin/chromium".into()));
-        if bin.exists() {
-            return Ok(bin);
+        if !bin.exists() {
+            test_env("chromium", None)?;
         }
-        let apt = |args: &[&str]| -> Result<(), String> {
-            let o = Command::new("apt-get")
-                .args(args)
-                .env("DEBIAN_FRONTEND", "noninteractive")
-                .output()
-                .map_err(|e| format!("apt-get: {e}"))?;
-            if o.status.success() {
-                Ok(())
-            } else {
-                Err(format!(
-                    "apt-get {args:?} failed: {}",
-                    String::from_utf8_lossy(&o.stderr)
-                ))
-            }
-        };
-        apt(&["update", "-q"])?;
-        apt(&[
-            "install",
-            "-y",
-            "-q",
-            "--no-install-recommends",
-            "chromium",
-            "fonts-dejavu-core",
-        ])?;
         if bin.exists() {
             Ok(bin)
         } else {
