@@ -11,7 +11,7 @@ use crate::analysis_args::AnalysisArgs;
 pub struct Args {
     /// The log.
     log: PathBuf,
-    /// Output Rerun recording.
+    /// Output Rerun recording. Written beside it first: it is replaced only by a whole replay.
     #[arg(long)]
     rrd: PathBuf,
     /// A calibration file: the calibrated model's tip, backbone and errors go in beside the nominal's.

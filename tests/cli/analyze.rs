@@ -162,11 +162,35 @@ fn truncated_log_is_analyzed_from_complete_chunks() {
 #[test]
 fn replay_writes_an_rrd() {
     let d = tempdir();
-    let o = cannula(
-        d.path(),
-        &["replay", shared_log("fk-rotation").to_str().unwrap(), "--rrd", "r.rrd"],
-    );
+    let rrd = d.path().join("r.rrd");
+    std::fs::write(&rrd, b"a replay before").unwrap();
+    let log = shared_log("fk-rotation");
+    let o = cannula(d.path(), &["replay", log.to_str().unwrap(), "--rrd", "r.rrd"]);
     assert_code(&o, 0);
     assert!(stderr(&o).contains("rerun r.rrd"), "{}", stderr(&o));
-    assert!(std::fs::metadata(d.path().join("r.rrd")).unwrap().len() > 10_000);
+    let written = std::fs::read(&rrd).unwrap();
+    assert!(written.len() > 10_000 && written.starts_with(b"RRF2"));
+    let names: Vec<_> = std::fs::read_dir(d.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(
+        names,
+        vec![std::ffi::OsString::from("r.rrd")],
+        "no partial file is left"
+    );
+    // A replay that fails leaves the one before as it was.
+    let o = cannula(
+        d.path(),
+        &[
+            "replay",
+            log.to_str().unwrap(),
+            "--rrd",
+            "r.rrd",
+            "--calibration",
+            "missing.toml",
+        ],
+    );
+    assert_code(&o, 1);
+    assert_eq!(std::fs::read(&rrd).unwrap(), written);
 }

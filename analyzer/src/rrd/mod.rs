@@ -50,6 +50,7 @@ pub(crate) mod rerun {
 mod arms;
 mod blueprint;
 mod calibrated;
+mod file;
 mod send;
 mod streamed;
 mod tip;
@@ -121,12 +122,6 @@ fn err(path: &Path) -> impl Fn(String) -> RrdError + '_ {
     }
 }
 
-fn open(path: &Path, app: &'static str) -> Result<RecordingStream, RrdError> {
-    RecordingStreamBuilder::new(app)
-        .save(path)
-        .map_err(|e| err(path)(e.to_string()))
-}
-
 /// A frame's axes: x red, y green, z blue (the frames' arrows and the error plots' x, y, z).
 const AXIS_COLORS: [[u8; 3]; 3] = [[230, 60, 60], [60, 200, 60], [60, 90, 230]];
 
@@ -163,14 +158,14 @@ pub fn write_replay(
     table_markdown: &str,
     path: &Path,
 ) -> Result<(), RrdError> {
-    let rec = open(path, "cannula")?;
-    send_blueprint(&rec, &data.robot, &Framing::of(data, analysis), path)?;
-    log_replay(&rec, data, analysis, Some(table_markdown), &Window::ALL, path)?;
+    let file = file::RrdFile::create(path, "cannula")?;
+    let rec = file.rec();
+    send_blueprint(rec, &data.robot, &Framing::of(data, analysis), path)?;
+    log_replay(rec, data, analysis, Some(table_markdown), &Window::ALL, path)?;
     if let Some((a, cal)) = calibrated {
-        calibrated::log_calibrated(&rec, data, a, cal, path)?;
+        calibrated::log_calibrated(rec, data, a, cal, path)?;
     }
-    rec.flush_blocking().map_err(|x| err(path)(x.to_string()))?;
-    Ok(())
+    file.finish()
 }
 
 /// Which part of a replay [`log_replay`] sends.
@@ -288,7 +283,8 @@ fn log_scene(part: &Part<'_>, table_markdown: Option<&str>) -> Result<(), RrdErr
 /// Writes the reachable workspace of every arm as a point cloud (the paper's Fig. 5).
 pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path) -> Result<usize, RrdError> {
     let e = err(path);
-    let rec = open(path, "cannula-workspace")?;
+    let file = file::RrdFile::create(path, "cannula-workspace")?;
+    let rec = file.rec();
     let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
     re(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
     let colors = [
@@ -315,7 +311,7 @@ pub fn write_workspace(robot: &Robot, sampling: &WorkspaceSampling, path: &Path)
             &rerun::LineStrips3D::new([home.iter().map(|p| mm(&p.coords)).collect::<Vec<_>>()]).with_radii([0.965f32]),
         ))?;
     }
-    rec.flush_blocking().map_err(|x| e(x.to_string()))?;
+    file.finish()?;
     Ok(total)
 }
 

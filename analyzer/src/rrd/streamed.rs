@@ -14,7 +14,8 @@ use nalgebra::{Isometry3, Vector3};
 use cannula_model::calibration::CalibratedArm;
 
 use super::calibrated::{self, BackboneClock, CalibratedRows};
-use super::{CYAN, Framing, RED, RrdError, Window, err, log_replay, mm, open, path_strip, send_blueprint};
+use super::file::RrdFile;
+use super::{CYAN, Framing, RED, RrdError, Window, err, log_replay, mm, path_strip, send_blueprint};
 use crate::AnalyzeError;
 use crate::analysis::{Align, Association};
 use crate::frames::{LogData, Sample};
@@ -51,7 +52,7 @@ struct Calibrated<'a> {
 /// whole replay keeps. [`StreamedReplay::open`], then the samples as the
 /// second pass measures them, then [`StreamedReplay::finish`].
 pub struct StreamedReplay<'a> {
-    rec: rerun::RecordingStream,
+    file: RrdFile,
     rrd_path: PathBuf,
     /// Joint and tip samples of the window (no other fields change).
     data: LogData,
@@ -91,7 +92,8 @@ impl<'a> StreamedReplay<'a> {
         registered: &Registered,
         calibrated: Option<&'a CalibratedArm>,
     ) -> Result<StreamedReplay<'a>, RrdError> {
-        let rec = open(rrd_path, "cannula")?;
+        let file = RrdFile::create(rrd_path, "cannula")?;
+        let rec = file.rec();
         // The box of the tracked tips in the base frame: of the reference-frame
         // box's corners, moved by the registration.
         let tip_box = registered.reference_tip_box_m.and_then(|(lo, hi)| {
@@ -105,16 +107,16 @@ impl<'a> StreamedReplay<'a> {
             }))
         });
         send_blueprint(
-            &rec,
+            rec,
             &registered.data.robot,
             &Framing::of_spans(registered.time_spans_ns, tip_box, registered.data.arm),
             rrd_path,
         )?;
         if calibrated.is_some() {
-            calibrated::send_statics(&rec, registered.data.arm, rrd_path)?;
+            calibrated::send_statics(rec, registered.data.arm, rrd_path)?;
         }
         Ok(StreamedReplay {
-            rec,
+            file,
             rrd_path: rrd_path.to_owned(),
             // The first pass's log holds no samples: the window fills it.
             data: registered.data.clone(),
@@ -217,11 +219,11 @@ impl<'a> StreamedReplay<'a> {
             paths: false,
             registration: !self.statics_sent,
         };
-        if let Err(e) = log_replay(&self.rec, &self.data, &analysis, None, &window, &self.rrd_path) {
+        if let Err(e) = log_replay(self.file.rec(), &self.data, &analysis, None, &window, &self.rrd_path) {
             self.failed = Some(e);
         }
         if let Some(c) = &mut self.calibrated
-            && let Err(e) = c.rows.send(&self.rec, &self.data, c.cal, &self.rrd_path)
+            && let Err(e) = c.rows.send(self.file.rec(), &self.data, c.cal, &self.rrd_path)
         {
             self.failed = Some(e);
         }
@@ -229,7 +231,7 @@ impl<'a> StreamedReplay<'a> {
         // encoder: waiting for it every few windows keeps memory flat.
         self.windows_sent += 1;
         if self.windows_sent.is_multiple_of(FLUSH_EVERY_WINDOWS)
-            && let Err(e) = self.rec.flush_blocking()
+            && let Err(e) = self.file.rec().flush_blocking()
         {
             self.failed = Some(err(&self.rrd_path)(e.to_string()));
         }
@@ -256,7 +258,7 @@ impl StreamedReplay<'_> {
         if let Some(e) = self.failed.take() {
             return Err(e);
         }
-        let (rec, rrd_path) = (&self.rec, self.rrd_path.as_path());
+        let (rec, rrd_path) = (self.file.rec(), self.rrd_path.as_path());
         let e = err(rrd_path);
         let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
         // The two paths are the whole log's: the largest things a streamed
@@ -277,7 +279,6 @@ impl StreamedReplay<'_> {
             "errors/table",
             &rerun::TextDocument::new(table_markdown.to_owned()).with_media_type(rerun::MediaType::markdown()),
         ))?;
-        rec.flush_blocking().map_err(|x| e(x.to_string()))?;
-        Ok(())
+        self.file.finish()
     }
 }

@@ -1,0 +1,158 @@
+//! An `.rrd` file being written: the recording goes to a new file beside
+//! the one asked for, which takes its name only once it is whole.
+//!
+//! Two reasons. A replay that fails half way leaves whatever the path held
+//! before (the last good replay), not half a file. And a file that is
+//! replaced is never truncated or renamed over in place: on ext4 either one
+//! (`auto_da_alloc`, see ext4(5)) makes the kernel write the new file's
+//! blocks out as it is closed, which cost a 20-minute replay a tenth of its
+//! time when it overwrote the replay before it.
+
+use std::path::{Path, PathBuf};
+
+use super::rerun::{RecordingStream, RecordingStreamBuilder};
+use super::{RrdError, err};
+
+/// A recording streamed to a file; [`RrdFile::finish`] puts it in place.
+/// Dropped unfinished, it removes what it wrote.
+pub(crate) struct RrdFile {
+    rec: Option<RecordingStream>,
+    /// The file written, when it is not the path asked for.
+    partial: Option<PathBuf>,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for RrdFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RrdFile")
+            .field("path", &self.path)
+            .field("partial", &self.partial)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RrdFile {
+    /// Starts a recording of application `app` for `path`. Anything that is
+    /// not a regular file (a FIFO, `/dev/stdout`, a symbolic link) is written
+    /// to directly, as it is.
+    pub(crate) fn create(path: &Path, app: &'static str) -> Result<RrdFile, RrdError> {
+        let direct = std::fs::symlink_metadata(path).is_ok_and(|m| !m.file_type().is_file());
+        let partial = (!direct).then(|| partial_path(path));
+        let rec = RecordingStreamBuilder::new(app)
+            .save(partial.as_deref().unwrap_or(path))
+            .map_err(|e| err(path)(e.to_string()))?;
+        Ok(RrdFile {
+            rec: Some(rec),
+            partial,
+            path: path.to_owned(),
+        })
+    }
+
+    pub(crate) fn rec(&self) -> &RecordingStream {
+        self.rec
+            .as_ref()
+            .expect("an RrdFile's recording lives until finish or drop")
+    }
+
+    /// Waits for everything sent to be written, closes the file (its
+    /// footer is written then) and gives it the path asked for.
+    pub(crate) fn finish(mut self) -> Result<(), RrdError> {
+        let e = err(&self.path);
+        self.rec().flush_blocking().map_err(|x| e(x.to_string()))?;
+        // The last handle: dropping it joins the file's writer thread.
+        drop(self.rec.take());
+        let Some(partial) = self.partial.take() else {
+            return Ok(());
+        };
+        // Removed first, not renamed over (see the module's note).
+        match std::fs::remove_file(&self.path) {
+            Ok(()) => {}
+            Err(x) if x.kind() == std::io::ErrorKind::NotFound => {}
+            Err(x) => {
+                return Err(e(format!(
+                    "cannot replace it ({x}); the new replay is in {}",
+                    partial.display()
+                )));
+            }
+        }
+        std::fs::rename(&partial, &self.path).map_err(|x| e(format!("cannot move {} to it: {x}", partial.display())))
+    }
+}
+
+impl Drop for RrdFile {
+    fn drop(&mut self) {
+        drop(self.rec.take());
+        if let Some(partial) = self.partial.take() {
+            std::fs::remove_file(partial).ok();
+        }
+    }
+}
+
+/// `DIR/NAME.PID.partial` beside `DIR/NAME`.
+fn partial_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    name.push(format!(".{}.partial", std::process::id()));
+    path.with_file_name(name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("cannula-rrdfile-{name}-{}", std::process::id()));
+        std::fs::remove_dir_all(&d).ok();
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_finished_file_replaces_the_old_one_and_an_unfinished_one_leaves_it() {
+        let d = dir("replace");
+        let path = d.join("out.rrd");
+        std::fs::write(&path, b"the replay before").unwrap();
+
+        let unfinished = RrdFile::create(&path, "test").unwrap();
+        unfinished
+            .rec()
+            .log_static("x", &super::super::rerun::TextDocument::new("new"))
+            .unwrap();
+        drop(unfinished);
+        assert_eq!(std::fs::read(&path).unwrap(), b"the replay before");
+        let left: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("out.rrd")], "no partial file stays");
+
+        let file = RrdFile::create(&path, "test").unwrap();
+        file.rec()
+            .log_static("x", &super::super::rerun::TextDocument::new("new"))
+            .unwrap();
+        file.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(
+            bytes.starts_with(b"RRF2"),
+            "an .rrd, not the old text: {:?}",
+            &bytes[..4]
+        );
+        let left: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left.len(), 1, "{left:?}");
+        std::fs::remove_dir_all(&d).ok();
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_symbolic_link_is_written_through_not_replaced() {
+        let d = dir("link");
+        let target = d.join("target.rrd");
+        std::fs::write(&target, b"old").unwrap();
+        let link = d.join("link.rrd");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        let file = RrdFile::create(&link, "test").unwrap();
+        file.rec()
+            .log_static("x", &super::super::rerun::TextDocument::new("new"))
+            .unwrap();
+        file.finish().unwrap();
+        assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+        assert!(std::fs::read(&target).unwrap().starts_with(b"RRF2"));
+        std::fs::remove_dir_all(&d).ok();
+    }
+}
