@@ -371,22 +371,62 @@ pub const TURNS_DEG: f64 = 10.0;
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Turns {
     first: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
-    /// The largest turn of the tracked orientation so far, deg.
-    pub tracked_deg: f64,
-    /// The largest turn of the model's, deg.
-    pub model_deg: f64,
+    /// Of the tracked and of the model's orientations so far, the one
+    /// farthest from the first. The angle between unit quaternions a and b
+    /// is `2 atan2(|imag|, |w|)` of `a⁻¹b`, whose w is the dot product of a
+    /// and b: the farthest is the one of least `|a·b|`, found without a
+    /// trigonometric call per sample; its angle is taken when asked.
+    tracked_far: Farthest,
+    model_far: Farthest,
+}
+
+/// The orientation of least `|first·q|` so far, and that value.
+#[derive(Debug, Clone, Copy)]
+struct Farthest {
+    abs_dot: f64,
+    q: UnitQuaternion<f64>,
+}
+
+impl Default for Farthest {
+    fn default() -> Farthest {
+        Farthest {
+            abs_dot: f64::INFINITY,
+            q: UnitQuaternion::identity(),
+        }
+    }
+}
+
+impl Farthest {
+    fn add(&mut self, first: &UnitQuaternion<f64>, q: &UnitQuaternion<f64>) {
+        let abs_dot = first.coords.dot(&q.coords).abs();
+        if abs_dot < self.abs_dot {
+            *self = Farthest { abs_dot, q: *q };
+        }
+    }
 }
 
 impl Turns {
     pub(crate) fn add(&mut self, tracked: &UnitQuaternion<f64>, model: &UnitQuaternion<f64>) {
         let (t0, m0) = *self.first.get_or_insert((*tracked, *model));
-        self.tracked_deg = self.tracked_deg.max(t0.angle_to(tracked).to_degrees());
-        self.model_deg = self.model_deg.max(m0.angle_to(model).to_degrees());
+        self.tracked_far.add(&t0, tracked);
+        self.model_far.add(&m0, model);
+    }
+
+    /// The largest turn of the tracked orientation so far, deg.
+    pub(crate) fn tracked_deg(&self) -> f64 {
+        self.first
+            .map_or(0.0, |(t0, _)| t0.angle_to(&self.tracked_far.q).to_degrees())
+    }
+
+    /// The largest turn of the model's, deg.
+    pub(crate) fn model_deg(&self) -> f64 {
+        self.first
+            .map_or(0.0, |(_, m0)| m0.angle_to(&self.model_far.q).to_degrees())
     }
 
     /// Whether the tracked orientation says nothing (see [`Turns`]).
     pub(crate) fn says_nothing(&self) -> bool {
-        self.model_deg > TURNS_DEG && self.tracked_deg < STILL_DEG
+        self.model_deg() > TURNS_DEG && self.tracked_deg() < STILL_DEG
     }
 
     /// Why the tracked orientation says nothing, or `None`.
@@ -394,7 +434,8 @@ impl Turns {
         self.says_nothing().then(|| {
             format!(
                 "its tracked orientation stays within {:.2}° while the model's turns by {:.1}° (a position-only tracker logged as a pose?)",
-                self.tracked_deg, self.model_deg
+                self.tracked_deg(),
+                self.model_deg()
             )
         })
     }
@@ -458,6 +499,15 @@ fn bend_plane(arm: &Arm) -> Option<(f64, Vec<(usize, f64)>)> {
 /// straight tip swap branches.
 pub fn twist(r: &UnitQuaternion<f64>) -> f64 {
     2.0 * r.k.atan2(r.w)
+}
+
+/// `wrap(twist(b) − twist(a))` with one `atan2`, not two: for the twists'
+/// half-angles α = atan2(a.z, a.w) and β = atan2(b.z, b.w), β − α is
+/// atan2(a.w b.z − a.z b.w, a.w b.w + a.z b.z) up to a whole turn, which
+/// doubling makes two whole turns and the wrap takes away.
+fn twist_between(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
+    let (a, b) = (a.quaternion(), b.quaternion());
+    wrap(2.0 * (a.w * b.k - a.k * b.w).atan2(a.w * b.w + a.k * b.k))
 }
 
 fn wrap(a: f64) -> f64 {
@@ -535,7 +585,7 @@ impl JointRecovery {
             // The tube's roll about its own axis, the twist of the tracked
             // frame against the model's: defined at every bend, with no
             // branch to switch (the bend plane `a` is not, near straight).
-            out.values[i] = Some(q[i] + wrap(twist(&tracked.rotation) - twist(&model.rotation)));
+            out.values[i] = Some(q[i] + twist_between(&model.rotation, &tracked.rotation));
         }
         let Some((psi, signs)) = &self.plane else {
             return out;
@@ -578,6 +628,56 @@ impl JointRecovery {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Orientations spread over the sphere and the twist, from a fixed
+    /// sequence (no random crate): about every axis, with angles up to and
+    /// past half a turn, and the straight and the half-turn cases.
+    fn orientations() -> Vec<UnitQuaternion<f64>> {
+        let mut out = vec![
+            UnitQuaternion::identity(),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, -std::f64::consts::PI + 1e-12),
+        ];
+        for k in 0..400 {
+            let t = k as f64;
+            out.push(UnitQuaternion::from_euler_angles(
+                (t * 0.731).sin() * 3.2,
+                (t * 0.377).cos() * 1.6,
+                (t * 1.913).sin() * 3.3,
+            ));
+        }
+        out
+    }
+
+    #[test]
+    fn the_twist_between_two_frames_is_the_difference_of_their_twists() {
+        let qs = orientations();
+        for a in &qs {
+            for b in qs.iter().step_by(7) {
+                let two_calls = wrap(twist(b) - twist(a));
+                let one_call = twist_between(a, b);
+                // The same angle on the circle (±π are one angle).
+                let d = wrap(one_call - two_calls).abs();
+                assert!(d < 1e-12, "{a:?} {b:?}: {one_call} against {two_calls}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_farthest_turn_is_the_largest_angle_from_the_first() {
+        let qs = orientations();
+        let mut turns = Turns::default();
+        let model: Vec<_> = qs.iter().map(|q| q * q).collect();
+        for (t, m) in qs.iter().zip(&model) {
+            turns.add(t, m);
+        }
+        let largest =
+            |xs: &[UnitQuaternion<f64>]| xs.iter().map(|q| xs[0].angle_to(q).to_degrees()).fold(0.0, f64::max);
+        assert!((turns.tracked_deg() - largest(&qs)).abs() < 1e-9);
+        assert!((turns.model_deg() - largest(&model)).abs() < 1e-9);
+        assert_eq!(Turns::default().tracked_deg(), 0.0);
+    }
 
     fn transform_points(iso: &Isometry3<f64>, pts: &[Point3<f64>]) -> Vec<Point3<f64>> {
         pts.iter().map(|p| iso * p).collect()

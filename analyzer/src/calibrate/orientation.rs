@@ -48,7 +48,7 @@ pub fn uninformative(log: &PreparedLog, nominal: &CalibratedArm) -> Option<Strin
     }
     let n = log.tracked_rot.len().min(model.len()).max(1) as f64;
     let (diff, model_rms) = ((diff2 / n).sqrt(), (model2 / n).sqrt());
-    if turns.model_deg <= TURNS_DEG {
+    if turns.model_deg() <= TURNS_DEG {
         return None;
     }
     if let Some(why) = turns.uninformative() {
