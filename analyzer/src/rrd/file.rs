@@ -16,10 +16,24 @@ use super::{RrdError, err};
 /// A recording streamed to a file; [`RrdFile::finish`] puts it in place.
 /// Dropped unfinished, it removes what it wrote.
 pub(crate) struct RrdFile {
-    rec: Option<RecordingStream>,
-    /// The file written, when it is not the path asked for.
-    partial: Option<PathBuf>,
+    /// Dropped first (the fields' order): its writer thread closes the file
+    /// before `partial` removes it.
+    rec: RecordingStream,
+    partial: Partial,
     path: PathBuf,
+}
+
+/// The file written, when it is not the path asked for; removed when
+/// dropped unless taken.
+#[derive(Debug)]
+struct Partial(Option<PathBuf>);
+
+impl Drop for Partial {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            std::fs::remove_file(p).ok();
+        }
+    }
 }
 
 impl std::fmt::Debug for RrdFile {
@@ -37,54 +51,46 @@ impl RrdFile {
     /// to directly, as it is.
     pub(crate) fn create(path: &Path, app: &'static str) -> Result<RrdFile, RrdError> {
         let direct = std::fs::symlink_metadata(path).is_ok_and(|m| !m.file_type().is_file());
-        let partial = (!direct).then(|| partial_path(path));
+        let partial = Partial((!direct).then(|| partial_path(path)));
         let rec = RecordingStreamBuilder::new(app)
-            .save(partial.as_deref().unwrap_or(path))
+            .save(partial.0.as_deref().unwrap_or(path))
             .map_err(|e| err(path)(e.to_string()))?;
         Ok(RrdFile {
-            rec: Some(rec),
+            rec,
             partial,
             path: path.to_owned(),
         })
     }
 
     pub(crate) fn rec(&self) -> &RecordingStream {
-        self.rec
-            .as_ref()
-            .expect("an RrdFile's recording lives until finish or drop")
+        &self.rec
     }
 
     /// Waits for everything sent to be written, closes the file (its
     /// footer is written then) and gives it the path asked for.
-    pub(crate) fn finish(mut self) -> Result<(), RrdError> {
-        let e = err(&self.path);
-        self.rec().flush_blocking().map_err(|x| e(x.to_string()))?;
-        // The last handle: dropping it joins the file's writer thread.
-        drop(self.rec.take());
-        let Some(partial) = self.partial.take() else {
+    pub(crate) fn finish(self) -> Result<(), RrdError> {
+        let RrdFile { rec, mut partial, path } = self;
+        let e = err(&path);
+        let flushed = rec.flush_blocking();
+        // The last handle: dropping it joins the file's writer thread, which
+        // closes the file (before `partial` can remove it, on an error).
+        drop(rec);
+        flushed.map_err(|x| e(x.to_string()))?;
+        let Some(written) = partial.0.take() else {
             return Ok(());
         };
         // Removed first, not renamed over (see the module's note).
-        match std::fs::remove_file(&self.path) {
+        match std::fs::remove_file(&path) {
             Ok(()) => {}
             Err(x) if x.kind() == std::io::ErrorKind::NotFound => {}
             Err(x) => {
                 return Err(e(format!(
                     "cannot replace it ({x}); the new replay is in {}",
-                    partial.display()
+                    written.display()
                 )));
             }
         }
-        std::fs::rename(&partial, &self.path).map_err(|x| e(format!("cannot move {} to it: {x}", partial.display())))
-    }
-}
-
-impl Drop for RrdFile {
-    fn drop(&mut self) {
-        drop(self.rec.take());
-        if let Some(partial) = self.partial.take() {
-            std::fs::remove_file(partial).ok();
-        }
+        std::fs::rename(&written, &path).map_err(|x| e(format!("cannot move {} to it: {x}", written.display())))
     }
 }
 
