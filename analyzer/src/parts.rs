@@ -19,9 +19,15 @@ const SAMPLES_PER_PART: usize = 8192;
 const SAMPLES_HELD_PER_PART: usize = 4096;
 
 /// How many parts a pass over `n` samples takes: one per thread of rayon's
-/// pool, at most one per [`SAMPLES_PER_PART`] samples, and at least one.
+/// pool, at most one per [`SAMPLES_PER_PART`] samples, and at least one. A
+/// pass too short for two parts does not ask rayon: asking starts its pool
+/// (a thread per core, and the cgroup's CPU quota read from /sys), which a
+/// short log's `errors` would pay for nothing.
 fn parts(n: usize) -> usize {
-    rayon::current_num_threads().min(n / SAMPLES_PER_PART).max(1)
+    match n / SAMPLES_PER_PART {
+        0 | 1 => 1,
+        most => rayon::current_num_threads().min(most).max(1),
+    }
 }
 
 /// `range` cut into `parts` consecutive ranges of nearly equal length.
