@@ -15,6 +15,7 @@ use super::{RrdError, err};
 
 /// A recording streamed to a file; [`RrdFile::finish`] puts it in place.
 /// Dropped unfinished, it removes what it wrote.
+#[derive(Debug)]
 pub(crate) struct RrdFile {
     /// Dropped first (the fields' order): its writer thread closes the file
     /// before `partial` removes it.
@@ -33,15 +34,6 @@ impl Drop for Partial {
         if let Some(p) = self.0.take() {
             std::fs::remove_file(p).ok();
         }
-    }
-}
-
-impl std::fmt::Debug for RrdFile {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RrdFile")
-            .field("path", &self.path)
-            .field("partial", &self.partial)
-            .finish_non_exhaustive()
     }
 }
 
@@ -64,6 +56,11 @@ impl RrdFile {
 
     pub(crate) fn rec(&self) -> &RecordingStream {
         &self.rec
+    }
+
+    /// The path asked for (which errors name), not the partial file's.
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
     }
 
     /// Waits for everything sent to be written, closes the file (its

@@ -7,7 +7,7 @@
 //! the tip paths (24 bytes per tracked sample), whatever the log's length.
 
 use super::rerun;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::{Isometry3, Vector3};
 
@@ -53,7 +53,6 @@ struct Calibrated<'a> {
 /// second pass measures them, then [`StreamedReplay::finish`].
 pub struct StreamedReplay<'a> {
     file: RrdFile,
-    rrd_path: PathBuf,
     /// Joint and tip samples of the window (no other fields change).
     data: LogData,
     association: Association,
@@ -77,7 +76,7 @@ pub struct StreamedReplay<'a> {
 impl std::fmt::Debug for StreamedReplay<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("StreamedReplay")
-            .field("rrd_path", &self.rrd_path)
+            .field("rrd_path", &self.file.path())
             .field("windows_sent", &self.windows_sent)
             .finish_non_exhaustive()
     }
@@ -117,7 +116,6 @@ impl<'a> StreamedReplay<'a> {
         }
         Ok(StreamedReplay {
             file,
-            rrd_path: rrd_path.to_owned(),
             // The first pass's log holds no samples: the window fills it.
             data: registered.data.clone(),
             association: Association::default(),
@@ -219,11 +217,11 @@ impl<'a> StreamedReplay<'a> {
             paths: false,
             registration: !self.statics_sent,
         };
-        if let Err(e) = log_replay(self.file.rec(), &self.data, &analysis, None, &window, &self.rrd_path) {
+        if let Err(e) = log_replay(self.file.rec(), &self.data, &analysis, None, &window, self.file.path()) {
             self.failed = Some(e);
         }
         if let Some(c) = &mut self.calibrated
-            && let Err(e) = c.rows.send(self.file.rec(), &self.data, c.cal, &self.rrd_path)
+            && let Err(e) = c.rows.send(self.file.rec(), &self.data, c.cal, self.file.path())
         {
             self.failed = Some(e);
         }
@@ -233,7 +231,7 @@ impl<'a> StreamedReplay<'a> {
         if self.windows_sent.is_multiple_of(FLUSH_EVERY_WINDOWS)
             && let Err(e) = self.file.rec().flush_blocking()
         {
-            self.failed = Some(err(&self.rrd_path)(e.to_string()));
+            self.failed = Some(err(self.file.path())(e.to_string()));
         }
         self.statics_sent = true;
         let d = &mut self.data;
@@ -258,8 +256,9 @@ impl StreamedReplay<'_> {
         if let Some(e) = self.failed.take() {
             return Err(e);
         }
-        let (rec, rrd_path) = (self.file.rec(), self.rrd_path.as_path());
-        let e = err(rrd_path);
+        // The path owned here: the error closures outlive `rec`'s borrow of the file.
+        let rrd_path = self.file.path().to_owned();
+        let (rec, e) = (self.file.rec(), err(&rrd_path));
         let re = |r: Result<(), rerun::RecordingStreamError>| r.map_err(|x| e(x.to_string()));
         // The two paths are the whole log's: the largest things a streamed
         // replay holds. Each is handed over (not copied), and written out before
@@ -272,7 +271,7 @@ impl StreamedReplay<'_> {
             rec.flush_blocking().map_err(|x| e(x.to_string()))?;
         }
         if let Some(c) = self.calibrated.as_mut() {
-            calibrated::send_path(rec, std::mem::take(&mut c.path_mm), rrd_path)?;
+            calibrated::send_path(rec, std::mem::take(&mut c.path_mm), &rrd_path)?;
             rec.flush_blocking().map_err(|x| e(x.to_string()))?;
         }
         re(rec.log_static(
