@@ -4,7 +4,7 @@ use cannula_model::{Arm, JointKind, SegmentKind};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use crate::frames::LogData;
-use crate::parts::fill_in_parts;
+use crate::parts::collect_with_rows;
 use crate::rows::Rows;
 use crate::{AnalyzeError, Unregistered};
 
@@ -101,7 +101,7 @@ pub fn tips_within_joint_span(data: &LogData) -> Vec<usize> {
 }
 
 /// Evaluates the model at every tracker stamp from joints interpolated in time.
-/// The stamps are taken in parts, one per core ([`fill_in_parts`]); each part
+/// The stamps are taken in parts, one per core ([`collect_with_rows`]); each part
 /// starts its walk along the joint stream where a walk from the first stamp
 /// would be, so the result is the same as one pass.
 pub fn associate(data: &LogData) -> Association {
@@ -119,24 +119,28 @@ pub fn associate(data: &LogData) -> Association {
             ..Association::default()
         };
     }
-    // Every stamp inside the span has an interpolated value.
-    let mut base_from_tip_model = vec![Isometry3::identity(); n];
+    // Every stamp inside the span has an interpolated value. The rows start
+    // as zeros the kernel has not yet made (calloc): each part faults in its own.
     let mut q_flat = vec![0.0; n * width];
-    fill_in_parts(&mut base_from_tip_model, &mut q_flat, width, |range, poses, rows| {
-        let tips = &tip_index[range];
-        // The last joint sample at or before the part's first stamp.
-        let mut hint = tips.first().map_or(0, |&i| {
+    let base_from_tip_model = if width == 0 {
+        vec![kin.tip_pose(&[]); n]
+    } else {
+        // Each part walks the joint stream from the last joint sample at or
+        // before its first stamp.
+        let start = |i: usize| {
             let t = data.tip_t_ns[i];
             data.joint_t_ns.partition_point(|&s| s <= t).saturating_sub(1)
-        });
-        let mut q = Vec::with_capacity(width);
-        for (j, &i) in tips.iter().enumerate() {
-            let inside = interpolate(&data.joint_t_ns, &data.joint_q, data.tip_t_ns[i], &mut hint, &mut q);
+        };
+        let walk = || (None::<usize>, Vec::with_capacity(width));
+        collect_with_rows(&mut q_flat, width, walk, |(hint, q), k, row| {
+            let i = tip_index[k];
+            let hint = hint.get_or_insert_with(|| start(i));
+            let inside = interpolate(&data.joint_t_ns, &data.joint_q, data.tip_t_ns[i], hint, q);
             debug_assert!(inside, "tip {i} inside the joints' span");
-            poses[j] = kin.tip_pose(&q);
-            rows[j * width..(j + 1) * width].copy_from_slice(&q);
-        }
-    });
+            row.copy_from_slice(q);
+            kin.tip_pose(q)
+        })
+    };
     Association {
         t_ns: tip_index.iter().map(|&i| data.tip_t_ns[i]).collect(),
         q: Rows::from_flat(width, q_flat),
