@@ -86,6 +86,7 @@ impl AnalysisArgs {
             joint_names,
             robot,
             keep_all_arms: false,
+            skip_log_times: false,
         })
     }
 }

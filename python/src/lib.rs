@@ -147,6 +147,7 @@ pub(crate) fn read_options(
         joint_names: joint_names.unwrap_or_default(),
         robot: None,
         keep_all_arms: false,
+        skip_log_times: false,
     })
 }
 

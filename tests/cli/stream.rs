@@ -82,6 +82,30 @@ fn streamed_rows_equal_in_memory(calibration: Option<&Calibration>) {
     }
 }
 
+/// The tables read a log without its log times (`session::rows_of`): every
+/// stamp, joint and pose of a full read, no log times, and the same rows.
+#[test]
+fn the_tables_read_every_sample_without_the_log_times() {
+    let log = shared_log("combined");
+    let full = read_log(&log, &ReadOptions::default()).unwrap();
+    let lean = ReadOptions {
+        skip_log_times: true,
+        ..Default::default()
+    };
+    let lean = read_log(&log, &lean).unwrap();
+    assert_eq!(full.joint_log_t_ns.len(), full.joint_t_ns.len());
+    assert_eq!(full.tip_log_t_ns.len(), full.tip_t_ns.len());
+    assert!(lean.joint_log_t_ns.is_empty() && lean.tip_log_t_ns.is_empty());
+    assert_eq!(lean.joint_t_ns, full.joint_t_ns);
+    assert_eq!(lean.joint_q, full.joint_q);
+    assert_eq!(lean.tip_t_ns, full.tip_t_ns);
+    assert_eq!(lean.reference_from_tip, full.reference_from_tip);
+    for align in [Align::Home, Align::Rigid] {
+        let (_, rows) = cannula_analyzer::session::rows_of(&log, &ReadOptions::default(), align, None).unwrap();
+        assert_rows_equal(&rows, &analyze(&full, align).unwrap().rows, &format!("{align:?}"));
+    }
+}
+
 #[test]
 fn streamed_rows_equal_the_in_memory_rows() {
     streamed_rows_equal_in_memory(None);

@@ -129,7 +129,9 @@ impl Gather<'_, '_> {
             None => {
                 let data = &mut self.data;
                 data.joint_t_ns.push(t_ns);
-                data.joint_log_t_ns.push(m.log_time_ns);
+                if !self.options.skip_log_times {
+                    data.joint_log_t_ns.push(m.log_time_ns);
+                }
                 data.joint_q.push(&self.q);
                 if self.options.keep_all_arms {
                     data.all_arms_q.push(&self.every);
@@ -169,7 +171,9 @@ impl Gather<'_, '_> {
             }),
             None => {
                 self.data.tip_t_ns.push(t_ns);
-                self.data.tip_log_t_ns.push(m.log_time_ns);
+                if !self.options.skip_log_times {
+                    self.data.tip_log_t_ns.push(m.log_time_ns);
+                }
                 self.data.reference_from_tip.push(iso);
             }
         }
@@ -338,7 +342,7 @@ pub(super) fn read_from(
     let mut data = LogData::empty(path, robot, arm_index, options.joints, metadata);
     let every_width = wanted.all_arms.iter().map(Vec::len).sum();
     if sink.is_none() {
-        reserve(&mut data, &reader, &wanted, options.keep_all_arms, every_width);
+        reserve(&mut data, &reader, &wanted, options, every_width);
     }
     let mut gather = Gather {
         wanted: &wanted,
@@ -364,4 +368,45 @@ pub(super) fn read_from(
         |topic: &str, _: &str| topic == wanted.joints_topic || topic == wanted.tip_topic || topic == topics::TF_STATIC;
     let report = reader.for_each_message_of(&read_topic, |m| gather.message(m))?;
     gather.finish(report, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A read without log times (the tables') whose stamps go backwards is
+    /// sorted as a full read is, its log-time columns left empty.
+    #[test]
+    fn stamps_are_sorted_with_the_log_times_left_out() {
+        let robot = cannula_model::Robot::three_arm_tool();
+        let mut data = LogData::empty(
+            Path::new("t.mcap"),
+            robot,
+            1,
+            super::super::JointSource::Commanded,
+            None,
+        );
+        data.joint_t_ns = vec![30, 10, 20];
+        for q in [[3.0; 4], [1.0; 4], [2.0; 4]] {
+            data.joint_q.push(&q);
+        }
+        data.tip_t_ns = vec![25, 15];
+        data.reference_from_tip = [2.0, 1.0]
+            .map(|x| nalgebra::Isometry3::translation(x, 0.0, 0.0))
+            .to_vec();
+        let wanted = Wanted {
+            joints_topic: "/j".to_owned(),
+            tip_topic: "/t".to_owned(),
+            joints: Vec::new(),
+            all_arms: Vec::new(),
+        };
+        into_stamp_order(&mut data, &wanted);
+        assert_eq!(data.joint_t_ns, [10, 20, 30]);
+        assert_eq!(data.joint_q.row(0), [1.0; 4]);
+        assert_eq!(data.joint_q.row(2), [3.0; 4]);
+        assert_eq!(data.tip_t_ns, [15, 25]);
+        assert_eq!(data.reference_from_tip[0].translation.x, 1.0);
+        assert!(data.joint_log_t_ns.is_empty() && data.tip_log_t_ns.is_empty());
+        assert_eq!(data.warnings.len(), 2, "{:?}", data.warnings);
+    }
 }

@@ -58,6 +58,11 @@ pub struct ReadOptions {
     /// Also keep every arm's joints at every sample ([`LogData::all_arms_q`]),
     /// for drawing all arms; tables need only the analyzed arm.
     pub keep_all_arms: bool,
+    /// Leave [`LogData::joint_log_t_ns`] and [`LogData::tip_log_t_ns`] empty:
+    /// the tables need the stamps only (a replay draws on the log-time
+    /// timeline too). A long log's log times are a megabyte of fresh memory
+    /// for nothing there.
+    pub skip_log_times: bool,
 }
 
 /// A log read into samples, sorted by stamp.
@@ -71,7 +76,8 @@ pub struct LogData {
     pub joint_source: JointSource,
     /// Joint sample stamps (device time where the message has one), ns.
     pub joint_t_ns: Vec<i64>,
-    /// Log (receive) times of the joint samples, ns.
+    /// Log (receive) times of the joint samples, ns; empty when
+    /// [`ReadOptions::skip_log_times`] asked for none.
     pub joint_log_t_ns: Vec<i64>,
     /// Per joint sample, the analyzed arm's joints (SI, robot order).
     pub joint_q: Rows,
@@ -86,7 +92,8 @@ pub struct LogData {
     pub arms_in_log: Vec<bool>,
     /// Tracked tip stamps, ns.
     pub tip_t_ns: Vec<i64>,
-    /// Log (receive) times of the tracked tip samples, ns.
+    /// Log (receive) times of the tracked tip samples, ns; empty when
+    /// [`ReadOptions::skip_log_times`] asked for none.
     pub tip_log_t_ns: Vec<i64>,
     /// reference_from_tip for each tracked sample.
     pub reference_from_tip: Vec<Isometry3<f64>>,
@@ -125,8 +132,11 @@ fn stamp_order(t: &[i64]) -> Vec<usize> {
 }
 
 /// Reorders `v` by `order`.
+/// `v` in `order`; an empty `v` (a column not kept) stays empty.
 fn permute<T: Clone>(order: &[usize], v: &mut Vec<T>) {
-    *v = order.iter().map(|&i| v[i].clone()).collect();
+    if !v.is_empty() {
+        *v = order.iter().map(|&i| v[i].clone()).collect();
+    }
 }
 
 /// Reads a log into samples.

@@ -125,7 +125,13 @@ pub(super) fn plan(reader: &LogReader, path: &Path, options: &ReadOptions) -> Re
 /// Room in `data` for the samples the summary announces on the (joint, tip)
 /// topics, so that the vectors are not moved as they grow; bounded by the
 /// file's size, whatever the summary says.
-pub(super) fn reserve(data: &mut LogData, reader: &LogReader, wanted: &Wanted, all_arms: bool, every_width: usize) {
+pub(super) fn reserve(
+    data: &mut LogData,
+    reader: &LogReader,
+    wanted: &Wanted,
+    options: &ReadOptions,
+    every_width: usize,
+) {
     let bound = reader.len_bytes() / 8;
     let expected = |topic: &str| {
         reader
@@ -134,12 +140,13 @@ pub(super) fn reserve(data: &mut LogData, reader: &LogReader, wanted: &Wanted, a
     };
     let (joints, tips) = (expected(&wanted.joints_topic), expected(&wanted.tip_topic));
     data.joint_t_ns.reserve_exact(joints);
-    data.joint_log_t_ns.reserve_exact(joints);
+    let log_times = |n: usize| if options.skip_log_times { 0 } else { n };
+    data.joint_log_t_ns.reserve_exact(log_times(joints));
     data.joint_q = Rows::with_capacity(data.joint_q.width(), joints);
-    if all_arms {
+    if options.keep_all_arms {
         data.all_arms_q = Rows::with_capacity(every_width, joints);
     }
     data.tip_t_ns.reserve_exact(tips);
-    data.tip_log_t_ns.reserve_exact(tips);
+    data.tip_log_t_ns.reserve_exact(log_times(tips));
     data.reference_from_tip.reserve_exact(tips);
 }

@@ -102,10 +102,19 @@ pub fn streamed(path: &Path, options: &ReadOptions, calibration: Option<&LoadedC
     !compensated && std::fs::metadata(path).is_ok_and(|m| m.len() > STREAM_ABOVE_BYTES)
 }
 
+/// What the tables read of a log: no log times, which only a replay draws.
+fn for_tables(options: &ReadOptions) -> ReadOptions {
+    ReadOptions {
+        skip_log_times: true,
+        ..options.clone()
+    }
+}
+
 /// One log's error rows, with what was read of it (its warnings carry the
 /// rows' notes). Memory per log is bounded whatever its length: a log over
 /// [`STREAM_ABOVE_BYTES`] is analyzed in two streamed passes in flat memory,
 /// unless its stamps go backwards (then it is read whole, to be sorted).
+/// The data returned has no log times ([`ReadOptions::skip_log_times`]).
 pub fn rows_of(
     path: &Path,
     options: &ReadOptions,
@@ -113,7 +122,7 @@ pub fn rows_of(
     calibration: Option<&LoadedCalibration>,
 ) -> Result<(LogData, Vec<ErrorRow>), AnalyzeError> {
     let in_memory = || -> Result<_, AnalyzeError> {
-        let mut data = read_log(path, options)?;
+        let mut data = read_log(path, &for_tables(options))?;
         let model = model_for(calibration, &data)?;
         let (rows, notes) = error_rows_with(&data, align, model.as_ref())?;
         data.warnings.extend(notes);
@@ -159,7 +168,7 @@ pub fn rows_beside_nominal(
             return Ok(Beside { data, rows, nominal });
         }
     }
-    let mut data = read_log(path, options)?;
+    let mut data = read_log(path, &for_tables(options))?;
     let model = calibration.model_for(&data)?;
     let (rows, notes) = error_rows_with(&data, align, Some(&model))?;
     let nominal = error_rows_with(&data, align, None).map(|(rows, _)| rows);
