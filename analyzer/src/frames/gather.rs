@@ -34,6 +34,9 @@ struct Gather<'w, 's> {
     n_joints: u64,
     n_tips: u64,
     roles: cannula_schema::ChannelMap<Role>,
+    /// The last message's channel and its role: a log's messages come in
+    /// runs of one channel or alternate between two, so most need no lookup.
+    last_role: Option<(u16, Role)>,
     /// Every topic met, with its type.
     seen_topics: BTreeMap<String, String>,
     /// The joint names of the last JointState read in full, as names and as
@@ -42,6 +45,8 @@ struct Gather<'w, 's> {
     names_in_log: Option<Vec<String>>,
     names_seen: Option<Vec<u8>>,
     name_index: Vec<Option<usize>>,
+    /// Every wanted joint is among the names (`name_index` has no `None`).
+    all_named: bool,
     all_index: Vec<Vec<Option<usize>>>,
     /// Per topic, how many messages could not be decoded, and the first reason.
     decode_errors: BTreeMap<String, (u64, String)>,
@@ -67,6 +72,17 @@ impl Gather<'_, '_> {
     }
 
     fn role(&mut self, m: &RawMessage<'_>) -> Role {
+        if let Some((id, role)) = self.last_role
+            && id == m.channel_id
+        {
+            return role;
+        }
+        let role = self.role_of(m);
+        self.last_role = Some((m.channel_id, role));
+        role
+    }
+
+    fn role_of(&mut self, m: &RawMessage<'_>) -> Role {
         let Gather {
             roles,
             seen_topics,
@@ -100,7 +116,7 @@ impl Gather<'_, '_> {
             // The names changed (or this is the first message): read them.
             self.learn_names(m.data, js.names_cdr)?;
         }
-        if self.name_index.iter().any(|i| i.is_none()) {
+        if !self.all_named {
             return Ok(());
         }
         let get = |i: usize| js.position(i).filter(|v| v.is_finite());
@@ -146,6 +162,7 @@ impl Gather<'_, '_> {
         let full = decode::<JointState>(message).map_err(|e| e.to_string())?;
         let position = |w: &String| full.name.iter().position(|n| n == w);
         self.name_index = self.wanted.joints.iter().map(position).collect();
+        self.all_named = self.name_index.iter().all(Option::is_some);
         self.all_index = self
             .wanted
             .all_arms
@@ -352,10 +369,12 @@ pub(super) fn read_from(
         n_joints: 0,
         n_tips: 0,
         roles: Default::default(),
+        last_role: None,
         seen_topics: BTreeMap::new(),
         names_in_log: None,
         names_seen: None,
         name_index: Vec::new(),
+        all_named: false,
         all_index: Vec::new(),
         decode_errors: BTreeMap::new(),
         first_log_ns: None,
