@@ -44,9 +44,8 @@ struct Gather<'w, 's> {
     /// the analyzed arm's, and every arm's.
     names_in_log: Option<Vec<String>>,
     names_seen: Option<Vec<u8>>,
-    name_index: Vec<Option<usize>>,
-    /// Every wanted joint is among the names (`name_index` has no `None`).
-    all_named: bool,
+    /// `None` while one of the analyzed arm's joints is not among the names.
+    name_index: Option<Vec<usize>>,
     all_index: Vec<Vec<Option<usize>>>,
     /// Per topic, how many messages could not be decoded, and the first reason.
     decode_errors: BTreeMap<String, (u64, String)>,
@@ -116,15 +115,13 @@ impl Gather<'_, '_> {
             // The names changed (or this is the first message): read them.
             self.learn_names(m.data, js.names_cdr)?;
         }
-        if !self.all_named {
+        let Some(name_index) = &self.name_index else {
             return Ok(());
-        }
+        };
         let get = |i: usize| js.position(i).filter(|v| v.is_finite());
         self.q.clear();
-        for i in &self.name_index {
-            let v = i
-                .and_then(get)
-                .ok_or_else(|| "a joint position is missing or not finite".to_owned())?;
+        for &i in name_index {
+            let v = get(i).ok_or_else(|| "a joint position is missing or not finite".to_owned())?;
             self.q.push(v);
         }
         self.n_joints += 1;
@@ -162,7 +159,6 @@ impl Gather<'_, '_> {
         let full = decode::<JointState>(message).map_err(|e| e.to_string())?;
         let position = |w: &String| full.name.iter().position(|n| n == w);
         self.name_index = self.wanted.joints.iter().map(position).collect();
-        self.all_named = self.name_index.iter().all(Option::is_some);
         self.all_index = self
             .wanted
             .all_arms
@@ -373,8 +369,7 @@ pub(super) fn read_from(
         seen_topics: BTreeMap::new(),
         names_in_log: None,
         names_seen: None,
-        name_index: Vec::new(),
-        all_named: false,
+        name_index: None,
         all_index: Vec::new(),
         decode_errors: BTreeMap::new(),
         first_log_ns: None,

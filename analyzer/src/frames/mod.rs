@@ -131,8 +131,7 @@ fn stamp_order(t: &[i64]) -> Vec<usize> {
     idx
 }
 
-/// Reorders `v` by `order`.
-/// `v` in `order`; an empty `v` (a column not kept) stays empty.
+/// Reorders `v` by `order`; an empty `v` (a column not kept) stays empty.
 fn permute<T: Clone>(order: &[usize], v: &mut Vec<T>) {
     if !v.is_empty() {
         *v = order.iter().map(|&i| v[i].clone()).collect();
